@@ -1,0 +1,273 @@
+"""Components: parametric functions that yield parts, models, anchors and tips.
+
+A component (paper §3.1, Fig. 1) is a function of typed parameters returning
+**parts** (printed, mass from density), **models** (bought items such as the
+XL-320 servo, with a fixed total mass spread over their volume) and the
+**markers** (anchors and tips) found in their CSG trees. Parameters are
+validated against their ranges and quantized before the build — lengths to
+whole mm, angles to whole degrees, counts to integers — so that every build,
+and later every store address, sees the same rounded values (FACTS,
+Optimization).
+
+The library itself lives in the ``components`` package; the core receives a
+registry (a plain name -> :class:`Component` mapping) as an argument.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import inspect
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+from legbots_core.errors import ComponentError, GeometryError
+from legbots_core.geometry import csg
+from legbots_core.geometry.massprops import PLA_DENSITY_KG_M3
+
+Unit = Literal["mm", "deg", "count", "ratio"]
+UNITS: tuple[Unit, ...] = ("mm", "deg", "count", "ratio")
+
+
+@dataclass(frozen=True)
+class Param:
+    """A typed component parameter.
+
+    Attributes:
+        name: parameter name as written in robot files (``Height``).
+        default: default value, in ``unit``.
+        min: smallest allowed value, in ``unit``.
+        max: largest allowed value, in ``unit``.
+        unit: ``mm``, ``deg``, ``count`` (an integer) or ``ratio`` (dimensionless).
+        doc: one line for ``legbots components show``.
+        quantum: rounding step in ``unit``: 1 (whole mm, whole degrees) unless
+            set; a manufacturing detail such as a 2.2 mm wall uses 0.1; 0 for
+            ``ratio`` means not rounded.
+    """
+
+    name: str
+    default: float
+    min: float
+    max: float
+    unit: Unit = "mm"
+    doc: str = ""
+    quantum: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.unit not in UNITS:
+            raise ValueError(f"parameter {self.name}: unknown unit {self.unit!r}")
+        if not (self.min <= self.default <= self.max):
+            raise ValueError(f"parameter {self.name}: default {self.default} outside "
+                             f"[{self.min}, {self.max}]")
+        if self.step < 0 or (self.unit == "count" and self.step != 1.0):
+            raise ValueError(f"parameter {self.name}: bad quantum {self.quantum}")
+
+    @property
+    def step(self) -> float:
+        """The rounding step actually used (see ``quantum``)."""
+        if self.quantum is not None:
+            return float(self.quantum)
+        return 0.0 if self.unit == "ratio" else 1.0
+
+    def quantize(self, value: float) -> float:
+        """Round ``value`` to the step, half away from zero (the paper's cache keys)."""
+        step = self.step
+        if step == 0.0:
+            return float(value)
+        q = math.floor(abs(value) / step + 0.5)
+        return round(math.copysign(q * step, value), 9) if q else 0.0
+
+
+@dataclass(frozen=True)
+class Part:
+    """A printed part.
+
+    Attributes:
+        name: part name, unique in its component (``plate``, ``u``).
+        shape: CSG tree in the component frame, mm.
+        density_kg_m3: material density (PLA-like 1250 by default).
+        follows: name of the anchor whose moving side carries this solid (a
+            servo horn turns with the shaft), ``None`` for the component body.
+    """
+
+    name: str
+    shape: csg.Node
+    density_kg_m3: float = PLA_DENSITY_KG_M3
+    follows: str | None = None
+
+
+@dataclass(frozen=True)
+class Model:
+    """A bought item with a known mass (for example an XL-320 servo).
+
+    Attributes:
+        name: model name, unique in its component.
+        shape: CSG tree in the component frame, mm.
+        mass_kg: total mass spread evenly over the inside voxels; ``None``
+            means ``density_kg_m3`` × volume.
+        density_kg_m3: used when ``mass_kg`` is ``None``.
+        sku: what to buy (bill of materials).
+        follows: as for :class:`Part`.
+    """
+
+    name: str
+    shape: csg.Node
+    mass_kg: float | None
+    density_kg_m3: float = PLA_DENSITY_KG_M3
+    sku: str = ""
+    follows: str | None = None
+
+
+Solid = Part | Model
+
+
+@dataclass(frozen=True)
+class Build:
+    """What a component yields for one set of parameter values.
+
+    Attributes:
+        component: the component's name.
+        params: the quantized parameter values used.
+        parts: printed parts.
+        models: bought models.
+        extra_markers: anchors and tips that belong to no solid (optional).
+    """
+
+    component: str
+    params: Mapping[str, float]
+    parts: tuple[Part, ...] = ()
+    models: tuple[Model, ...] = ()
+    extra_markers: csg.Node | None = None
+
+    @property
+    def solids(self) -> tuple[Solid, ...]:
+        """Parts then models."""
+        return (*self.parts, *self.models)
+
+    def markers(self) -> list[csg.MarkerFrame]:
+        """Every anchor and tip in the solids and the extra markers, in order."""
+        trees = [s.shape for s in self.solids]
+        if self.extra_markers is not None:
+            trees.append(self.extra_markers)
+        return [mk for t in trees for mk in csg.markers(t)]
+
+    def anchors(self) -> list[csg.MarkerFrame]:
+        """The anchors."""
+        return [m for m in self.markers() if m.kind == "anchor"]
+
+    def tips(self) -> list[csg.MarkerFrame]:
+        """The tips."""
+        return [m for m in self.markers() if m.kind == "tip"]
+
+    def assembly(self) -> csg.Node:
+        """All solids as one CSG union."""
+        return csg.union(*(s.shape for s in self.solids))
+
+
+BuildFn = Callable[[Mapping[str, float]], Build]
+
+
+@dataclass(frozen=True)
+class Component:
+    """A parametric component: typed parameters and a build function.
+
+    Attributes:
+        name: registry name (``arm_u``).
+        params: the parameters, in display order.
+        build_fn: quantized parameters -> :class:`Build`.
+        doc: one line for listings.
+    """
+
+    name: str
+    params: tuple[Param, ...]
+    build_fn: BuildFn = field(compare=False)
+    doc: str = ""
+
+    def param(self, name: str) -> Param:
+        """The parameter called ``name``.
+
+        Raises:
+            ComponentError: no such parameter (the message lists the valid ones).
+        """
+        for p in self.params:
+            if p.name == name:
+                return p
+        valid = ", ".join(p.name for p in self.params) or "none"
+        raise ComponentError(self.name, f"unknown parameter (valid: {valid})", name)
+
+    def defaults(self) -> dict[str, float]:
+        """Every parameter at its default."""
+        return {p.name: p.default for p in self.params}
+
+    def resolve(self, values: Mapping[str, float] | None = None) -> dict[str, float]:
+        """Validate ``values`` against the parameters and quantize the full set.
+
+        Raises:
+            ComponentError: unknown parameter, non-finite value, or a value outside
+                its range (checked after rounding, so 59.6 with max 60 passes).
+        """
+        out = self.defaults()
+        for name, raw in (values or {}).items():
+            p = self.param(name)
+            try:
+                v = float(raw)
+            except (TypeError, ValueError):
+                raise ComponentError(self.name, f"expected a number, got {raw!r}", name) from None
+            if not math.isfinite(v):
+                raise ComponentError(self.name, f"expected a finite number, got {raw!r}", name)
+            q = p.quantize(v)
+            if not (p.min <= q <= p.max):
+                raise ComponentError(
+                    self.name, f"{v:g} {p.unit} is outside its range [{p.min:g}, {p.max:g}]", name)
+            out[name] = q
+        return {p.name: p.quantize(out[p.name]) for p in self.params}
+
+    def build(self, values: Mapping[str, float] | None = None) -> Build:
+        """Resolve ``values`` and run the build function.
+
+        Raises:
+            ComponentError: bad parameters, or the build yields no solid or invalid geometry.
+        """
+        resolved = self.resolve(values)
+        try:
+            b = self.build_fn(resolved)
+        except GeometryError as e:
+            raise ComponentError(self.name, f"{e}{self.blame(resolved)}") from e
+        if not b.solids:
+            raise ComponentError(self.name,
+                                 f"the build yields no part or model{self.blame(resolved)}")
+        return b
+
+    def blame(self, resolved: Mapping[str, float]) -> str:
+        """A suffix naming the parameters moved from their defaults (the likely culprits)."""
+        moved = [f"{p.name}={resolved[p.name]:g}" for p in self.params
+                 if resolved[p.name] != p.quantize(p.default)]
+        return f" (parameters changed from defaults: {', '.join(moved)})" if moved else ""
+
+    def source_digest(self) -> str:
+        """sha256 of the source of the module that defines the build function.
+
+        Part of every store address: editing a component's code changes it.
+        """
+        module = inspect.getmodule(self.build_fn)
+        src = inspect.getsource(module) if module is not None else inspect.getsource(self.build_fn)
+        return hashlib.sha256(src.encode()).hexdigest()
+
+
+Registry = Mapping[str, Component]
+
+
+def lookup(registry: Registry, name: str) -> Component:
+    """``registry[name]`` with a helpful error.
+
+    Raises:
+        ComponentError: unknown name (the message suggests close matches).
+    """
+    if name in registry:
+        return registry[name]
+    close = difflib.get_close_matches(name, list(registry), n=3)
+    known = ", ".join(sorted(registry))
+    hint = f"; did you mean {', '.join(close)}?" if close else f"; known: {known}"
+    raise ComponentError(name, f"no such component{hint}")

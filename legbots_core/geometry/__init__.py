@@ -1,0 +1,1 @@
+"""Geometry: CSG as data, meshes (manifold3d), voxels, mass properties, collision shapes."""

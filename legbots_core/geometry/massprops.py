@@ -1,0 +1,161 @@
+"""Rigid-body mass properties from voxels, and their exact combination.
+
+Paper §3.2: parts have a homogeneous density; models (a bought servo) have a
+fixed total mass spread over their inside voxels. The COM is the weighted mean
+of voxel centres and the inertia the sum over voxels, each a small cube of
+mass m and edge a (own inertia m·a²/6 about each axis, added exactly).
+
+Units: geometry is in mm, mass properties are SI (kg, m, kg·m²) so they go to
+the physics engine unconverted. The inertia tensor is about the COM, in the
+axes of the frame the geometry was described in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from legbots_core.errors import GeometryError
+from legbots_core.geometry.voxel import VoxelGrid
+
+MM = 1e-3
+"""Metres per millimetre."""
+PLA_DENSITY_KG_M3 = 1250.0
+"""Printed-part density (FACTS: 1.25 g/cm³)."""
+
+
+@dataclass(frozen=True)
+class MassProperties:
+    """Mass, centre of mass and inertia tensor of a rigid body.
+
+    Attributes:
+        mass_kg: total mass, kg.
+        com_m: (3,) centre of mass, m.
+        inertia_kgm2: (3, 3) inertia tensor about the COM, kg·m².
+        volume_m3: material volume, m³.
+    """
+
+    mass_kg: float
+    com_m: tuple[float, float, float]
+    inertia_kgm2: tuple[tuple[float, ...], ...]
+    volume_m3: float
+
+    @staticmethod
+    def make(mass_kg: float, com_m: Sequence[float] | NDArray[np.float64],
+             inertia_kgm2: NDArray[np.float64], volume_m3: float) -> MassProperties:
+        """Build from arrays (symmetrizes the tensor)."""
+        i = np.asarray(inertia_kgm2, dtype=np.float64)
+        i = 0.5 * (i + i.T)
+        c = np.asarray(com_m, dtype=np.float64)
+        return MassProperties(
+            float(mass_kg),
+            (float(c[0]), float(c[1]), float(c[2])),
+            tuple(tuple(float(v) for v in row) for row in i),
+            float(volume_m3),
+        )
+
+    @property
+    def com(self) -> NDArray[np.float64]:
+        """(3,) centre of mass, m."""
+        return np.array(self.com_m)
+
+    @property
+    def inertia(self) -> NDArray[np.float64]:
+        """(3, 3) inertia about the COM, kg·m²."""
+        return np.array(self.inertia_kgm2)
+
+    def principal(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Principal moments (3,) ascending, kg·m², and axes (3, 3) as columns, det +1."""
+        moments, axes = np.linalg.eigh(self.inertia)
+        if np.linalg.det(axes) < 0:
+            axes[:, 2] = -axes[:, 2]
+        return moments, axes
+
+    def inertia_about(self, point_m: Sequence[float] | NDArray[np.float64]) -> NDArray[np.float64]:
+        """Inertia about ``point_m`` (parallel-axis theorem), kg·m²."""
+        d = self.com - np.asarray(point_m, dtype=np.float64)
+        return self.inertia + self.mass_kg * (float(d @ d) * np.eye(3) - np.outer(d, d))
+
+    def transformed(self, matrix: NDArray[np.float64]) -> MassProperties:
+        """These properties after a rigid motion ``matrix`` (4×4, translation in **m**)."""
+        r, t = matrix[:3, :3], matrix[:3, 3]
+        if not np.allclose(r.T @ r, np.eye(3), atol=1e-9):
+            raise GeometryError("mass properties move only under rigid transforms")
+        return MassProperties.make(self.mass_kg, r @ self.com + t, r @ self.inertia @ r.T,
+                                   self.volume_m3)
+
+    def is_physical(self, rel_tol: float = 1e-9) -> bool:
+        """Positive mass, positive-definite tensor and the triangle inequality."""
+        if not (self.mass_kg > 0 and np.all(np.isfinite(self.inertia))):
+            return False
+        m = np.linalg.eigvalsh(self.inertia)
+        if m[0] <= 0:
+            return False
+        scale = rel_tol * float(m.sum())
+        return bool(m[0] + m[1] >= m[2] - scale)
+
+
+def combine(bodies: Sequence[MassProperties]) -> MassProperties:
+    """Mass properties of several bodies rigidly joined (parallel-axis theorem).
+
+    Exact: equals the properties of the joined voxel sets when the bodies are
+    disjoint and share the lattice.
+    """
+    if not bodies:
+        raise GeometryError("cannot combine zero bodies")
+    mass = sum(b.mass_kg for b in bodies)
+    com = sum((b.mass_kg * b.com for b in bodies), np.zeros(3)) / mass
+    inertia = sum((b.inertia_about(com) for b in bodies), np.zeros((3, 3)))
+    return MassProperties.make(mass, com, inertia, sum(b.volume_m3 for b in bodies))
+
+
+def from_voxels(grid: VoxelGrid, *, density_kg_m3: float | None = None,
+                total_mass_kg: float | None = None,
+                volume_m3: float | None = None) -> MassProperties:
+    """Mass properties of the inside voxels of ``grid``.
+
+    Exactly one of ``density_kg_m3`` (printed parts) and ``total_mass_kg``
+    (bought models: the mass is spread evenly over the inside voxels) is given.
+    ``volume_m3`` overrides the reported material volume (default: the voxels').
+    Sums are taken over axis marginals, so the cost is one pass over the grid.
+
+    Raises:
+        GeometryError: no inside voxel, or both/neither mass argument.
+    """
+    if (density_kg_m3 is None) == (total_mass_kg is None):
+        raise GeometryError("give exactly one of density_kg_m3 and total_mass_kg")
+    occ = grid.occupancy
+    n = grid.count
+    if n == 0:
+        raise GeometryError("no voxel inside the solid (is the part thinner than the pitch?)")
+    p_m = grid.pitch_mm * MM
+    volume = n * p_m**3
+    if total_mass_kg is not None:
+        mass = float(total_mass_kg)
+    else:
+        assert density_kg_m3 is not None
+        mass = float(density_kg_m3) * volume
+    if not mass > 0:
+        raise GeometryError(f"mass must be positive, got {mass}")
+    x, y, z = (grid.axis_centres_mm(a) * MM for a in range(3))
+    cxy = occ.sum(axis=2, dtype=np.int64)
+    cxz = occ.sum(axis=1, dtype=np.int64)
+    cyz = occ.sum(axis=0, dtype=np.int64)
+    cx, cy, cz = cxy.sum(axis=1), cxy.sum(axis=0), cxz.sum(axis=0)
+    mean = np.array([cx @ x, cy @ y, cz @ z]) / n
+    # Central second moments, computed on coordinates relative to the mean.
+    xr, yr, zr = x - mean[0], y - mean[1], z - mean[2]
+    sxx, syy, szz = (cx @ xr**2) / n, (cy @ yr**2) / n, (cz @ zr**2) / n
+    sxy = (xr @ cxy @ yr) / n
+    sxz = (xr @ cxz @ zr) / n
+    syz = (yr @ cyz @ zr) / n
+    own = p_m**2 / 6.0  # a cube's own inertia per unit mass about each axis
+    inertia = mass * np.array([
+        [syy + szz + own, -sxy, -sxz],
+        [-sxy, sxx + szz + own, -syz],
+        [-sxz, -syz, sxx + syy + own],
+    ])
+    return MassProperties.make(mass, mean, inertia, volume if volume_m3 is None else volume_m3)

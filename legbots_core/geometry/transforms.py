@@ -1,0 +1,86 @@
+"""Homogeneous 4×4 transforms (lengths in mm, angles in degrees at the API).
+
+All functions return fresh float64 arrays of shape (4, 4). Rotations follow the
+right-hand rule; `rotation_xyz` applies X first, then Y, then Z (extrinsic),
+the OpenSCAD ``rotate([x, y, z])`` convention used by the paper's components.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+Matrix = NDArray[np.float64]
+
+
+def identity() -> Matrix:
+    """The identity transform."""
+    return np.eye(4)
+
+
+def translation(offset_mm: Sequence[float]) -> Matrix:
+    """Translation by ``offset_mm`` (3,)."""
+    m = np.eye(4)
+    m[:3, 3] = np.asarray(offset_mm, dtype=np.float64)
+    return m
+
+
+def rotation_axis_angle(axis: Sequence[float], angle_deg: float) -> Matrix:
+    """Rotation of ``angle_deg`` about ``axis`` (any non-zero 3-vector), Rodrigues' formula."""
+    a = np.asarray(axis, dtype=np.float64)
+    n = float(np.linalg.norm(a))
+    if n == 0.0:
+        raise ValueError("rotation axis must be non-zero")
+    x, y, z = a / n
+    t = np.deg2rad(angle_deg)
+    c, s = np.cos(t), np.sin(t)
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    m = np.eye(4)
+    m[:3, :3] = np.eye(3) + s * k + (1.0 - c) * (k @ k)
+    return m
+
+
+def rotation_xyz(angles_deg: Sequence[float]) -> Matrix:
+    """Rotation about X, then Y, then Z (extrinsic, degrees), as OpenSCAD ``rotate([x,y,z])``."""
+    ax, ay, az = (float(v) for v in angles_deg)
+    return (
+        rotation_axis_angle((0, 0, 1), az)
+        @ rotation_axis_angle((0, 1, 0), ay)
+        @ rotation_axis_angle((1, 0, 0), ax)
+    )
+
+
+def scaling(factors: Sequence[float]) -> Matrix:
+    """Axis-aligned scaling (3,)."""
+    m = np.eye(4)
+    m[0, 0], m[1, 1], m[2, 2] = (float(v) for v in factors)
+    return m
+
+
+def as_matrix(m: Sequence[Sequence[float]] | NDArray[np.float64]) -> Matrix:
+    """Validate and copy a general affine 4×4 (last row must be 0 0 0 1)."""
+    a = np.array(m, dtype=np.float64)
+    if a.shape != (4, 4):
+        raise ValueError(f"expected a 4x4 matrix, got shape {a.shape}")
+    if not np.allclose(a[3], (0.0, 0.0, 0.0, 1.0)):
+        raise ValueError("the last row of an affine 4x4 must be (0, 0, 0, 1)")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("matrix entries must be finite")
+    return a
+
+
+def is_rigid(m: Matrix, tol: float = 1e-9) -> bool:
+    """True when ``m`` is a proper rigid motion (rotation + translation)."""
+    r = m[:3, :3]
+    return bool(np.allclose(r.T @ r, np.eye(3), atol=tol) and np.linalg.det(r) > 0)
+
+
+def invert_rigid(m: Matrix) -> Matrix:
+    """Inverse of a rigid transform (cheaper and exact-er than a general inverse)."""
+    out = np.eye(4)
+    r = m[:3, :3]
+    out[:3, :3] = r.T
+    out[:3, 3] = -r.T @ m[:3, 3]
+    return out

@@ -1,0 +1,127 @@
+"""Compile the solids of a component build: mesh, voxels, mass, collision shapes.
+
+This is the per-part pipeline of the paper (§3.2): the CSG tree is evaluated
+to a mesh, the mesh voxelized with the even-odd rule, the voxels give the mass
+properties, and the tree (with details removed) gives the collision shapes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from legbots_core.component import Build, Component, Model, Part, Solid
+from legbots_core.errors import ComponentError, GeometryError
+from legbots_core.geometry import collision, massprops, mesh, voxel
+from legbots_core.geometry.collision import CollisionShape
+from legbots_core.geometry.massprops import MassProperties
+from legbots_core.geometry.mesh import Mesh, MeshSettings
+
+
+@dataclass(frozen=True)
+class CompileSettings:
+    """Settings that change compiled geometry (all part of store addresses).
+
+    Attributes:
+        voxel_pitch_mm: voxel edge, mm (paper: 1 mm).
+        retraction_mm: collision-shape shrink, mm (paper: 0.2 mm).
+        mesh: polygonisation of curved primitives.
+    """
+
+    voxel_pitch_mm: float = 1.0
+    retraction_mm: float = collision.DEFAULT_RETRACTION_MM
+    mesh: MeshSettings = field(default_factory=MeshSettings)
+
+    def __post_init__(self) -> None:
+        if not self.voxel_pitch_mm > 0:
+            raise GeometryError("voxel_pitch_mm must be positive")
+        if self.retraction_mm < 0:
+            raise GeometryError("retraction_mm must be non-negative")
+
+
+DEFAULT_SETTINGS = CompileSettings()
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledSolid:
+    """One part or model, compiled.
+
+    Attributes:
+        name: the solid's name in its component.
+        kind: ``"part"`` (printed) or ``"model"`` (bought).
+        mesh: watertight mesh, mm, component frame.
+        grid: inside voxels.
+        mass: voxel mass properties (SI), component frame.
+        collisions: retracted pure shapes, component frame.
+    """
+
+    name: str
+    kind: str
+    mesh: Mesh
+    grid: voxel.VoxelGrid
+    mass: MassProperties
+    collisions: tuple[CollisionShape, ...]
+
+
+def compile_solid(solid: Solid, settings: CompileSettings = DEFAULT_SETTINGS) -> CompiledSolid:
+    """Mesh, voxelize and weigh one solid.
+
+    Raises:
+        GeometryError: empty or invalid geometry, nothing inside the voxel grid.
+    """
+    m = mesh.evaluate(solid.shape, settings.mesh)
+    grid = voxel.voxelize(m, settings.voxel_pitch_mm)
+    volume_m3 = m.volume_mm3 * massprops.MM**3
+    if isinstance(solid, Model) and solid.mass_kg is not None:
+        mass_kg = solid.mass_kg
+    else:
+        # Density × the mesh's exact volume, spread over the voxels: a 2.2 mm
+        # wall sampled at 1 mm pitch holds 2 or 3 voxels (−9 %/+36 %), so the
+        # voxel count gives the distribution and the mesh gives the amount.
+        mass_kg = solid.density_kg_m3 * volume_m3
+    mp = massprops.from_voxels(grid, total_mass_kg=mass_kg, volume_m3=volume_m3)
+    shapes = tuple(collision.collision_shapes(solid.shape, settings.retraction_mm))
+    return CompiledSolid(solid.name, "part" if isinstance(solid, Part) else "model", m, grid, mp,
+                         shapes)
+
+
+@dataclass(frozen=True, eq=False)
+class CompiledBuild:
+    """Every solid of a build, compiled, with the build's total mass properties."""
+
+    build: Build
+    solids: tuple[CompiledSolid, ...]
+
+    @property
+    def mass(self) -> MassProperties:
+        """All solids rigidly joined."""
+        return massprops.combine([s.mass for s in self.solids])
+
+    @property
+    def parts(self) -> Sequence[CompiledSolid]:
+        """The printed parts."""
+        return [s for s in self.solids if s.kind == "part"]
+
+    @property
+    def models(self) -> Sequence[CompiledSolid]:
+        """The bought models."""
+        return [s for s in self.solids if s.kind == "model"]
+
+
+def compile_component(component: Component, values: dict[str, float] | None = None,
+                      settings: CompileSettings = DEFAULT_SETTINGS) -> CompiledBuild:
+    """Build ``component`` at ``values`` and compile each solid.
+
+    Raises:
+        ComponentError: bad parameters or bad geometry; the message names the
+            component, the solid and the parameters moved from their defaults.
+    """
+    b = component.build(values)
+    out = []
+    for s in b.solids:
+        try:
+            out.append(compile_solid(s, settings))
+        except GeometryError as e:
+            raise ComponentError(component.name,
+                                 f"{s.name}: {e}{component.blame(b.params)}") from e
+    return CompiledBuild(b, tuple(out))

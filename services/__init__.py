@@ -1,0 +1,1 @@
+"""Processes and wiring: the CLI, and later the coordinator, Ray actors, zenoh streaming, viewer."""

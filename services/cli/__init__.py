@@ -1,0 +1,1 @@
+"""The ``legbots`` command line (typer lives only here)."""

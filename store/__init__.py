@@ -1,0 +1,1 @@
+"""The content-addressed artifact store and run ledgers (built in the [store] issue)."""
