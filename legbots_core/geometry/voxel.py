@@ -101,37 +101,70 @@ def voxelize(mesh: Mesh, pitch_mm: float = 1.0) -> VoxelGrid:
     keep = np.abs(det) > 1e-12 * p * p
     a, b, c, det = a[keep], b[keep], c[keep], det[keep]
 
-    # Columns whose centres fall in each triangle's XY bounding box (inclusive).
-    tmin = np.minimum(np.minimum(a, b), c)[:, :2]
-    tmax = np.maximum(np.maximum(a, b), c)[:, :2]
+    # Per triangle, the barycentric weights w1, w2 and the plane height z are affine in the
+    # column centre (x, y): precompute their coefficients so each (triangle, column) pair
+    # costs one gather and three dot products.
+    inv = 1.0 / det
+    ex1, ey1 = (c[:, 0] - a[:, 0]) * inv, (c[:, 1] - a[:, 1]) * inv
+    ex2, ey2 = (b[:, 0] - a[:, 0]) * inv, (b[:, 1] - a[:, 1]) * inv
+    # w1 = (x-ax)*ey1 - (y-ay)*ex1 ; w2 = (y-ay)*ex2 - (x-ax)*ey2
+    k1 = np.stack([ey1, -ex1, -(a[:, 0] * ey1 - a[:, 1] * ex1)], axis=1)
+    k2 = np.stack([-ey2, ex2, -(a[:, 1] * ex2 - a[:, 0] * ey2)], axis=1)
+    dz1, dz2 = b[:, 2] - a[:, 2], c[:, 2] - a[:, 2]
+    # z = az + w1*(bz-az) + w2*(cz-az), with w0 = 1 - w1 - w2 multiplying az.
+    kz = k1 * dz1[:, None] + k2 * dz2[:, None]
+    kz[:, 2] += a[:, 2]
+    coef = np.concatenate([k1, k2, kz], axis=1)  # (m, 9)
+
+    # Candidate columns, scanline style: for every row of column centres crossing a
+    # triangle's Y range, only the columns within the row's X cross-section (padded by
+    # one) are tested, so the pairs number about the hits instead of the bounding boxes.
     shift = origin[:2] + _JITTER * p
-    i0 = np.ceil((tmin - shift) / p - 0.5).astype(np.int64)
-    i1 = np.floor((tmax - shift) / p - 0.5).astype(np.int64)
-    span = np.maximum(i1 - i0 + 1, 0)
-    counts = span[:, 0] * span[:, 1]
-    total = int(counts.sum())
+    ymin = np.minimum(np.minimum(a[:, 1], b[:, 1]), c[:, 1])
+    ymax = np.maximum(np.maximum(a[:, 1], b[:, 1]), c[:, 1])
+    j0 = np.ceil((ymin - shift[1]) / p - 0.5).astype(np.int64)
+    j1 = np.floor((ymax - shift[1]) / p - 0.5).astype(np.int64)
+    rows = np.maximum(j1 - j0 + 1, 0)
+    n_rows = int(rows.sum())
+    if n_rows == 0:
+        return VoxelGrid(np.zeros((nx, ny, nz), dtype=bool), origin, p)
+    tr = np.repeat(np.arange(len(rows)), rows)
+    cj_row = j0[tr] + np.arange(n_rows) - np.repeat(np.cumsum(rows) - rows, rows)
+    y = shift[1] + (cj_row + 0.5) * p
+    xlo = np.full(n_rows, np.inf)
+    xhi = np.full(n_rows, -np.inf)
+    for u, v in ((a, b), (b, c), (c, a)):
+        uy, vy, ux, vx = u[tr, 1], v[tr, 1], u[tr, 0], v[tr, 0]
+        dy = vy - uy
+        crosses = (np.minimum(uy, vy) <= y) & (y <= np.maximum(uy, vy)) & (dy != 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xe = ux + (y - uy) * (vx - ux) / dy
+        xlo = np.where(crosses, np.minimum(xlo, xe), xlo)
+        xhi = np.where(crosses, np.maximum(xhi, xe), xhi)
+    ok = np.isfinite(xlo) & np.isfinite(xhi)
+    ci0 = np.ceil((np.where(ok, xlo, 0.0) - shift[0]) / p - 0.5).astype(np.int64) - 1
+    ci1 = np.floor((np.where(ok, xhi, 0.0) - shift[0]) / p - 0.5).astype(np.int64) + 1
+    cols = np.where(ok, np.maximum(ci1 - ci0 + 1, 0), 0)
+    total = int(cols.sum())
     if total == 0:
         return VoxelGrid(np.zeros((nx, ny, nz), dtype=bool), origin, p)
-
-    t = np.repeat(np.arange(len(counts)), counts)
-    local = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
-    ci = i0[t, 0] + local // span[t, 1]
-    cj = i0[t, 1] + local % span[t, 1]
+    r = np.repeat(np.arange(n_rows), cols)
+    t = tr[r]
+    ci = np.clip(ci0[r] + np.arange(total) - np.repeat(np.cumsum(cols) - cols, cols), 0, nx - 1)
+    cj = cj_row[r]
     px = shift[0] + (ci + 0.5) * p
-    py = shift[1] + (cj + 0.5) * p
+    py = y[r]
 
-    # 2-D barycentric coordinates of the column centre in the projected triangle.
-    at, bt, ct, dt = a[t], b[t], c[t], det[t]
-    w1 = ((px - at[:, 0]) * (ct[:, 1] - at[:, 1]) - (py - at[:, 1]) * (ct[:, 0] - at[:, 0])) / dt
-    w2 = ((bt[:, 0] - at[:, 0]) * (py - at[:, 1]) - (bt[:, 1] - at[:, 1]) * (px - at[:, 0])) / dt
-    w0 = 1.0 - w1 - w2
-    hit = (w0 >= 0.0) & (w1 >= 0.0) & (w2 >= 0.0)
-    z = w0[hit] * at[hit, 2] + w1[hit] * bt[hit, 2] + w2[hit] * ct[hit, 2]
+    k = coef[t]
+    w1 = k[:, 0] * px + k[:, 1] * py + k[:, 2]
+    w2 = k[:, 3] * px + k[:, 4] * py + k[:, 5]
+    hit = (w1 >= 0.0) & (w2 >= 0.0) & (w1 + w2 <= 1.0)
+    z = k[hit, 6] * px[hit] + k[hit, 7] * py[hit] + k[hit, 8]
 
     # First voxel centre above each hit; the small constant fixes the tie rule.
-    k = np.ceil((z - origin[2]) / p - 0.5 + 1e-6).astype(np.int64)
-    k = np.clip(k, 0, nz)
-    flat = (ci[hit] * ny + cj[hit]) * (nz + 1) + k
-    toggles = np.bincount(flat, minlength=nx * ny * (nz + 1)).reshape(nx, ny, nz + 1)
-    parity = np.cumsum(toggles & 1, axis=2, dtype=np.uint8) & 1
-    return VoxelGrid(parity[:, :, :nz].astype(bool), origin, p)
+    kz_idx = np.clip(np.ceil((z - origin[2]) / p - 0.5 + 1e-6).astype(np.int64), 0, nz)
+    flat = (ci[hit] * ny + cj[hit]) * (nz + 1) + kz_idx
+    toggles = np.zeros(nx * ny * (nz + 1), dtype=np.uint8)
+    np.bitwise_xor.at(toggles, flat, np.uint8(1))
+    parity = np.bitwise_xor.accumulate(toggles.reshape(nx, ny, nz + 1), axis=2)
+    return VoxelGrid(parity[:, :, :nz].view(np.bool_), origin, p)
