@@ -1,0 +1,237 @@
+"""Parameter spaces: named, bounded, unit-carrying parameters and their [0, 1] box.
+
+A :class:`ParamSpace` is an ordered tuple of :class:`ParamSpec`. The optimizer works
+on the normalized box [0, 1]^d (FACTS, Optimization: "all parameters normalized to
+[0, 1]"); the simulation works on named physical values. Validation happens here,
+at the edge, never inside the step loop (STYLE rule 12): an unknown name, a missing
+value, NaN or a value outside its range raises :class:`ParameterError` naming the
+parameter.
+
+Example:
+    >>> space = ParamSpace((ParamSpec("freq", 0.0, 4.0, 2.0, "Hz"),))
+    >>> space.normalize({"freq": 1.0}).tolist()
+    [0.25]
+    >>> space.denormalize([0.5])
+    {'freq': 2.0}
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from legbots_core.errors import LegbotsError
+
+FloatArray = NDArray[np.float64]
+
+
+class ParameterError(LegbotsError):
+    """A parameter value or name given by the user is not acceptable.
+
+    Attributes:
+        parameter: the offending parameter name.
+        reason: what is wrong with it.
+    """
+
+    def __init__(self, parameter: str, reason: str) -> None:
+        super().__init__(f"parameter '{parameter}': {reason}")
+        self.parameter = parameter
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One bounded parameter.
+
+    Attributes:
+        name: name as written in gait files and on the command line (``lH``).
+        low: smallest allowed value, in ``unit``.
+        high: largest allowed value, in ``unit`` (``high > low``).
+        default: default value, in ``unit``.
+        unit: unit of the value (``mm``, ``Hz``, ``rad``, ``1`` for dimensionless).
+        doc: one line for listings.
+    """
+
+    name: str
+    low: float
+    high: float
+    default: float
+    unit: str = "1"
+    doc: str = ""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high):
+            raise ValueError(f"parameter {self.name}: bad range [{self.low}, {self.high}]")
+        if not (self.low <= self.default <= self.high):
+            raise ValueError(
+                f"parameter {self.name}: default {self.default} outside [{self.low}, {self.high}]"
+            )
+
+    def check(self, value: float) -> float:
+        """Return ``value`` as a float if it lies in [low, high].
+
+        Raises:
+            ParameterError: NaN, infinite or out of range.
+        """
+        v = float(value)
+        if not (self.low <= v <= self.high):  # also rejects NaN
+            raise ParameterError(
+                self.name, f"{value} is outside [{self.low:g}, {self.high:g}] {self.unit}"
+            )
+        return v
+
+
+@dataclass(frozen=True)
+class ParamSpace:
+    """An ordered set of parameters with a normalized [0, 1]^d view.
+
+    Attributes:
+        specs: the parameters, in vector order.
+    """
+
+    specs: tuple[ParamSpec, ...]
+
+    def __post_init__(self) -> None:
+        names = [s.name for s in self.specs]
+        if len(set(names)) != len(names):
+            raise ValueError(f"duplicate parameter names in {names}")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Parameter names in vector order."""
+        return tuple(s.name for s in self.specs)
+
+    @property
+    def dim(self) -> int:
+        """Number of parameters d."""
+        return len(self.specs)
+
+    def __getitem__(self, name: str) -> ParamSpec:
+        for s in self.specs:
+            if s.name == name:
+                return s
+        raise self._unknown(name)
+
+    def defaults(self) -> dict[str, float]:
+        """Every parameter at its default."""
+        return {s.name: s.default for s in self.specs}
+
+    def validate(self, values: Mapping[str, float], *, complete: bool = True) -> dict[str, float]:
+        """Check names and ranges; fill the missing values with defaults.
+
+        Args:
+            values: name -> value, in each parameter's unit (a subset is fine).
+            complete: when False, return only the given names (checked).
+
+        Returns:
+            name -> float, in vector order.
+
+        Raises:
+            ParameterError: unknown name, non-numeric, NaN or out-of-range value.
+        """
+        known = set(self.names)
+        for name in values:
+            if name not in known:
+                raise self._unknown(name)
+        out: dict[str, float] = {}
+        for s in self.specs:
+            if s.name in values:
+                raw = values[s.name]
+                if isinstance(raw, bool) or not isinstance(raw, int | float | np.number):
+                    raise ParameterError(s.name, f"{raw!r} is not a number")
+                out[s.name] = s.check(float(raw))
+            elif complete:
+                out[s.name] = s.default
+        return out
+
+    def normalize(self, values: Mapping[str, float]) -> FloatArray:
+        """Map physical values to the unit box.
+
+        Args:
+            values: name -> value (missing names take their defaults).
+
+        Returns:
+            (d,) array in [0, 1]: (v − low) / (high − low).
+        """
+        v = self.validate(values)
+        lo, hi = self.bounds()
+        return (np.array([v[n] for n in self.names], dtype=np.float64) - lo) / (hi - lo)
+
+    def denormalize(self, u: ArrayLike) -> dict[str, float]:
+        """Map a point of the unit box to physical values.
+
+        Args:
+            u: (d,) normalized vector, each entry in [0, 1].
+
+        Returns:
+            name -> value, low + u·(high − low).
+
+        Raises:
+            ParameterError: wrong length, NaN or an entry outside [0, 1] (see
+                :meth:`violation` to penalize such candidates instead).
+        """
+        arr = self._vector(u)
+        lo, hi = self.bounds()
+        out: dict[str, float] = {}
+        for s, ui, lo_i, hi_i in zip(self.specs, arr, lo, hi, strict=True):
+            if not (0.0 <= ui <= 1.0):
+                raise ParameterError(s.name, f"normalized value {ui} is outside [0, 1]")
+            # Clip guards the last ulp so that u = 1 maps exactly onto high.
+            out[s.name] = float(min(max(lo_i + ui * (hi_i - lo_i), lo_i), hi_i))
+        return out
+
+    def violation(self, u: ArrayLike) -> float:
+        """Distance of a normalized vector outside the unit box (L1; 0 inside).
+
+        FACTS: out-of-range candidates were given 1e10 + violation (no simulation).
+        NaN entries give ``inf``.
+        """
+        arr = self._vector(u)
+        if np.isnan(arr).any():
+            return math.inf
+        return float(np.sum(np.maximum(arr - 1.0, 0.0) + np.maximum(-arr, 0.0)))
+
+    def bounds(self) -> tuple[FloatArray, FloatArray]:
+        """(low, high), each (d,)."""
+        lo = np.array([s.low for s in self.specs], dtype=np.float64)
+        hi = np.array([s.high for s in self.specs], dtype=np.float64)
+        return lo, hi
+
+    def without(self, names: Iterable[str]) -> ParamSpace:
+        """The space with some parameters removed (held fixed by the caller).
+
+        Used by the fixed-frequency variant: ``space.without(["freq"])``.
+
+        Raises:
+            ParameterError: an unknown name.
+        """
+        drop = set(names)
+        for n in drop:
+            self[n]  # raises for an unknown name
+        return ParamSpace(tuple(s for s in self.specs if s.name not in drop))
+
+    def _vector(self, u: ArrayLike) -> FloatArray:
+        arr = np.asarray(u, dtype=np.float64)
+        if arr.shape != (self.dim,):
+            raise ParameterError(
+                "<vector>", f"expected {self.dim} normalized values, got shape {arr.shape}"
+            )
+        return arr
+
+    def _unknown(self, name: str) -> ParameterError:
+        lower = {n.lower(): n for n in self.names}
+        close = difflib.get_close_matches(name.lower(), list(lower), n=1)
+        if name.lower() in lower:  # a case slip (lx for lX) beats a closer spelling
+            close = [name.lower()]
+        hint = f" (did you mean '{lower[close[0]]}'?)" if close else ""
+        return ParameterError(name, f"unknown parameter{hint}; known: {', '.join(self.names)}")
+
+
+def merge_spaces(spaces: Sequence[ParamSpace]) -> ParamSpace:
+    """Concatenate spaces (names must stay unique)."""
+    return ParamSpace(tuple(s for sp in spaces for s in sp.specs))
