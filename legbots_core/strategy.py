@@ -1,0 +1,315 @@
+"""Ask/tell BIPOP CMA-ES on the normalized box [0, 1]^d (pycma lives here and nowhere else).
+
+Defaults follow the paper (FACTS, Optimization): BIPOP, 3 restarts, initial elitism
+(x0 re-injected until beaten: pycma's ``CMA_elitist="initial"``), tolfun 1e-6, tolx 1e-3,
+σ0 = 1/d (the paper's implementation), λ from pycma (4 + ⌊3 ln d⌋). The restart schedule
+is :mod:`legbots_core.strategy_bipop`.
+
+Usage (minimization; the coordinator negates a score to maximize it)::
+
+    strategy = Strategy(StrategySettings(dimension=6, seed=7))
+    while not strategy.finished:
+        cands = strategy.ask()
+        strategy.tell({c.id: f(c.x) for c in cands})
+    strategy.status.best_f
+
+Every run's first generation carries one extra candidate, the run's x0 (id ``...x0``),
+whose value pycma needs for initial elitism. Ids are content-derived:
+``r{run:03d}.{regime}.g{generation:04d}.c{index:03d}``. A generation is told exactly once,
+all candidates together; ``ask()`` while a generation is pending returns it again (so a
+resumed coordinator can re-dispatch it). Values told must be finite: map failed
+evaluations with :func:`penalize` first.
+
+Randomness: each run samples from its own picklable generator (``randn`` option, pycma's
+``seed`` set to NaN), so pycma never touches the global ``np.random`` and the whole state,
+pickled by :meth:`Strategy.checkpoint`, resumes exactly, even between ask and tell.
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+import re
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+from legbots_core.strategy_bipop import (
+    Regime,
+    RunPlan,
+    RunRecord,
+    ScheduleParams,
+    first_run,
+    next_run,
+    random_x0,
+)
+from legbots_core.strategy_settings import (
+    PENALTY_BASE,
+    Candidate,
+    StrategyError,
+    StrategySettings,
+    StrategyStatus,
+    TellError,
+    penalize,
+)
+
+with warnings.catch_warnings():
+    warnings.filterwarnings("ignore", message="Could not import matplotlib")
+    import cma
+
+__all__ = ["PENALTY_BASE", "Candidate", "Strategy", "StrategyError", "StrategySettings",
+           "StrategyStatus", "TellError", "penalize"]
+
+CHECKPOINT_MAGIC: Final = b"LEGBOTS-STRATEGY"
+CHECKPOINT_VERSION: Final = 1
+
+_ID = re.compile(r"^r(\d{3,})\.(default|large|small)\.g(\d{4,})\.(x0|c\d{3,})$")
+
+
+class Randn:
+    """Picklable Gaussian sampler for pycma's ``randn`` option: ``randn(lam, n)`` -> (lam, n)."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, lam: int, n: int) -> NDArray[np.float64]:
+        return self.rng.standard_normal((lam, n))
+
+
+def candidate_id(run: int, regime: Regime, generation: int, index: int | None) -> str:
+    """The id of a candidate; ``index`` None names the run's x0."""
+    tail = "x0" if index is None else f"c{index:03d}"
+    return f"r{run:03d}.{regime}.g{generation:04d}.{tail}"
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """An asked generation waiting for its values."""
+
+    run: int
+    generation: int
+    candidates: tuple[Candidate, ...]
+    samples: tuple[NDArray[np.float64], ...]  # pycma's own arrays, told back unchanged
+    x0: NDArray[np.float64] | None
+
+
+def _schedule_params(s: StrategySettings) -> ScheduleParams:
+    return ScheduleParams(dimension=s.dimension, popsize=s.resolved_popsize,
+                          sigma0=s.resolved_sigma0, seed=s.seed, restarts=s.restarts,
+                          bipop=s.bipop, max_evaluations=s.max_evaluations, elitism=s.elitism)
+
+
+class Strategy:
+    """BIPOP CMA-ES with ask/tell, exact checkpoints and a content-derived candidate identity.
+
+    Attributes are private; read them through :attr:`status`, :attr:`runs`,
+    :attr:`finished` and :attr:`settings`.
+    """
+
+    def __init__(self, settings: StrategySettings) -> None:
+        self._settings = settings
+        self._params = _schedule_params(settings)
+        self._runs: tuple[RunRecord, ...] = ()
+        self._plan: RunPlan | None = first_run(self._params)
+        self._es: Any = self._new_es(self._plan)
+        self._generation = 0
+        self._run_evals = 0
+        self._run_best = math.inf
+        self._evaluations = 0
+        self._best: tuple[tuple[float, ...], float] | None = None
+        self._pending: _Pending | None = None
+
+    # ----------------------------------------------------------------- pycma
+    def _new_es(self, plan: RunPlan) -> Any:
+        s = self._settings
+        x0 = s.x0 if s.x0 is not None else random_x0(s.seed, plan.index, s.dimension)
+        opts = {"bounds": [0.0, 1.0], "popsize": plan.popsize, "tolfun": s.tolfun,
+                "tolx": s.tolx, "CMA_elitist": "initial" if s.elitism else False,
+                "seed": math.nan, "randn": Randn(plan.seed), "verbose": -9, "verb_log": 0,
+                "verb_disp": 0}
+        return cma.CMAEvolutionStrategy(list(x0), plan.sigma0, opts)
+
+    # ------------------------------------------------------------ properties
+    @property
+    def settings(self) -> StrategySettings:
+        """The frozen settings this strategy was built with."""
+        return self._settings
+
+    @property
+    def runs(self) -> tuple[RunRecord, ...]:
+        """Every finished run, in order (the BIPOP schedule so far)."""
+        return self._runs
+
+    @property
+    def finished(self) -> bool:
+        """True when restarts are exhausted or the budget cannot pay for another generation."""
+        return self._plan is None
+
+    @property
+    def status(self) -> StrategyStatus:
+        """A frozen snapshot of where the strategy stands."""
+        plan = self._plan if self._plan is not None else self._runs[-1].plan
+        best_x, best_f = self._best if self._best is not None else (None, math.inf)
+        return StrategyStatus(
+            run=plan.index, regime=plan.regime, large_restart=plan.large_restart,
+            popsize=plan.popsize, generation=self._generation,
+            sigma=float(self._es.sigma),
+            best_x=best_x, best_f=best_f, evaluations=self._evaluations,
+            finished=self._plan is None, pending=self._pending is not None)
+
+    # --------------------------------------------------------------- ask/tell
+    def ask(self) -> list[Candidate]:
+        """The candidates of the next generation (the pending one again if not told yet).
+
+        Raises:
+            StrategyError: the strategy is finished.
+        """
+        if self._pending is not None:
+            return list(self._pending.candidates)
+        plan = self._plan
+        if plan is None:
+            raise StrategyError("the strategy is finished; nothing to ask")
+        es = self._es
+        samples = tuple(np.asarray(x, dtype=np.float64) for x in es.ask())
+        x0 = None
+        if self._generation == 0 and self._settings.elitism:
+            x0 = np.asarray(es.to_phenotype(es.mean, copy=True,
+                                            into_bounds=es.boundary_handler.repair,
+                                            archive=es.sent_solutions), dtype=np.float64)
+        cands = []
+        if x0 is not None:
+            cands.append(self._candidate(plan, None, x0))
+        cands.extend(self._candidate(plan, i, x) for i, x in enumerate(samples))
+        self._pending = _Pending(plan.index, self._generation, tuple(cands), samples, x0)
+        return cands
+
+    def _candidate(self, plan: RunPlan, index: int | None, x: NDArray[np.float64]) -> Candidate:
+        inside = np.clip(x, 0.0, 1.0)  # pycma's bound transform already keeps x in [0, 1]
+        return Candidate(id=candidate_id(plan.index, plan.regime, self._generation, index),
+                         x=tuple(float(v) for v in inside), run=plan.index, regime=plan.regime,
+                         generation=self._generation, index=-1 if index is None else index)
+
+    def tell(self, results: Mapping[str, float]) -> None:
+        """Give the values (minimized) of every candidate of the pending generation, once.
+
+        Args:
+            results: candidate id -> finite value, exactly the ids of the pending generation.
+
+        Raises:
+            TellError: nothing pending, a missing, unknown or already told id, or a value
+                that is not a finite float.
+        """
+        pending = self._checked(results)
+        values = [float(results[c.id]) for c in pending.candidates]
+        es = self._es
+        if pending.x0 is not None:
+            f0, values = values[0], values[1:]
+            es.f0 = f0
+            es.best.update([pending.x0], es.sent_solutions, [f0], 1)
+            es.countevals += 1
+        es.tell(list(pending.samples), values)
+        n = len(pending.candidates)
+        self._evaluations += n
+        self._run_evals += n
+        self._generation += 1
+        for c in pending.candidates:
+            f = float(results[c.id])
+            self._run_best = min(self._run_best, f)
+            if self._best is None or f < self._best[1]:
+                self._best = (c.x, f)
+        self._pending = None
+        self._maybe_end_run()
+
+    def _checked(self, results: Mapping[str, float]) -> _Pending:
+        """The pending generation, after checking ``results`` against it."""
+        pending = self._pending
+        expected = {} if pending is None else {c.id: c for c in pending.candidates}
+        unknown = [k for k in results if k not in expected]
+        if unknown:
+            told = [k for k in unknown if self._already_told(k)]
+            if told:
+                raise TellError(f"candidate(s) already told: {sorted(told)}")
+            if pending is not None:
+                raise TellError(f"unknown candidate id(s) {sorted(unknown)}; the pending "
+                                f"generation is r{pending.run:03d} g{pending.generation:04d}")
+        if pending is None:
+            raise TellError("no generation is pending: call ask() before tell()")
+        missing = [k for k in expected if k not in results]
+        if missing:
+            raise TellError(f"missing value(s) for {len(missing)} candidate(s): {missing}; tell "
+                            "all candidates of a generation at once")
+        for k, v in results.items():
+            if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
+                raise TellError(f"value of {k} is not a number: {v!r}")
+            if not math.isfinite(float(v)):
+                raise TellError(f"value of {k} is {v}: map failures with penalize() first")
+        return pending
+
+    def _already_told(self, key: str) -> bool:
+        m = _ID.match(key)
+        if m is None:
+            return False
+        run, gen = int(m.group(1)), int(m.group(3))
+        if self._plan is None:
+            return run <= self._runs[-1].plan.index
+        if run < self._plan.index:
+            return True
+        return run == self._plan.index and gen < self._generation
+
+    def _maybe_end_run(self) -> None:
+        plan = self._plan
+        assert plan is not None
+        reasons = tuple(sorted(str(k) for k in dict(self._es.stop())))
+        if not reasons and plan.budget is not None \
+                and self._run_evals + plan.popsize > plan.budget:
+            reasons = ("budget",)
+        if not reasons:
+            return
+        self._runs = (*self._runs, RunRecord(plan, self._run_evals, self._run_best, reasons))
+        self._plan = next_run(self._params, self._runs)
+        self._generation = 0
+        self._run_evals = 0
+        self._run_best = math.inf
+        if self._plan is not None:  # once finished, the last run's ES stays for inspection
+            self._es = self._new_es(self._plan)
+
+    # ------------------------------------------------------------ checkpoints
+    def checkpoint(self) -> bytes:
+        """The whole state as bytes: header, version, then a pickle of our own state.
+
+        Only restore blobs this program wrote (pickle must never read untrusted data).
+        """
+        header = CHECKPOINT_MAGIC + CHECKPOINT_VERSION.to_bytes(2, "big")
+        return header + pickle.dumps(self.__dict__, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @classmethod
+    def restore(cls, blob: bytes, expected: StrategySettings | None = None) -> Strategy:
+        """The strategy saved by :meth:`checkpoint`, identical in every later ask and tell.
+
+        Args:
+            blob: bytes from :meth:`checkpoint`.
+            expected: if given, the settings the checkpoint must have been made with (a
+                resumed experiment whose optimizer settings changed must start afresh).
+
+        Raises:
+            StrategyError: the blob is not a strategy checkpoint, has another version, or
+                was made with other settings than ``expected``.
+        """
+        n = len(CHECKPOINT_MAGIC)
+        if blob[:n] != CHECKPOINT_MAGIC:
+            raise StrategyError("not a legbots strategy checkpoint")
+        version = int.from_bytes(blob[n:n + 2], "big")
+        if version != CHECKPOINT_VERSION:
+            raise StrategyError(f"strategy checkpoint version {version}; this legbots reads "
+                                f"version {CHECKPOINT_VERSION}")
+        state = pickle.loads(blob[n + 2:])
+        obj = cls.__new__(cls)
+        obj.__dict__.update(state)
+        if expected is not None and obj.settings != expected:
+            raise StrategyError(f"the checkpoint was made with other strategy settings: "
+                                f"{obj.settings} (expected {expected})")
+        return obj

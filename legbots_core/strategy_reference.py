@@ -1,0 +1,89 @@
+"""pycma's own BIPOP (``cma.fmin2(..., bipop=True)``) and test functions on [0, 1]^d.
+
+The reference our :class:`legbots_core.strategy.Strategy` is compared with (tests and
+``tests/benchmarks/bench_strategy.py``), kept in the strategy's home so that pycma is
+imported nowhere else. Not used by the optimizer itself.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from legbots_core.strategy import Strategy
+from legbots_core.strategy_settings import StrategySettings
+
+with warnings.catch_warnings():
+    warnings.filterwarnings("ignore", message="Could not import matplotlib")
+    import cma
+
+Objective = Callable[[ArrayLike], float]
+
+RASTRIGIN_SHIFT = 1.3
+"""The Rastrigin optimum sits at x = (5.12 − 1.3) / 10.24 ≈ 0.373 in every coordinate."""
+
+
+def rastrigin01(x: ArrayLike) -> float:
+    """Rastrigin on [0, 1]^d: z = 10.24·x − 5.12 + 1.3, f = 10d + Σ(z² − 10 cos 2πz); min 0."""
+    z = 10.24 * np.asarray(x, dtype=np.float64) - 5.12 + RASTRIGIN_SHIFT
+    return float(10.0 * z.size + np.sum(z * z - 10.0 * np.cos(2.0 * np.pi * z)))
+
+
+def rosenbrock01(x: ArrayLike) -> float:
+    """Rosenbrock on [0, 1]^d: z = 4·x − 2 (z in [−2, 2]), minimum 0 at x = 0.75."""
+    z = 4.0 * np.asarray(x, dtype=np.float64) - 2.0
+    return float(np.sum(100.0 * (z[1:] - z[:-1] ** 2) ** 2 + (1.0 - z[:-1]) ** 2))
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Best value, evaluations used and number of runs of one optimization."""
+
+    best_f: float
+    evaluations: int
+    runs: int
+
+
+def run_ours(f: Objective, settings: StrategySettings) -> Outcome:
+    """Our BIPOP strategy on ``f`` until it is finished (serial ask/tell loop)."""
+    strategy = Strategy(settings)
+    while not strategy.finished:
+        cands = strategy.ask()
+        strategy.tell({c.id: f(c.x) for c in cands})
+    status = strategy.status
+    return Outcome(status.best_f, status.evaluations, len(strategy.runs))
+
+
+def run_pycma(f: Objective, x0: Sequence[float], sigma0: float, *, seed: int, restarts: int,
+              max_evaluations: int, tolfun: float = 1e-6, tolx: float = 1e-3,
+              popsize: int | None = None) -> Outcome:
+    """``cma.fmin2(f, x0, sigma0, opts, restarts=..., bipop=True)`` with the same settings.
+
+    The overall best is ``es.all_best[0]`` (fmin2's returned x is the last run's best,
+    ECOSYSTEM §3). Initial elitism as ours; pycma draws from the global ``np.random``,
+    seeded by its ``seed`` option.
+    """
+    opts: dict[str, object] = {"bounds": [0.0, 1.0], "tolfun": tolfun, "tolx": tolx,
+                               "CMA_elitist": "initial", "seed": seed,
+                               "maxfevals": max_evaluations, "verbose": -9, "verb_log": 0,
+                               "verb_disp": 0}
+    if popsize is not None:
+        opts["popsize"] = popsize
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, es = cma.fmin2(f, list(x0), sigma0, opts, restarts=restarts, bipop=True)
+    best = es.all_best[0].f
+    return Outcome(float(best) if best is not None else math.inf, int(es.countevals),
+                   len(es.all_best) - 1)
+
+
+def pycma_default_popsize(dimension: int) -> int:
+    """The population size pycma picks for ``dimension``."""
+    es = cma.CMAEvolutionStrategy(dimension * [0.5], 0.1,
+                                  {"verbose": -9, "verb_log": 0, "seed": 1})
+    return int(es.popsize)
