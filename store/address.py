@@ -1,0 +1,180 @@
+"""Content addresses: sha256 of a canonical encoding of an artifact's inputs.
+
+The encoding is JSON with sorted keys, no whitespace, UTF-8, and canonical
+numbers: a float with an integral value below 2**53 is written as an integer
+(``30.0`` -> ``30``), any other float by its shortest round-trip ``repr``
+(identical on every IEEE-754 machine); NaN and infinities are rejected. So the
+same inputs give the same address in any process on any machine.
+
+A part's inputs are the kind, the format version, the component's name and
+source digest, the solid's name, the component's parameters **quantized** by
+:meth:`~legbots_core.component.Component.resolve` (whole mm, whole degrees
+unless a parameter declares a finer quantum) and the compile settings (voxel
+pitch, retraction, circle segments). A parameter moved by 0.4 mm therefore
+keeps its address and one moved by 0.6 mm changes it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import re
+from collections.abc import Mapping
+from typing import Any
+
+from legbots_core.cache import CacheError
+from legbots_core.component import Component, Solid
+from legbots_core.solid import CompileSettings
+
+FORMAT_VERSION = 1
+"""Bumped whenever the payload layout or the meaning of an input changes."""
+
+KINDS = ("part", "robot")
+"""Artifact kinds."""
+
+_ADDRESS = re.compile(r"[0-9a-f]{64}")
+_MAX_EXACT = 2.0**53
+
+
+def canonical(value: Any) -> Any:
+    """``value`` with numbers canonical and containers as plain dicts/lists.
+
+    Raises:
+        CacheError: NaN, infinity, a non-string key or a type JSON cannot hold.
+    """
+    if value is None or isinstance(value, bool | str):
+        return value
+    if isinstance(value, int):
+        return int(value)
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise CacheError(f"cannot address a non-finite number ({value!r})")
+        if value == int(value) and abs(value) < _MAX_EXACT:
+            return int(value)
+        return value
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise CacheError(f"address keys must be strings, got {k!r}")
+            out[k] = canonical(v)
+        return out
+    if isinstance(value, list | tuple):
+        return [canonical(v) for v in value]
+    item = getattr(value, "item", None)  # numpy scalars
+    if callable(item):
+        return canonical(item())
+    raise CacheError(f"cannot address a value of type {type(value).__name__}")
+
+
+def encode(value: Any) -> bytes:
+    """The canonical UTF-8 JSON bytes of ``value``."""
+    return json.dumps(canonical(value), sort_keys=True, separators=(",", ":"),
+                      ensure_ascii=False, allow_nan=False).encode()
+
+
+def digest(value: Any) -> str:
+    """sha256 (64 lowercase hex) of :func:`encode`."""
+    return hashlib.sha256(encode(value)).hexdigest()
+
+
+def is_address(text: str) -> bool:
+    """Whether ``text`` is 64 lowercase hex digits."""
+    return isinstance(text, str) and _ADDRESS.fullmatch(text) is not None
+
+
+def validate(address: str) -> str:
+    """``address`` if it is 64 lowercase hex digits (checked before any path is built).
+
+    Raises:
+        CacheError: anything else (path separators, dots, upper case, wrong length).
+    """
+    if not is_address(address):
+        shown = address if isinstance(address, str) and len(address) <= 80 else repr(address)[:80]
+        raise CacheError(f"invalid address {shown!r}: expected 64 lowercase hex digits")
+    return address
+
+
+def settings_key(settings: CompileSettings) -> dict[str, Any]:
+    """The compile settings that enter an address."""
+    return {"voxel_pitch_mm": settings.voxel_pitch_mm, "retraction_mm": settings.retraction_mm,
+            "circular_segments": settings.mesh.circular_segments}
+
+
+def part_key(component: Component, values: Mapping[str, float] | None, solid_name: str,
+             settings: CompileSettings) -> dict[str, Any]:
+    """Everything that determines one compiled solid, canonical.
+
+    Raises:
+        ComponentError: bad parameters (unknown, out of range, not finite).
+    """
+    key: dict[str, Any] = canonical({
+        "kind": "part",
+        "format": FORMAT_VERSION,
+        "component": component.name,
+        "source": component.source_digest(),
+        "solid": solid_name,
+        "params": component.resolve(values),
+        "settings": settings_key(settings),
+    })
+    return key
+
+
+def part_address(component: Component, values: Mapping[str, float] | None, solid_name: str,
+                 settings: CompileSettings) -> str:
+    """The address of one compiled solid (see :func:`part_key`)."""
+    return digest(part_key(component, values, solid_name, settings))
+
+
+SHAPE_DECIMALS = 9
+"""Floats of a CSG tree are rounded to 1e-9 mm in :func:`solid_key`, so that
+last-bit differences of trigonometry between machines do not split addresses."""
+
+
+def _tree(value: Any) -> Any:
+    """A CSG tree (or a solid) as nested JSON data: class name and fields."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out = {"type": type(value).__name__}
+        for f in dataclasses.fields(value):
+            out[f.name] = _tree(getattr(value, f.name))
+        return out
+    if isinstance(value, frozenset | set):
+        return sorted(_tree(v) for v in value)
+    if isinstance(value, list | tuple):
+        return [_tree(v) for v in value]
+    if isinstance(value, float):
+        return round(value, SHAPE_DECIMALS) + 0.0  # + 0.0 turns -0.0 into 0.0
+    return value
+
+
+def solid_key(solid: Solid, settings: CompileSettings) -> dict[str, Any]:
+    """Everything that determines one compiled solid, read from the solid itself.
+
+    The alternative to :func:`part_key` for callers that hold a solid but not
+    the component and parameters that built it (a ``compile_fn`` hook): the
+    solid's whole CSG tree, name, density or mass and the settings. A change
+    anywhere in the code that builds the tree (also in modules the component
+    imports) changes the tree and so the address; the price is building the
+    tree before every lookup.
+    """
+    key: dict[str, Any] = canonical({"kind": "part", "format": FORMAT_VERSION,
+                                     "tree": _tree(solid), "settings": settings_key(settings)})
+    return key
+
+
+def robot_key(key: Mapping[str, Any]) -> dict[str, Any]:
+    """A robot's canonical inputs: the compiler's JSON-native ``key`` under kind and format.
+
+    The robot compiler decides what ``key`` holds; it should contain the robot's
+    name and source digest, its quantized robot-level parameters, the settings
+    and the addresses of the parts it uses (so the tree is a Merkle tree).
+    """
+    out: dict[str, Any] = canonical({"kind": "robot", "format": FORMAT_VERSION, "key": dict(key)})
+    return out
+
+
+def robot_address(key: Mapping[str, Any]) -> str:
+    """The address of the robot identified by ``key`` (see :func:`robot_key`)."""
+    return digest(robot_key(key))

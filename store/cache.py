@@ -1,0 +1,64 @@
+"""The store as the core's compile cache (:class:`legbots_core.cache.CompileCache`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from legbots_core.cache import CacheStats, RobotRecord
+from legbots_core.component import Component, Solid
+from legbots_core.solid import CompiledSolid, CompileSettings, compile_solid
+from store import address as addr
+from store.artifacts import Payload, Store
+from store.parts import part_from, part_payload, robot_from, robot_payload
+
+
+class StoreCache:
+    """Compile parts and robots through a :class:`~store.artifacts.Store`.
+
+    Args:
+        store: where artifacts live; its counters are this cache's counters.
+    """
+
+    def __init__(self, store: Store) -> None:
+        self.store = store
+
+    def part_address(self, component: Component, values: Mapping[str, float] | None,
+                     solid_name: str, settings: CompileSettings) -> str:
+        """See :func:`store.address.part_address`."""
+        return addr.part_address(component, values, solid_name, settings)
+
+    def solid(self, component: Component, values: Mapping[str, float] | None, solid: Solid,
+              settings: CompileSettings) -> CompiledSolid:
+        """``solid`` compiled: hit -> load, miss -> ``compile_solid`` and put."""
+        key = addr.part_key(component, values, solid.name, settings)
+
+        def build() -> Payload:
+            return part_payload(compile_solid(solid, settings))
+
+        return part_from(self.store.get_or_build(addr.digest(key), "part", key, build))
+
+    def compile_solid(self, solid: Solid, settings: CompileSettings) -> CompiledSolid:
+        """``compile_solid`` through the store, addressed by the solid's content.
+
+        Has the signature of :func:`legbots_core.solid.compile_solid`, for hooks
+        that pass a solid without its component (see :func:`store.address.solid_key`).
+        """
+        key = addr.solid_key(solid, settings)
+
+        def build() -> Payload:
+            return part_payload(compile_solid(solid, settings))
+
+        return part_from(self.store.get_or_build(addr.digest(key), "part", key, build))
+
+    def robot(self, key: Mapping[str, Any],
+              build: Callable[[], RobotRecord]) -> tuple[str, RobotRecord]:
+        """The robot of ``key``: hit -> load, miss -> ``build()`` and put."""
+        k = addr.robot_key(key)
+        a = addr.digest(k)
+        art = self.store.get_or_build(a, "robot", k, lambda: robot_payload(build()))
+        return a, robot_from(art)
+
+    def stats(self) -> CacheStats:
+        """The store's counters."""
+        return self.store.stats()

@@ -1,0 +1,142 @@
+"""Part and robot artifacts: compiled solids and generic robot records in the store.
+
+A **part** artifact holds one :class:`~legbots_core.solid.CompiledSolid`:
+
+- arrays ``vertices`` (n, 3) float64 mm, ``faces`` (m, 3) int64, ``occupancy``
+  (nx, ny, nz) bool (bit-packed on disk);
+- attributes ``solid`` (name, kind), ``grid`` (origin_mm, pitch_mm),
+  ``mass`` (mass_kg, com_m, inertia_kgm2, volume_m3, SI) and ``collisions``
+  (kind, size_mm, pose: 16 floats, mm).
+
+Round trips are exact (float64 stored as float64).
+
+A **robot** artifact holds a :class:`~legbots_core.cache.RobotRecord`: its
+metadata under the attribute ``meta``, its arrays as ``array.<name>``, its URDF
+as the UTF-8 bytes array ``urdf``, and the addresses of its parts as references
+(the Merkle edges that ``gc`` follows).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from legbots_core.cache import CacheError, RobotRecord
+from legbots_core.component import Component
+from legbots_core.errors import ComponentError
+from legbots_core.geometry.collision import CollisionShape
+from legbots_core.geometry.massprops import MassProperties
+from legbots_core.geometry.mesh import Mesh
+from legbots_core.geometry.voxel import VoxelGrid
+from legbots_core.solid import CompiledSolid, CompileSettings, compile_solid
+from store import address as addr
+from store.artifacts import Artifact, Payload, Store
+
+_ARRAY = "array."
+
+
+def part_payload(c: CompiledSolid) -> Payload:
+    """The (attrs, arrays, refs) of a part artifact."""
+    mp = c.mass
+    attrs = {
+        "solid": {"name": c.name, "kind": c.kind},
+        "grid": {"origin_mm": [float(v) for v in c.grid.origin_mm], "pitch_mm": c.grid.pitch_mm},
+        "mass": {"mass_kg": mp.mass_kg, "com_m": list(mp.com_m),
+                 "inertia_kgm2": [list(r) for r in mp.inertia_kgm2], "volume_m3": mp.volume_m3},
+        "collisions": [{"kind": s.kind, "size_mm": list(s.size_mm), "pose": list(s.pose)}
+                       for s in c.collisions],
+    }
+    arrays = {"vertices": c.mesh.vertices, "faces": c.mesh.faces, "occupancy": c.grid.occupancy}
+    return attrs, arrays, ()
+
+
+def part_from(art: Artifact) -> CompiledSolid:
+    """The compiled solid held by a part artifact.
+
+    Raises:
+        CacheError: the artifact is not a part.
+    """
+    if art.kind != "part":
+        raise CacheError(f"{art.address} is a {art.kind} artifact, not a part")
+    a, arr = art.attrs, art.arrays
+    m = a["mass"]
+    mass = MassProperties(float(m["mass_kg"]), tuple(float(v) for v in m["com_m"]),  # type: ignore[arg-type]
+                          tuple(tuple(float(v) for v in r) for r in m["inertia_kgm2"]),
+                          float(m["volume_m3"]))
+    shapes = tuple(CollisionShape(s["kind"], tuple(float(v) for v in s["size_mm"]),  # type: ignore[arg-type]
+                                  tuple(float(v) for v in s["pose"])) for s in a["collisions"])
+    grid = VoxelGrid(np.asarray(arr["occupancy"], dtype=bool),
+                     np.asarray(a["grid"]["origin_mm"], dtype=np.float64),
+                     float(a["grid"]["pitch_mm"]))
+    mesh = Mesh(np.asarray(arr["vertices"], dtype=np.float64),
+                np.asarray(arr["faces"], dtype=np.int64))
+    return CompiledSolid(a["solid"]["name"], a["solid"]["kind"], mesh, grid, mass, shapes)
+
+
+def get_or_build_part(store: Store, component: Component, values: Mapping[str, float] | None,
+                      solid_name: str, settings: CompileSettings) -> CompiledSolid:
+    """One compiled solid through the store: hit -> load, miss -> build, compile, put.
+
+    Raises:
+        ComponentError: bad parameters, an unknown solid name or bad geometry.
+    """
+    key = addr.part_key(component, values, solid_name, settings)
+
+    def build() -> Payload:
+        b = component.build(values)
+        for s in b.solids:
+            if s.name == solid_name:
+                return part_payload(compile_solid(s, settings))
+        names = ", ".join(s.name for s in b.solids)
+        raise ComponentError(component.name, f"no solid {solid_name!r} (solids: {names})")
+
+    return part_from(store.get_or_build(addr.digest(key), "part", key, build))
+
+
+def robot_payload(record: RobotRecord) -> Payload:
+    """The (attrs, arrays, refs) of a robot artifact.
+
+    Raises:
+        CacheError: a reserved or bad array name, or bad part addresses.
+    """
+    arrays: dict[str, NDArray[Any]] = {f"{_ARRAY}{k}": v for k, v in record.arrays.items()}
+    arrays["urdf"] = np.frombuffer(record.urdf.encode(), dtype=np.uint8)
+    return {"meta": dict(record.meta)}, arrays, tuple(addr.validate(p) for p in record.parts)
+
+
+def robot_from(art: Artifact) -> RobotRecord:
+    """The record held by a robot artifact.
+
+    Raises:
+        CacheError: the artifact is not a robot.
+    """
+    if art.kind != "robot":
+        raise CacheError(f"{art.address} is a {art.kind} artifact, not a robot")
+    arrays = {k[len(_ARRAY):]: v for k, v in art.arrays.items() if k.startswith(_ARRAY)}
+    urdf = np.asarray(art.arrays["urdf"], dtype=np.uint8).tobytes().decode()
+    return RobotRecord(dict(art.attrs["meta"]), arrays, urdf, art.refs)
+
+
+def put_robot(store: Store, key: Mapping[str, Any], record: RobotRecord) -> str:
+    """Publish ``record`` under the address of ``key`` (see :func:`store.address.robot_key`).
+
+    Returns the address (whether this call or an earlier one published it).
+    """
+    k = addr.robot_key(key)
+    a = addr.digest(k)
+    attrs, arrays, refs = robot_payload(record)
+    store.put(a, "robot", k, attrs, arrays, refs)
+    return a
+
+
+def get_robot(store: Store, address: str) -> RobotRecord | None:
+    """The robot record at ``address``; None if absent or found corrupt (quarantined).
+
+    Raises:
+        CacheError: a malformed address or an artifact of another kind.
+    """
+    art = store.get(address)
+    return None if art is None else robot_from(art)

@@ -1,0 +1,96 @@
+"""Store maintenance: gc keeps what runs reference (through the Merkle edges), summary counts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components import REGISTRY
+from legbots_core.cache import CacheError, RobotRecord
+from legbots_core.solid import CompileSettings
+from store import address as addr
+from store import maintenance
+from store.artifacts import Store
+from store.ledger import LedgerWriter
+from store.parts import get_or_build_part, put_robot
+
+S = CompileSettings()
+ARM = REGISTRY["arm_u"]
+
+
+def _fill(store: Store) -> tuple[str, list[str], list[str]]:
+    """A referenced robot with two parts, and two unreferenced parts."""
+    kept = []
+    for h in (20, 21):
+        get_or_build_part(store, ARM, {"Height": h}, "u", S)
+        kept.append(addr.part_address(ARM, {"Height": h}, "u", S))
+    robot = put_robot(store, {"robot": "r", "parts": kept},
+                      RobotRecord({"n": 2}, {"x": np.zeros(3)}, "<robot/>", tuple(kept)))
+    loose = []
+    for h in (40, 41):
+        get_or_build_part(store, ARM, {"Height": h}, "u", S)
+        loose.append(addr.part_address(ARM, {"Height": h}, "u", S))
+    assert store.root.local is not None
+    with LedgerWriter(store.root.local, "run-a") as w:
+        w.evaluation(candidate_id="c0", params={}, scores={"d": 1.0}, status="ok",
+                     timings_s={}, robot_address=robot, seed=1, code_version="t")
+    return robot, kept, loose
+
+
+def test_gc_by_age_keeps_referenced_robots_and_their_parts(local_store: Store) -> None:
+    robot, kept, loose = _fill(local_store)
+    dry = maintenance.gc(local_store, older_than_s=-1.0, dry_run=True)
+    assert sorted(dry.deleted) == sorted(loose)
+    assert len(list(local_store.entries())) == 5  # nothing deleted on a dry run
+    r = maintenance.gc(local_store, older_than_s=-1.0)
+    assert set(r.kept) == {robot, *kept}
+    assert sorted(r.deleted) == sorted(loose) and r.freed_bytes > 0
+    assert sorted(e.address for e in local_store.entries()) == sorted([robot, *kept])
+    assert maintenance.verify_all(local_store) == []
+
+
+def test_gc_without_a_policy_deletes_nothing(local_store: Store) -> None:
+    _fill(local_store)
+    assert maintenance.gc(local_store).deleted == ()
+    assert maintenance.gc(local_store, older_than_s=3600.0).deleted == ()  # all are young
+    assert len(list(local_store.entries())) == 5
+
+
+def test_gc_by_size_deletes_unreferenced_oldest_first(local_store: Store) -> None:
+    _robot, _kept, loose = _fill(local_store)
+    total = sum(e.size for e in local_store.entries())
+    one = next(e.size for e in local_store.entries() if e.address == loose[0])
+    r = maintenance.gc(local_store, max_bytes=total - one)
+    assert r.deleted == (loose[0],)  # the older of the two loose parts suffices
+    assert r.remaining_bytes <= total - one
+    r0 = maintenance.gc(local_store, max_bytes=0)
+    assert r0.deleted == (loose[1],)  # referenced artifacts are never deleted
+
+
+def test_verify_reports_dangling_references(local_store: Store) -> None:
+    _robot, kept, _loose = _fill(local_store)
+    local_store.delete(kept[0])
+    [p] = maintenance.verify_all(local_store)
+    assert "references missing" in p.reason
+
+
+def test_summary_counts_kinds_and_sums_flushed_counters(local_store: Store) -> None:
+    _fill(local_store)
+    local_store.flush_stats()
+    s = maintenance.summary(local_store)
+    assert s.counts == {"part": 4, "robot": 1}
+    assert s.bytes["part"] > 0 and s.runs == 1 and s.quarantined == 0
+    assert (s.stats.misses, s.stats.hits) == (4, 0)
+    assert s.stats.bytes_written == pytest.approx(local_store.stats().bytes_written)
+
+
+def test_a_deleting_gc_on_a_root_without_ledgers_must_be_asked_for(s3_store: Store) -> None:
+    store = s3_store
+    get_or_build_part(store, ARM, None, "u", S)
+    with pytest.raises(CacheError, match="no run ledgers"):
+        maintenance.gc(store, older_than_s=-1.0)
+    assert maintenance.gc(store, older_than_s=-1.0, dry_run=True).deleted != ()
+    keep = addr.part_address(ARM, None, "u", S)
+    assert maintenance.gc(store, older_than_s=-1.0, without_ledgers=True, keep=[keep]).deleted == ()
+    assert len(maintenance.gc(store, older_than_s=-1.0, without_ledgers=True).deleted) == 1
+    assert list(store.entries()) == []
