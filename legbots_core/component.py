@@ -21,6 +21,7 @@ import inspect
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from types import ModuleType
 from typing import Literal
 
 from legbots_core.errors import ComponentError, GeometryError
@@ -247,14 +248,44 @@ class Component:
         return f" (parameters changed from defaults: {', '.join(moved)})" if moved else ""
 
     def source_digest(self) -> str:
-        """sha256 of the source of the module that defines the build function.
+        """sha256 of the sources that build this component.
 
-        Part of every store address: editing a component's code changes it.
+        The module defining the build function and, transitively, every module of
+        the same top-level package it uses (``arm_u`` uses ``xl320``'s horn
+        cheek): editing any of them changes the component's store addresses.
         """
-        module = inspect.getmodule(self.build_fn)
-        src = inspect.getsource(module) if module is not None else inspect.getsource(self.build_fn)
-        return hashlib.sha256(src.encode()).hexdigest()
+        cached = _DIGESTS.get(id(self.build_fn))
+        if cached is not None:
+            return cached
+        _DIGESTS[id(self.build_fn)] = digest = self._digest()
+        return digest
 
+    def _digest(self) -> str:
+        root = inspect.getmodule(self.build_fn)
+        if root is None:
+            return hashlib.sha256(inspect.getsource(self.build_fn).encode()).hexdigest()
+        package = root.__name__.split(".")[0]
+        seen: dict[str, ModuleType] = {}
+        todo = [root]
+        while todo:
+            mod = todo.pop()
+            if mod.__name__ in seen:
+                continue
+            seen[mod.__name__] = mod
+            for value in vars(mod).values():
+                dep = value if isinstance(value, ModuleType) else inspect.getmodule(value)
+                if (dep is not None and dep.__name__.split(".")[0] == package
+                        and dep.__name__ not in seen and hasattr(dep, "__file__")):
+                    todo.append(dep)
+        h = hashlib.sha256()
+        for name in sorted(seen):
+            h.update(name.encode())
+            h.update(inspect.getsource(seen[name]).encode())
+        return h.hexdigest()
+
+
+_DIGESTS: dict[int, str] = {}
+"""Source digests by build function (sources do not change while a process runs)."""
 
 Registry = Mapping[str, Component]
 

@@ -26,17 +26,21 @@ class CompileSettings:
         voxel_pitch_mm: voxel edge, mm (paper: 1 mm).
         retraction_mm: collision-shape shrink, mm (paper: 0.2 mm).
         mesh: polygonisation of curved primitives.
+        column_samples: rays per voxel column for the mass properties.
     """
 
     voxel_pitch_mm: float = 1.0
     retraction_mm: float = collision.DEFAULT_RETRACTION_MM
     mesh: MeshSettings = field(default_factory=MeshSettings)
+    column_samples: int = 8
 
     def __post_init__(self) -> None:
         if not self.voxel_pitch_mm > 0:
             raise GeometryError("voxel_pitch_mm must be positive")
         if self.retraction_mm < 0:
             raise GeometryError("retraction_mm must be non-negative")
+        if self.column_samples < 1:
+            raise GeometryError("column_samples must be at least 1")
 
 
 DEFAULT_SETTINGS = CompileSettings()
@@ -71,15 +75,15 @@ def compile_solid(solid: Solid, settings: CompileSettings = DEFAULT_SETTINGS) ->
     """
     m = mesh.evaluate(solid.shape, settings.mesh)
     grid = voxel.voxelize(m, settings.voxel_pitch_mm)
-    volume_m3 = m.volume_mm3 * massprops.MM**3
-    if isinstance(solid, Model) and solid.mass_kg is not None:
-        mass_kg = solid.mass_kg
-    else:
-        # Density × the mesh's exact volume, spread over the voxels: a 2.2 mm
-        # wall sampled at 1 mm pitch holds 2 or 3 voxels (−9 %/+36 %), so the
-        # voxel count gives the distribution and the mesh gives the amount.
-        mass_kg = solid.density_kg_m3 * volume_m3
-    mp = massprops.from_voxels(grid, total_mass_kg=mass_kg, volume_m3=volume_m3)
+    # Mass properties integrate the same rays exactly along Z over the voxel columns
+    # (several rays per column): centre sampling alone gives a 2.2 mm wall 2 or 3
+    # voxel layers at 1 mm (−9 %/+36 % of its mass). See voxel.column_moments.
+    cm = voxel.column_moments(m, settings.voxel_pitch_mm, settings.column_samples)
+    # Printed parts weigh density × the mesh's exact volume; models their fixed mass.
+    exact_m3 = m.volume_mm3 * massprops.MM**3
+    mass_kg = solid.mass_kg if isinstance(solid, Model) and solid.mass_kg is not None \
+        else solid.density_kg_m3 * exact_m3
+    mp = massprops.from_columns(cm, total_mass_kg=mass_kg)
     shapes = tuple(collision.collision_shapes(solid.shape, settings.retraction_mm))
     return CompiledSolid(solid.name, "part" if isinstance(solid, Part) else "model", m, grid, mp,
                          shapes)

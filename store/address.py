@@ -28,7 +28,7 @@ from legbots_core.cache import CacheError
 from legbots_core.component import Component, Solid
 from legbots_core.solid import CompileSettings
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 """Bumped whenever the payload layout or the meaning of an input changes."""
 
 KINDS = ("part", "robot")
@@ -100,7 +100,8 @@ def validate(address: str) -> str:
 def settings_key(settings: CompileSettings) -> dict[str, Any]:
     """The compile settings that enter an address."""
     return {"voxel_pitch_mm": settings.voxel_pitch_mm, "retraction_mm": settings.retraction_mm,
-            "circular_segments": settings.mesh.circular_segments}
+            "circular_segments": settings.mesh.circular_segments,
+            "column_samples": settings.column_samples}
 
 
 def part_key(component: Component, values: Mapping[str, float] | None, solid_name: str,

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from legbots_core.errors import GeometryError
-from legbots_core.geometry.voxel import VoxelGrid
+from legbots_core.geometry.voxel import ColumnMoments, VoxelGrid
 
 MM = 1e-3
 """Metres per millimetre."""
@@ -159,3 +159,33 @@ def from_voxels(grid: VoxelGrid, *, density_kg_m3: float | None = None,
         [-sxz, -syz, sxx + syy + own],
     ])
     return MassProperties.make(mass, mean, inertia, volume if volume_m3 is None else volume_m3)
+
+
+def from_columns(cm: ColumnMoments, *, density_kg_m3: float | None = None,
+                 total_mass_kg: float | None = None) -> MassProperties:
+    """Mass properties from column-integrated moments (see :func:`voxel.column_moments`).
+
+    Exactly one of ``density_kg_m3`` and ``total_mass_kg`` is given; a fixed mass
+    is spread evenly over the solid's volume.
+
+    Raises:
+        GeometryError: no material, or both/neither mass argument.
+    """
+    if (density_kg_m3 is None) == (total_mass_kg is None):
+        raise GeometryError("give exactly one of density_kg_m3 and total_mass_kg")
+    if not cm.volume_mm3 > 0:
+        raise GeometryError("no material inside the voxel columns (is the part thinner than "
+                            "the pitch?)")
+    volume = cm.volume_mm3 * MM**3
+    if total_mass_kg is not None:
+        mass = float(total_mass_kg)
+    else:
+        assert density_kg_m3 is not None
+        mass = float(density_kg_m3) * volume
+    if not mass > 0:
+        raise GeometryError(f"mass must be positive, got {mass}")
+    mean = np.asarray(cm.first_mm4) / cm.volume_mm3                     # about cm.about_mm
+    central = np.asarray(cm.second_mm5) / cm.volume_mm3 - np.outer(mean, mean)  # mm²
+    inertia = mass * (np.trace(central) * np.eye(3) - central) * MM**2
+    com = (mean + np.asarray(cm.about_mm)) * MM
+    return MassProperties.make(mass, com, inertia, volume)

@@ -73,33 +73,46 @@ def _lattice(lo: NDArray[np.float64], hi: NDArray[np.float64],
     return start * pitch, (stop - start).astype(np.int64)
 
 
-def voxelize(mesh: Mesh, pitch_mm: float = 1.0) -> VoxelGrid:
-    """Voxelize a closed mesh by ray parity along +Z.
+@dataclass(frozen=True, eq=False)
+class _Hits:
+    """Crossings of +Z rays through column centres with a mesh's triangles.
 
-    Args:
-        mesh: a closed mesh (several disjoint shells are fine).
-        pitch_mm: voxel edge length, mm (> 0).
-
-    Returns:
-        The occupancy grid on the global lattice, padded by one voxel.
-
-    Raises:
-        GeometryError: empty mesh or non-positive pitch.
+    Attributes:
+        i: (h,) column index along x.
+        j: (h,) column index along y.
+        x: (h,) column centre x, mm.
+        y: (h,) column centre y, mm.
+        z: (h,) crossing height, mm.
+        sign: (h,) +1 where the ray leaves the solid upwards... i.e. the sign of the
+            triangle's projected area (+1: facing up, an exit; −1: an entry).
     """
-    if not pitch_mm > 0.0:
-        raise GeometryError(f"voxel pitch must be positive, got {pitch_mm}")
-    tri = mesh.triangles
-    if len(tri) == 0:
-        raise GeometryError("cannot voxelize an empty mesh")
-    p = float(pitch_mm)
-    origin, shape = _lattice(mesh.vertices.min(axis=0), mesh.vertices.max(axis=0), p)
-    nx, ny, nz = (int(v) for v in shape)
 
+    i: NDArray[np.int64]
+    j: NDArray[np.int64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    z: NDArray[np.float64]
+    sign: NDArray[np.float64]
+
+
+def _cast(tri: NDArray[np.float64], origin_xy: NDArray[np.float64], pitch: float,
+          n_cols: tuple[int, int], offsets: NDArray[np.float64] | None = None) -> _Hits:
+    """Every crossing of ``tri`` with the rays ``origin + (i + u_k, j + v_k)·pitch`` (jittered).
+
+    ``offsets`` (K, 2) holds the (u_k, v_k) in pitch units, (½, ½) by default: the
+    voxel-column centres. The K lattices are cast together (one pass of numpy).
+    """
+    p = pitch
+    nx = n_cols[0]
+    offs = np.array([[0.5, 0.5]]) if offsets is None else np.asarray(offsets, dtype=np.float64)
     # Drop triangles whose XY projection is degenerate (vertical walls).
     a, b, c = tri[:, 0, :], tri[:, 1, :], tri[:, 2, :]
     det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     keep = np.abs(det) > 1e-12 * p * p
     a, b, c, det = a[keep], b[keep], c[keep], det[keep]
+    empty = _Hits(*(np.zeros(0, dtype=np.int64),) * 2, *(np.zeros(0),) * 4)
+    if len(det) == 0:
+        return empty
 
     # Per triangle, the barycentric weights w1, w2 and the plane height z are affine in the
     # column centre (x, y): precompute their coefficients so each (triangle, column) pair
@@ -119,18 +132,25 @@ def voxelize(mesh: Mesh, pitch_mm: float = 1.0) -> VoxelGrid:
     # Candidate columns, scanline style: for every row of column centres crossing a
     # triangle's Y range, only the columns within the row's X cross-section (padded by
     # one) are tested, so the pairs number about the hits instead of the bounding boxes.
-    shift = origin[:2] + _JITTER * p
+    shift = origin_xy + _JITTER * p
+    n_tri, n_off = len(det), len(offs)
     ymin = np.minimum(np.minimum(a[:, 1], b[:, 1]), c[:, 1])
     ymax = np.maximum(np.maximum(a[:, 1], b[:, 1]), c[:, 1])
-    j0 = np.ceil((ymin - shift[1]) / p - 0.5).astype(np.int64)
-    j1 = np.floor((ymax - shift[1]) / p - 0.5).astype(np.int64)
+    # One entry per (triangle, lattice): rows j with shift_y + (j + v_k)·p inside the range.
+    tk_t = np.repeat(np.arange(n_tri), n_off)
+    tk_k = np.tile(np.arange(n_off), n_tri)
+    v = offs[tk_k, 1]
+    j0 = np.ceil((ymin[tk_t] - shift[1]) / p - v).astype(np.int64)
+    j1 = np.floor((ymax[tk_t] - shift[1]) / p - v).astype(np.int64)
     rows = np.maximum(j1 - j0 + 1, 0)
     n_rows = int(rows.sum())
     if n_rows == 0:
-        return VoxelGrid(np.zeros((nx, ny, nz), dtype=bool), origin, p)
-    tr = np.repeat(np.arange(len(rows)), rows)
-    cj_row = j0[tr] + np.arange(n_rows) - np.repeat(np.cumsum(rows) - rows, rows)
-    y = shift[1] + (cj_row + 0.5) * p
+        return empty
+    tkr = np.repeat(np.arange(len(rows)), rows)
+    tr = tk_t[tkr]
+    kr = tk_k[tkr]
+    cj_row = j0[tkr] + np.arange(n_rows) - np.repeat(np.cumsum(rows) - rows, rows)
+    y = shift[1] + (cj_row + offs[kr, 1]) * p
     xlo = np.full(n_rows, np.inf)
     xhi = np.full(n_rows, -np.inf)
     for u, v in ((a, b), (b, c), (c, a)):
@@ -142,17 +162,18 @@ def voxelize(mesh: Mesh, pitch_mm: float = 1.0) -> VoxelGrid:
         xlo = np.where(crosses, np.minimum(xlo, xe), xlo)
         xhi = np.where(crosses, np.maximum(xhi, xe), xhi)
     ok = np.isfinite(xlo) & np.isfinite(xhi)
-    ci0 = np.ceil((np.where(ok, xlo, 0.0) - shift[0]) / p - 0.5).astype(np.int64) - 1
-    ci1 = np.floor((np.where(ok, xhi, 0.0) - shift[0]) / p - 0.5).astype(np.int64) + 1
+    u = offs[kr, 0]
+    ci0 = np.ceil((np.where(ok, xlo, 0.0) - shift[0]) / p - u).astype(np.int64) - 1
+    ci1 = np.floor((np.where(ok, xhi, 0.0) - shift[0]) / p - u).astype(np.int64) + 1
     cols = np.where(ok, np.maximum(ci1 - ci0 + 1, 0), 0)
     total = int(cols.sum())
     if total == 0:
-        return VoxelGrid(np.zeros((nx, ny, nz), dtype=bool), origin, p)
+        return empty
     r = np.repeat(np.arange(n_rows), cols)
     t = tr[r]
     ci = np.clip(ci0[r] + np.arange(total) - np.repeat(np.cumsum(cols) - cols, cols), 0, nx - 1)
     cj = cj_row[r]
-    px = shift[0] + (ci + 0.5) * p
+    px = shift[0] + (ci + u[r]) * p
     py = y[r]
 
     k = coef[t]
@@ -160,11 +181,123 @@ def voxelize(mesh: Mesh, pitch_mm: float = 1.0) -> VoxelGrid:
     w2 = k[:, 3] * px + k[:, 4] * py + k[:, 5]
     hit = (w1 >= 0.0) & (w2 >= 0.0) & (w1 + w2 <= 1.0)
     z = k[hit, 6] * px[hit] + k[hit, 7] * py[hit] + k[hit, 8]
+    return _Hits(ci[hit], cj[hit], px[hit], py[hit], z, np.sign(det[t[hit]]))
 
+
+def _prepare(mesh: Mesh, pitch_mm: float) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                   NDArray[np.int64]]:
+    if not pitch_mm > 0.0:
+        raise GeometryError(f"voxel pitch must be positive, got {pitch_mm}")
+    tri = mesh.triangles
+    if len(tri) == 0:
+        raise GeometryError("cannot voxelize an empty mesh")
+    origin, shape = _lattice(mesh.vertices.min(axis=0), mesh.vertices.max(axis=0),
+                             float(pitch_mm))
+    return tri, origin, shape
+
+
+def voxelize(mesh: Mesh, pitch_mm: float = 1.0) -> VoxelGrid:
+    """Voxelize a closed mesh by ray parity along +Z.
+
+    Args:
+        mesh: a closed mesh (several disjoint shells are fine).
+        pitch_mm: voxel edge length, mm (> 0).
+
+    Returns:
+        The occupancy grid on the global lattice, padded by one voxel.
+
+    Raises:
+        GeometryError: empty mesh or non-positive pitch.
+    """
+    tri, origin, shape = _prepare(mesh, pitch_mm)
+    p = float(pitch_mm)
+    nx, ny, nz = (int(v) for v in shape)
+    h = _cast(tri, origin[:2], p, (nx, ny))
     # First voxel centre above each hit; the small constant fixes the tie rule.
-    kz_idx = np.clip(np.ceil((z - origin[2]) / p - 0.5 + 1e-6).astype(np.int64), 0, nz)
-    flat = (ci[hit] * ny + cj[hit]) * (nz + 1) + kz_idx
+    kz_idx = np.clip(np.ceil((h.z - origin[2]) / p - 0.5 + 1e-6).astype(np.int64), 0, nz)
+    flat = (h.i * ny + h.j) * (nz + 1) + kz_idx
     toggles = np.zeros(nx * ny * (nz + 1), dtype=np.uint8)
     np.bitwise_xor.at(toggles, flat, np.uint8(1))
     parity = np.bitwise_xor.accumulate(toggles.reshape(nx, ny, nz + 1), axis=2)
     return VoxelGrid(parity[:, :, :nz].view(np.bool_), origin, p)
+
+
+@dataclass(frozen=True)
+class ColumnMoments:
+    """Volume moments of a solid integrated over voxel columns, exactly along Z.
+
+    The rays of :func:`voxelize` cross the surface at known heights; between an
+    entry and an exit the column is solid, so each column's length and its first
+    and second moments along Z are exact (no centre sampling), while X and Y are
+    sampled at the (sub-)column centres (midpoint rule, exact for planar faces
+    that do not end inside the column). Moments are about ``about_mm``.
+
+    Attributes:
+        volume_mm3: ∫ dV.
+        first_mm4: (3,) ∫ r dV.
+        second_mm5: (3, 3) ∫ r rᵀ dV.
+        about_mm: (3,) the point the moments are taken about.
+        columns: number of columns with material.
+    """
+
+    volume_mm3: float
+    first_mm4: tuple[float, float, float]
+    second_mm5: tuple[tuple[float, ...], ...]
+    about_mm: tuple[float, float, float]
+    columns: int
+
+
+_PLASTIC = 1.324717957244746
+"""The plastic number g (g³ = g + 1): the R2 sequence's generator (M. Roberts, 2018)."""
+
+
+def sample_offsets(n: int) -> NDArray[np.float64]:
+    """n ray offsets in the unit square from the R2 low-discrepancy sequence.
+
+    frac(½ + k·(1/g, 1/g²)) for k = 0..n−1: spread evenly in every direction, so
+    no edge direction (0°, 45°, ...) lines the samples up the way a regular
+    sub-grid would (a 24 × 36 box turned 45° loses 2.5 % of its area on the
+    voxel lattice itself, 0.1 % with 8 R2 rays).
+    """
+    k = np.arange(n)[:, None]
+    u = np.mod(0.5 + k * np.array([1.0 / _PLASTIC, 1.0 / _PLASTIC**2]), 1.0)
+    centred: NDArray[np.float64] = u - u.mean(axis=0) + 0.5  # no COM bias; tiles the same
+    return centred
+
+
+def column_moments(mesh: Mesh, pitch_mm: float = 1.0, samples: int = 8) -> ColumnMoments:
+    """Integrate a closed mesh's volume moments over voxel columns.
+
+    Args:
+        mesh: closed, consistently oriented (outward) mesh.
+        pitch_mm: voxel pitch.
+        samples: rays per voxel column (offsets from :func:`sample_offsets`);
+            each ray stands for pitch²/samples of area.
+
+    Raises:
+        GeometryError: empty mesh, bad pitch or sample count.
+    """
+    if samples < 1:
+        raise GeometryError("samples must be at least 1")
+    tri, origin, shape = _prepare(mesh, pitch_mm)
+    p = float(pitch_mm)
+    about = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
+    h = _cast(tri - about, origin[:2] - about[:2], p, (int(shape[0]), int(shape[1])),
+              sample_offsets(samples))
+    area = p * p / samples
+    # inside(z) steps by −sign at each crossing, so ∫ z^k dz = Σ sign·z^(k+1)/(k+1).
+    m0 = h.sign * h.z
+    m1 = h.sign * h.z**2 / 2.0
+    m2 = h.sign * h.z**3 / 3.0
+    vol = area * float(m0.sum())
+    first = area * np.array([h.x @ m0, h.y @ m0, m1.sum()])
+    sxx = area * float((h.x**2) @ m0)
+    syy = area * float((h.y**2) @ m0)
+    szz = area * float(m2.sum())
+    sxy = area * float((h.x * h.y) @ m0)
+    sxz = area * float(h.x @ m1)
+    syz = area * float(h.y @ m1)
+    second = ((sxx, sxy, sxz), (sxy, syy, syz), (sxz, syz, szz))
+    cols = len(np.unique(h.i * int(shape[1]) + h.j)) if len(h.i) else 0
+    return ColumnMoments(vol, (float(first[0]), float(first[1]), float(first[2])), second,
+                         (float(about[0]), float(about[1]), float(about[2])), cols)

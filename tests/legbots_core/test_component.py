@@ -68,9 +68,12 @@ def test_a_default_outside_its_range_is_a_programming_error() -> None:
         Param("X", 5, 10, 20)
 
 
-def test_a_part_thinner_than_the_voxel_pitch_is_a_component_error() -> None:
-    with pytest.raises(ComponentError, match="no voxel"):
-        compile_component(PLATE, {"Thickness": 1.0}, CompileSettings(voxel_pitch_mm=5.0))
+def test_a_plate_thinner_than_the_voxel_pitch_still_weighs_right() -> None:
+    """No voxel centre lies inside a 1 mm plate at 5 mm pitch, but the column rays cross it."""
+    cb = compile_component(PLATE, {"Thickness": 1.0}, CompileSettings(voxel_pitch_mm=5.0))
+    (part,) = cb.parts
+    assert part.mass.mass_kg == pytest.approx(1250.0 * 40e-3 * 10e-3 * 1e-3, rel=1e-9)
+    assert part.mass.volume_m3 == pytest.approx(40e-3 * 10e-3 * 1e-3, rel=0.02)
 
 
 def test_lookup_suggests_close_names() -> None:

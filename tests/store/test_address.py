@@ -28,7 +28,8 @@ def test_address_is_sha256_of_the_canonical_key() -> None:
     assert addr.part_address(ARM, {"Height": 40}, "u", S) == expected.hexdigest()
     assert key["source"] == ARM.source_digest()
     assert key["params"] == {"Height": 40, "Radius": 8, "Thickness": 2.2, "Angle": 0}
-    assert key["settings"] == {"voxel_pitch_mm": 1, "retraction_mm": 0.2, "circular_segments": 64}
+    assert key["settings"] == {"voxel_pitch_mm": 1, "retraction_mm": 0.2, "circular_segments": 64,
+                               "column_samples": 8}
 
 
 def test_address_is_equal_in_two_separate_processes() -> None:
@@ -57,7 +58,8 @@ def test_a_move_of_0_4_mm_keeps_the_address_and_0_6_mm_changes_it() -> None:
 
 @pytest.mark.parametrize("settings", [
     CompileSettings(voxel_pitch_mm=0.5), CompileSettings(retraction_mm=0.3),
-    CompileSettings(mesh=MeshSettings(circular_segments=32))])
+    CompileSettings(mesh=MeshSettings(circular_segments=32)),
+    CompileSettings(column_samples=4)])
 def test_every_compile_setting_changes_the_address(settings: CompileSettings) -> None:
     assert addr.part_address(ARM, None, "u", settings) != addr.part_address(ARM, None, "u", S)
 

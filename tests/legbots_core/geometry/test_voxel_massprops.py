@@ -16,8 +16,22 @@ from legbots_core.geometry.massprops import MM, MassProperties, combine, from_vo
 DENSITY = 1250.0  # kg/m³
 
 
+# Fine enough that the polygon's own error (−0.02 % of a cylinder's Iz) stays out of the way.
+FINE = mesh.MeshSettings(circular_segments=256)
+
+
 def props(node: csg.Node, pitch: float) -> MassProperties:
-    return from_voxels(voxel.voxelize(mesh.evaluate(node), pitch), density_kg_m3=DENSITY)
+    """Centre-sampled voxels (the paper's plain method)."""
+    return from_voxels(voxel.voxelize(mesh.evaluate(node, FINE), pitch), density_kg_m3=DENSITY)
+
+
+def column_props(node: csg.Node, pitch: float) -> MassProperties:
+    """Rays integrated along their length over the voxel columns (what the compiler uses)."""
+    return massprops.from_columns(voxel.column_moments(mesh.evaluate(node, FINE), pitch),
+                                  density_kg_m3=DENSITY)
+
+
+METHODS = {"centres": props, "columns": column_props}
 
 
 def rel(a: np.ndarray | float, b: np.ndarray | float) -> float:
@@ -70,11 +84,13 @@ def holed_box() -> tuple[csg.Node, float, np.ndarray, np.ndarray]:
     return node, m, com, inertia
 
 
+@pytest.mark.parametrize("method", sorted(METHODS))
 @pytest.mark.parametrize(("pitch", "tol"), [(1.0, 0.01), (0.5, 0.002)])
 @pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (0.31, -0.77, 0.13)])
-def test_box_matches_closed_form(pitch: float, tol: float, offset: tuple[float, ...]) -> None:
+def test_box_matches_closed_form(pitch: float, tol: float, offset: tuple[float, ...],
+                                 method: str) -> None:
     size = (60.0, 40.0, 30.0)
-    p = props(csg.Box(size).translate(offset), pitch)
+    p = METHODS[method](csg.Box(size).translate(offset), pitch)
     m, i_diag = box_closed_form(size)
     assert rel(p.mass_kg, m) < tol
     # Centre sampling moves the COM by at most half a pitch per axis; centred, it is exact.
@@ -86,17 +102,20 @@ def test_box_matches_closed_form(pitch: float, tol: float, offset: tuple[float, 
     assert np.max(np.abs(p.inertia - np.diag(np.diag(p.inertia)))) < tol * i_diag.min()
 
 
+@pytest.mark.parametrize("method", sorted(METHODS))
 @pytest.mark.parametrize(("pitch", "tol"), [(1.0, 0.01), (0.5, 0.002)])
-def test_cylinder_matches_closed_form(pitch: float, tol: float) -> None:
+def test_cylinder_matches_closed_form(pitch: float, tol: float, method: str) -> None:
     r, h = 12.0, 30.0
-    p = props(csg.Cylinder(r, h).translate((0.4, 0.2, -0.3)), pitch)
+    p = METHODS[method](csg.Cylinder(r, h).translate((0.4, 0.2, -0.3)), pitch)
     m = DENSITY * np.pi * (r * MM) ** 2 * h * MM
     assert rel(p.mass_kg, m) < tol
     assert rel(np.diag(p.inertia), np.diag(cylinder_inertia(m, r * MM, h * MM))) < tol
 
 
+@pytest.mark.parametrize("method", sorted(METHODS))
 @pytest.mark.parametrize(("pitch", "tol"), [(1.0, 0.01), (0.5, 0.002)])
-def test_box_with_through_holes_matches_closed_form(pitch: float, tol: float) -> None:
+def test_box_with_through_holes_matches_closed_form(pitch: float, tol: float,
+                                                    method: str) -> None:
     """A generic placement on the lattice.
 
     Hole axes exactly on lattice corners are the Gauss-circle worst case: there
@@ -105,7 +124,7 @@ def test_box_with_through_holes_matches_closed_form(pitch: float, tol: float) ->
     """
     node, m, com, inertia = holed_box()
     offset = np.array([0.37, 0.21, 0.13])
-    p = props(node.translate(offset), pitch)
+    p = METHODS[method](node.translate(offset), pitch)
     assert rel(p.mass_kg, m) < tol
     assert np.all(np.abs(p.com - (com + offset * MM)) <= 0.5 * pitch * MM)  # face snapping
     assert rel(np.diag(p.inertia), np.diag(inertia)) < tol
@@ -202,13 +221,34 @@ def test_rigid_motion_rotates_the_inertia_tensor(ang: tuple[float, ...],
     assert np.allclose(moved.com, r @ BASE.com + m[:3, 3], atol=1e-15)
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(st.tuples(angles, angles, angles))
-def test_voxelizing_a_rotated_part_keeps_its_principal_moments(ang: tuple[float, ...]) -> None:
-    rotated = props(SHAPE.rotate(ang), 0.5)
-    fine = props(SHAPE, 0.5)
-    assert rel(rotated.principal()[0], fine.principal()[0]) < 0.03
-    assert rel(rotated.mass_kg, fine.mass_kg) < 0.01
+def test_a_rotated_part_keeps_its_principal_moments(ang: tuple[float, ...]) -> None:
+    """Column integration at 1 mm; centre sampling aliases at 45° (4.3 % at 0.5 mm, measured)."""
+    rotated = column_props(SHAPE.rotate(ang), 1.0)
+    exact = column_props(SHAPE, 0.25)
+    assert rel(rotated.principal()[0], exact.principal()[0]) < 0.02
+    assert rel(rotated.mass_kg, exact.mass_kg) < 0.01
+
+
+def test_column_moments_are_exact_along_z_for_a_tilted_slab() -> None:
+    """A slab's column lengths vary linearly across each column: the midpoint rule is exact."""
+    slab = csg.Box((40, 40, 2.2)).rotate((0, 20, 0))
+    got = column_props(slab, 1.0)
+    m = mesh.evaluate(slab)
+    tm = trimesh.Trimesh(m.vertices, m.faces, process=False)
+    assert rel(got.mass_kg, DENSITY * tm.volume * MM**3) < 0.005
+    # Centre sampling of the same 2.2 mm slab is off by several percent.
+    assert rel(props(slab, 1.0).mass_kg, DENSITY * tm.volume * MM**3) > 0.02
+
+
+def test_combining_column_moments_equals_integrating_the_union() -> None:
+    a = csg.Box((20, 10, 8)).translate((-20, 3, 1))
+    b = csg.Cylinder(6, 14).rotate((90, 0, 0)).translate((18, -4, 2))
+    apart = combine([column_props(a, 1.0), column_props(b, 1.0)])
+    together = column_props(csg.union(a, b), 1.0)
+    assert apart.mass_kg == pytest.approx(together.mass_kg, rel=1e-9)
+    assert np.allclose(apart.inertia, together.inertia, rtol=1e-7, atol=1e-16)
 
 
 @settings(max_examples=25, deadline=None)
