@@ -28,7 +28,8 @@ def u_fork(length_mm: float, radius_mm: float, thickness_mm: float) -> csg.Node:
     zc = HORN_FACE_MM + t / 2.0
     cheeks = []
     for side in (1.0, -1.0):
-        cheek = horn_cheek(r, t) + csg.Box((lx, 2 * r, t)).translate((lx / 2.0, 0.0, 0.0))
+        reach = lx + t / 2.0  # sink the cheek into the base: one solid at every height
+        cheek = horn_cheek(r, t) + csg.Box((reach, 2 * r, t)).translate((reach / 2.0, 0.0, 0.0))
         cheeks.append(cheek.translate((0.0, 0.0, side * zc)))
     base = csg.Box((t, 2 * r, 2 * (HORN_FACE_MM + t))).translate((lx + t / 2.0, 0.0, 0.0))
     return csg.union(*cheeks, base)
@@ -54,7 +55,7 @@ def _build(p: Mapping[str, float]) -> Build:
 COMPONENT = Component(
     name="arm_u",
     params=(
-        Param("Height", 25, 15, 150, "mm", "distance from the clamped axis to the base plate"),
+        Param("Height", 25, 15, 200, "mm", "distance from the clamped axis to the base plate"),
         Param("Radius", 8, 6, 15, "mm", "half-width of the cheeks and radius of the horn discs"),
         Param("Thickness", 2.2, 2.2, 5, "mm", "wall thickness", quantum=0.1),
         Param("Angle", 0, -90, 90, "deg", "turn of the outer fixation about the bracket axis"),
