@@ -8,6 +8,7 @@ from typing import ParamSpec, TypeVar
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from legbots_core.errors import LegbotsError
 
@@ -22,7 +23,7 @@ USER_ERROR = 2
 
 def fail(message: str) -> typer.Exit:
     """Print ``message`` as an error and return the exit to raise (status 2)."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, markup=True)
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, markup=True)
     return typer.Exit(USER_ERROR)
 
 

@@ -1,0 +1,379 @@
+"""Experiment files: TOML parsed once into a frozen :class:`Experiment`, strictly.
+
+Sections (``experiments/README.md`` lists the examples)::
+
+    [experiment]  name, seed (≥ 1, default 1), description
+    [robot]       id = "r01" or path = "robot.toml"; search; [robot.fixed] NAME = value
+    [task]        name (walk, walk-energy, checkpoints, checkpoints-energy),
+                  duration_s (default: the task's), score (default: the task's)
+    [gait]        search; [gait.fixed] NAME = value (e.g. freq = 0.5)
+    [simulation]  physics and controller settings; [simulation.servo] servo constants
+    [optimizer]   restarts, bipop, popsize, sigma0, tolfun, tolx, elitism, x0
+    [budget]      max_evaluations and/or max_wall_s (at least one)
+    [workers]     count = N or "auto"
+    [store]       root (a directory or an fsspec URL)
+    [streaming]   enabled, endpoint
+
+``search`` is ``"all"`` (the default: every parameter that is not fixed), an array
+of names (each on its full range) or a table ``NAME = "full" | [low, high]`` (a
+narrower range, in the parameter's unit). Required: [experiment] name, [robot],
+[task] name, [budget]. Gait names are checked here; robot parameter names need the
+robot (:mod:`legbots_core.experiment_bind`). A file with a ``[campaign]`` section
+is a campaign (:mod:`legbots_core.experiment_campaign`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal, cast
+
+from legbots_core.experiment_model import (
+    BudgetSection,
+    Experiment,
+    GaitSection,
+    OptimizerSection,
+    Range,
+    RobotSection,
+    Search,
+    StreamingSection,
+    TaskSection,
+)
+from legbots_core.experiment_reader import (
+    Context,
+    InvalidValueError,
+    Locator,
+    MissingKeyError,
+    OutOfRangeError,
+    Table,
+    UnknownKeyError,
+    WrongTypeError,
+    as_float,
+    parse_toml,
+    suggestion,
+    type_name,
+)
+from legbots_core.gait import gait_space
+from legbots_core.params import ParamSpec
+from legbots_core.scores import SCORES
+from legbots_core.servo import ServoParams
+from legbots_core.sim.episode import TASKS, SimSettings
+from legbots_core.sim.world import PhysicsSettings
+
+SECTIONS = ("experiment", "robot", "task", "gait", "simulation", "optimizer", "budget",
+            "workers", "store", "streaming")
+"""Top-level sections of an experiment file."""
+NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}"
+"""Experiment, campaign and variant names."""
+ENDPOINT_PATTERN = r"(tcp|udp|tls|quic|ws)/[^\s/:]+:([0-9]{1,5})"
+_MAX_PHASES = 64
+
+
+def _score_family(score: str) -> str:
+    return "checkpoints" if score.startswith("checkpoints") else "walk"
+
+
+def _experiment(doc: Table, out: dict[str, Any]) -> None:
+    t = doc.table("experiment", ("name", "seed", "description"), required=True)
+    out["name"] = t.string("name", pattern=NAME_PATTERN,
+                           hint="letters, digits, '.', '_' or '-' (at most 100)")
+    out["seed"] = t.integer("seed", 1, low=1, high=2**63 - 1)
+    out["description"] = t.string("description", "")
+
+
+def _robot(doc: Table, base_dir: Path | None) -> RobotSection:
+    t = doc.table("robot", ("id", "path", "search", "fixed"), required=True)
+    if t.has("id") == t.has("path"):
+        raise t.ctx.error(MissingKeyError if not t.has("id") else InvalidValueError, "robot",
+                          "give exactly one of robot.id (a corpus id such as 'r01') "
+                          "or robot.path (a robot file)")
+    kind: Literal["id", "path"] = "id" if t.has("id") else "path"
+    if kind == "id":
+        ref = t.string("id", pattern=r"[A-Za-z0-9_-]+", hint="a corpus id such as 'r01'")
+    else:
+        ref = t.string("path", pattern=r".*\S.*", hint="a path to a robot file")
+        if base_dir is not None and not os.path.isabs(ref):
+            ref = os.path.normpath(base_dir / ref)
+    search = _search_table(t, None)
+    fixed = tuple(sorted((n, _fixed_value(t, n, None)) for n in t.mapping("fixed")))
+    _no_overlap(t, search, fixed)
+    return RobotSection(ref, kind, search, fixed)
+
+
+def _fixed_value(t: Table, name: str, spec: ParamSpec | None) -> float:
+    values = t.mapping("fixed")
+    fixed = Table(values, t.key("fixed"), t.ctx, list(values))
+    if spec is None:
+        return fixed.number(name)
+    return fixed.number(name, low=spec.low, high=spec.high)
+
+
+def _search_table(t: Table, specs: Mapping[str, ParamSpec] | None) -> Search | None:
+    """Read ``search``; ``specs`` (when known) checks the names and the sub-ranges."""
+    if not t.has("search"):
+        return None
+    raw = t.data["search"]
+    key = t.key("search")
+    if raw == "all":
+        return None
+    if isinstance(raw, list):
+        items: list[tuple[str, Any]] = []
+        for i, name in enumerate(raw):
+            if not isinstance(name, str):
+                raise t.ctx.error(WrongTypeError, f"{key}[{i}]",
+                                  f"expected a parameter name (a string), got {type_name(name)}")
+            items.append((name, "full"))
+    elif isinstance(raw, dict):
+        items = list(raw.items())
+    else:
+        raise t.ctx.error(WrongTypeError, key, "expected \"all\", an array of parameter names or "
+                          f"a table NAME = \"full\" | [low, high], got {type_name(raw)}")
+    out: list[tuple[str, Range | None]] = []
+    seen: set[str] = set()
+    for name, value in items:
+        k = f"{key}.{name}"
+        if name in seen:
+            raise t.ctx.error(InvalidValueError, k, "listed twice")
+        seen.add(name)
+        spec = _known(t.ctx, k, name, specs)
+        out.append((name, _range(t.ctx, k, value, spec)))
+    return tuple(sorted(out, key=lambda item: item[0]))  # the order carries no meaning
+
+
+def _known(ctx: Context, key: str, name: str,
+           specs: Mapping[str, ParamSpec] | None) -> ParamSpec | None:
+    if specs is None or name in specs:
+        return specs[name] if specs is not None else None
+    raise ctx.error(UnknownKeyError, key, f"unknown parameter{suggestion(name, specs)}; "
+                    f"known: {', '.join(specs)}")
+
+
+def _range(ctx: Context, key: str, value: Any, spec: ParamSpec | None) -> Range | None:
+    if value == "full":
+        return None
+    ok = isinstance(value, list) and len(value) == 2 and all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+    if not ok:
+        raise ctx.error(WrongTypeError, key, "expected \"full\" or a range [low, high] of two "
+                        f"numbers, got {type_name(value)}")
+    low, high = as_float(value[0]), as_float(value[1])
+    box = (spec.low, spec.high) if spec is not None else (-float("inf"), float("inf"))
+    if not (box[0] <= low < high <= box[1]):
+        within = f" within [{box[0]:g}, {box[1]:g}] {spec.unit}" if spec is not None else ""
+        raise ctx.error(OutOfRangeError, key, f"[{low:g}, {high:g}] is not a range low < high"
+                        f"{within}")
+    return (low, high)
+
+
+def _no_overlap(t: Table, search: Search | None, fixed: tuple[tuple[str, float], ...]) -> None:
+    searched = {n for n, _ in search or ()}
+    for name, _ in fixed:
+        if name in searched:
+            raise t.ctx.error(InvalidValueError, f"{t.key('fixed')}.{name}",
+                              f"'{name}' is both searched ({t.key('search')}) and fixed")
+
+
+def _task(doc: Table) -> TaskSection:
+    t = doc.table("task", ("name", "duration_s", "score"), required=True)
+    name = t.string("name", choices=list(TASKS))
+    base = TASKS[name]
+    duration = t.number("duration_s", base.duration_s, low=0.0, high=3600.0, low_open=True)
+    family = [s for s in SCORES if _score_family(s) == base.name]
+    score = t.string("score", base.score, choices=family)
+    return TaskSection(name, duration, score)
+
+
+def gait_specs(checkpoints: bool, n_legs: int = _MAX_PHASES) -> dict[str, ParamSpec]:
+    """Controller parameters by name for up to ``n_legs`` legs (the p_k phases up to n)."""
+    return {s.name: s for s in gait_space(n_legs, checkpoints=checkpoints).specs}
+
+
+def _gait_names(t: Table) -> list[tuple[str, str]]:
+    """(key path, name) of every parameter named in the gait section (search and fixed)."""
+    raw = t.data.get("search")
+    search = list(raw) if isinstance(raw, dict | list) else []
+    return [*((t.key(f"fixed.{n}"), n) for n in t.mapping("fixed")),
+            *((t.key(f"search.{n}"), n) for n in search if isinstance(n, str))]
+
+
+def _gait(doc: Table, checkpoints: bool) -> GaitSection:
+    t = doc.table("gait", ("search", "fixed"))
+    specs = gait_specs(checkpoints)
+    plain = [n for n in specs if not re.fullmatch(r"p\d+", n)]
+    steer_only = set(gait_specs(True, 1)) - set(gait_specs(False, 1))
+    for key, name in _gait_names(t):
+        if name in specs:
+            continue
+        if name in steer_only:
+            hint = " (only used by the checkpoints tasks)"
+        elif name == "p1":
+            hint = " (leg 1 is the phase reference: its phase is 0)"
+        else:
+            hint = suggestion(name, [*plain, "p2"])
+        raise t.ctx.error(UnknownKeyError, key, f"unknown gait parameter{hint}; known: "
+                          f"{', '.join(plain)} and p2..pN (the phases of legs 2..N)")
+    search = _search_table(t, specs)
+    fixed = tuple(sorted((n, _fixed_value(t, n, specs[n])) for n in t.mapping("fixed")))
+    _no_overlap(t, search, fixed)
+    return GaitSection(search, fixed)
+
+
+_PHYSICS: dict[str, tuple[type, float, float, bool]] = {  # key: type, low, high, low open
+    "dt_s": (float, 0.0, 0.01, True), "gravity_m_s2": (float, 0.0, 100.0, False),
+    "friction": (float, 0.0, 10.0, False), "solver_iterations": (int, 1, 10_000, False),
+    "clearance_mm": (float, 0.0, 1000.0, False), "self_collision": (bool, 0, 0, False),
+    "backlash": (bool, 0, 0, False), "backlash_rad": (float, 0.0, 0.5, True),
+    "rotor_inertia_kgm2": (float, 0.0, 1.0, True), "fixed_base": (bool, 0, 0, False),
+}
+_CONTROL: dict[str, tuple[type, float, float, bool]] = {
+    "control_hz": (float, 0.0, 1000.0, True), "max_height_m": (float, 0.0, 1e3, True),
+    "max_speed_m_s": (float, 0.0, 1e3, True), "max_contact_n": (float, 0.0, 1e9, True),
+}
+_SERVO: dict[str, tuple[type, float, float, bool]] = {
+    "gain_per_s": (float, 0.0, 1e4, True), "omega_max_rad_s": (float, 0.0, 1e3, True),
+    "tau_max_nm": (float, 0.0, 100.0, True), "kd_nm_s_rad": (float, 0.0, 100.0, True),
+    "filter_keep": (float, 0.0, 0.999, False), "brake_on_torque": (bool, 0, 0, False),
+}
+
+
+def _values(t: Table, rows: Mapping[str, tuple[type, float, float, bool]],
+            defaults: object) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, (kind, low, high, low_open) in rows.items():
+        default = getattr(defaults, key)
+        if kind is bool:
+            out[key] = t.boolean(key, default)
+        elif kind is int:
+            out[key] = t.integer(key, default, low=int(low), high=int(high))
+        else:
+            out[key] = t.number(key, default, low=low, high=high, low_open=low_open)
+    return out
+
+
+def _simulation(doc: Table) -> SimSettings:
+    base = SimSettings()
+    t = doc.table("simulation", [*_PHYSICS, *_CONTROL, "ik", "servo"])
+    physics = PhysicsSettings(**_values(t, _PHYSICS, base.physics))
+    servo_t = t.table("servo", list(_SERVO))
+    servo = dataclasses.replace(base.servo, dt_s=physics.dt_s,
+                                **_values(servo_t, _SERVO, ServoParams()))
+    control = _values(t, _CONTROL, base)
+    ik = cast(Literal["dls", "stochastic"], t.string("ik", base.ik, choices=("dls", "stochastic")))
+    steps = control["control_hz"] * physics.dt_s
+    if abs(round(1.0 / steps) * steps - 1.0) > 1e-9:
+        raise t.error(InvalidValueError, "control_hz", f"{control['control_hz']:g} Hz is not a "
+                      f"whole number of {physics.dt_s:g} s physics steps")
+    return SimSettings(physics=physics, servo=servo, ik=ik, **control)
+
+
+def _optimizer(doc: Table) -> OptimizerSection:
+    t = doc.table("optimizer", ("restarts", "bipop", "popsize", "sigma0", "tolfun", "tolx",
+                                "elitism", "x0"))
+    d = OptimizerSection()
+    return OptimizerSection(
+        restarts=t.integer("restarts", d.restarts, low=0, high=100),
+        bipop=t.boolean("bipop", d.bipop),
+        popsize=t.opt_integer("popsize", low=2, high=100_000),
+        sigma0=t.opt_number("sigma0", low=0.0, high=1.0, low_open=True),
+        tolfun=t.number("tolfun", d.tolfun, low=0.0),
+        tolx=t.number("tolx", d.tolx, low=0.0),
+        elitism=cast(Literal["initial", "none"], t.string("elitism", d.elitism,
+                                                          choices=("initial", "none"))),
+        x0=cast(Literal["defaults", "random"], t.string("x0", d.x0,
+                                                        choices=("defaults", "random"))))
+
+
+def _budget(doc: Table) -> BudgetSection:
+    t = doc.table("budget", ("max_evaluations", "max_wall_s"), required=True)
+    b = BudgetSection(t.opt_integer("max_evaluations", low=1, high=10**12),
+                      t.opt_number("max_wall_s", low=0.0, low_open=True))
+    if b.max_evaluations is None and b.max_wall_s is None:
+        raise t.ctx.error(MissingKeyError, "budget", "empty budget: give max_evaluations "
+                          "(an integer ≥ 1) and/or max_wall_s (seconds > 0)")
+    return b
+
+
+def _workers(doc: Table) -> int | Literal["auto"]:
+    t = doc.table("workers", ("count",))
+    if t.data.get("count", "auto") == "auto":
+        return "auto"
+    if isinstance(t.data["count"], str):
+        raise t.error(InvalidValueError, "count", f"{t.data['count']!r} is not valid: expected "
+                      "an integer ≥ 1 or \"auto\"")
+    return t.integer("count", low=1, high=4096)
+
+
+def _streaming(doc: Table) -> StreamingSection:
+    t = doc.table("streaming", ("enabled", "endpoint"))
+    d = StreamingSection()
+    endpoint = t.string("endpoint", d.endpoint, pattern=ENDPOINT_PATTERN,
+                        hint="a zenoh endpoint PROTO/HOST:PORT such as 'tcp/127.0.0.1:7447'")
+    m = re.fullmatch(ENDPOINT_PATTERN, endpoint)
+    if m and not 0 < int(m.group(2)) < 65536:
+        raise t.error(OutOfRangeError, "endpoint", f"port {m.group(2)} is not in [1, 65535]")
+    return StreamingSection(t.boolean("enabled", d.enabled), endpoint)
+
+
+def parse_mapping(data: Mapping[str, Any], ctx: Context | None = None,
+                  base_dir: Path | None = None) -> Experiment:
+    """Build an experiment from parsed TOML (or from :func:`to_dict`'s output).
+
+    Args:
+        data: the document.
+        ctx: error context (file name, line finder).
+        base_dir: directory that relative robot paths are joined to.
+
+    Raises:
+        ExperimentError: any invalid, unknown or missing entry (the subclass says which kind).
+    """
+    c = ctx or Context("<experiment>")
+    doc = Table(data, "", c, SECTIONS)
+    head: dict[str, Any] = {}
+    _experiment(doc, head)
+    robot = _robot(doc, base_dir)
+    the_task = _task(doc)
+    gait = _gait(doc, TASKS[the_task.name].name == "checkpoints")
+    store = doc.table("store", ("root",)).opt_string("root")
+    return Experiment(name=head["name"], seed=head["seed"], description=head["description"],
+                      robot=robot, task=the_task, gait=gait, simulation=_simulation(doc),
+                      optimizer=_optimizer(doc), budget=_budget(doc), workers=_workers(doc),
+                      store_root=store, streaming=_streaming(doc), source=c.source)
+
+
+def parse_experiment(text: str, source: str = "<experiment>",
+                     base_dir: Path | None = None) -> Experiment:
+    """Parse the text of an experiment file (not a campaign).
+
+    Raises:
+        ExperimentError: invalid TOML or an invalid experiment.
+    """
+    data = parse_toml(text, source)
+    if "campaign" in data:
+        raise Context(source, Locator(text)).error(
+            InvalidValueError, "campaign", "this is a campaign file: expand it with "
+            "legbots_core.experiment_campaign.load_runs")
+    return parse_mapping(data, Context(source, Locator(text)), base_dir)
+
+
+def read_text(path: str | Path) -> str:
+    """The text of an experiment file.
+
+    Raises:
+        ExperimentError: the file cannot be read or is not UTF-8.
+    """
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InvalidValueError(str(path), "", f"cannot read the file: {e}") from None
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read an experiment file (relative robot paths are taken from its directory).
+
+    Raises:
+        ExperimentError: unreadable file, invalid TOML or an invalid experiment.
+    """
+    return parse_experiment(read_text(path), str(path), Path(path).parent)

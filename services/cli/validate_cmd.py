@@ -1,0 +1,122 @@
+"""``legbots validate FILE...``: check experiment and campaign files without running them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.markup import escape
+
+from components import corpus
+from legbots_core.errors import LegbotsError
+from legbots_core.experiment_bind import SearchSpace, bind
+from legbots_core.experiment_campaign import Run, load_runs
+from legbots_core.experiment_model import BudgetSection, digest, run_id, to_dict
+from legbots_core.experiment_reader import ExperimentError, InvalidValueError
+from legbots_core.robot import RobotSpec
+from legbots_core.strategy_bipop import default_popsize
+from services.cli.common import USER_ERROR, console, err_console
+
+FilesArg = Annotated[list[Path], typer.Argument(
+    help="Experiment or campaign files (TOML).", show_default=False)]
+
+
+def _budget(b: BudgetSection) -> str:
+    parts = [f"{b.max_evaluations} evaluations"] if b.max_evaluations is not None else []
+    parts += [f"{b.max_wall_s:g} s"] if b.max_wall_s is not None else []
+    return ", ".join(parts)
+
+
+def check_run(run: Run, robots: dict[str, tuple[RobotSpec, int]]) -> tuple[SearchSpace, int]:
+    """Load the run's robot (cached in ``robots``) and bind the experiment to it.
+
+    Returns:
+        (search space, number of legs).
+
+    Raises:
+        ExperimentError: the robot cannot be loaded or the experiment does not fit it.
+    """
+    exp = run.experiment
+    if exp.robot.ref not in robots:
+        try:
+            spec = corpus.load(exp.robot.ref)
+            robots[exp.robot.ref] = (spec, corpus.counts(spec)[0])
+        except LegbotsError as e:
+            raise run.context.error(InvalidValueError, run.robot_key, str(e)) from None
+    spec, legs = robots[exp.robot.ref]
+    try:
+        return bind(exp, spec, legs, run.context), legs
+    except ExperimentError as e:
+        if not run.robot_key.startswith("campaign."):
+            raise
+        raise type(e)(e.source, e.key, f"{e.reason} (in run {exp.name})", e.line) from None
+
+
+def _names(names: tuple[str, ...], limit: int = 12) -> str:
+    shown = ", ".join(names[:limit])
+    return shown + (", ..." if len(names) > limit else "")
+
+
+def _summary(path: Path, rows: list[tuple[Run, SearchSpace, int]]) -> None:
+    plural = "s" if len(rows) != 1 else ""
+    lines = [f"[bold]{escape(str(path))}[/]: {len(rows)} run{plural}, valid"]
+    for run, space, legs in rows:
+        e, o = run.experiment, run.experiment.optimizer
+        fixed = [f"{n} = {v:g}" for n, v in (*e.robot.fixed, *e.gait.fixed)]
+        popsize = o.popsize or default_popsize(space.dimension)
+        regime = "BIPOP" if o.bipop else "IPOP"
+        text = [
+            f"  [bold]{escape(e.name)}[/]  (run id {escape(run_id(e))})",
+            f"    robot   {e.robot.ref} ({legs} legs)",
+            f"    task    {e.task.name}: {e.task.duration_s:g} s, score {e.task.score}",
+            f"    search  d = {space.dimension}: {space.morphology.dim} body "
+            f"({_names(space.morphology.names) or 'none'}) + {space.gait.dim} gait "
+            f"({_names(space.gait.names) or 'none'})",
+            f"    fixed   {', '.join(fixed) or 'none'}",
+            f"    budget  {_budget(e.budget)}; {regime} CMA-ES, {o.restarts} restarts, "
+            f"population {popsize}, seed {e.seed}",
+        ]
+        lines += [text[0], *(escape(t) for t in text[1:])]
+    console.print("\n".join(lines), highlight=False, soft_wrap=True)
+
+
+def _json_rows(path: Path, rows: list[tuple[Run, SearchSpace, int]]) -> list[dict[str, Any]]:
+    return [{"file": str(path), "run_id": run_id(run.experiment),
+             "digest": digest(run.experiment), "legs": legs, "dimension": space.dimension,
+             "morphology": list(space.morphology.names), "gait": list(space.gait.names),
+             "experiment": to_dict(run.experiment)} for run, space, legs in rows]
+
+
+def validate(
+    files: FilesArg,
+    as_json: Annotated[bool, typer.Option(
+        "--json", help="Print every valid run as JSON (run id, digest, search space, "
+                       "the experiment with its defaults).")] = False,
+) -> None:
+    """Check experiment or campaign files without running them.
+
+    Prints every run (robot, task, dimension of the search space, budget, run id), or
+    the first error of each file; exits with status 2 if any file is invalid.
+    """
+    failed = 0
+    robots: dict[str, tuple[RobotSpec, int]] = {}
+    out: list[dict[str, Any]] = []
+    for path in files:
+        try:
+            runs = load_runs(path)
+            rows = [(run, *check_run(run, robots)) for run in runs]
+        except LegbotsError as e:
+            err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False,
+                              soft_wrap=True)
+            failed += 1
+            continue
+        if as_json:
+            out += _json_rows(path, rows)
+        else:
+            _summary(path, rows)
+    if as_json:
+        typer.echo(json.dumps(out, indent=2, sort_keys=True))
+    if failed:
+        raise typer.Exit(USER_ERROR)
