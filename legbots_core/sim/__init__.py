@@ -1,0 +1,1 @@
+"""Simulation: the PyBullet world of a compiled robot, and the evaluation loop."""

@@ -1,0 +1,337 @@
+"""One evaluation: a compiled robot walking with the generic controller in PyBullet.
+
+The loop (paper §4–5; FACTS, Controller and Servo model): every 1 ms step the
+servo model turns position targets into joint torques; at 50 Hz the controller
+computes foot targets (legbots_core.gait) and the per-leg IK turns them into
+joint targets, warm-started from the previous ones. The body trajectory, the
+energy Σ|τ|·Δt and the contact impulse C (self-collisions and ground contacts
+of non-foot links) are sampled at 50 Hz and scored by a pure score function
+(legbots_core.scores).
+
+A simulation that explodes (NaN, bodies flying off, exploding contact forces)
+stops early with status ``unstable`` and the explicit penalty of the scores
+module; it never raises. Everything is deterministic given its inputs: a
+fresh PyBullet world per evaluation (ECOSYSTEM §6: fresh worlds are
+bit-deterministic), a seeded generator for the stochastic IK.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from legbots_core.errors import LegbotsError
+from legbots_core.gait import (
+    Gait,
+    Steering,
+    foot_targets,
+    gait_from_values,
+    heading_error,
+    steer,
+    steering_from_values,
+)
+from legbots_core.robot.kinematics import LegChain, fk, ik_stochastic, leg_chain
+from legbots_core.robot.model import CompiledRobot
+from legbots_core.scores import (
+    WAYPOINTS_MM,
+    ScoreResult,
+    Status,
+    Trajectory,
+    get_score,
+    next_waypoint,
+    penalized,
+)
+from legbots_core.servo import ServoBank, ServoParams
+from legbots_core.sim.legs import group_legs, ik_batch
+from legbots_core.sim.world import PhysicsSettings, World
+
+Array = NDArray[np.float64]
+FrameCallback = Callable[[float, Array], None]
+"""on_frame(sim time s, (n_links, 7) link poses: x, y, z m, qx, qy, qz, qw)."""
+
+
+class TaskError(LegbotsError):
+    """An unknown task or score."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """An experiment (FACTS, Experiments and scores).
+
+    Attributes:
+        name: ``walk`` (forward along +X) or ``checkpoints``.
+        score: a name of legbots_core.scores.SCORES.
+        duration_s: episode length, s.
+    """
+
+    name: Literal["walk", "checkpoints"]
+    score: str
+    duration_s: float
+
+    def __post_init__(self) -> None:
+        if self.name not in ("walk", "checkpoints"):
+            raise TaskError(f"unknown task {self.name!r} (walk, checkpoints)")
+        get_score(self.score)
+        if not self.duration_s > 0:
+            raise TaskError(f"task duration must be positive, got {self.duration_s}")
+
+
+TASKS: Mapping[str, Task] = {
+    "walk": Task("walk", "distance", 6.0),
+    "walk-energy": Task("walk", "distance-energy", 6.0),
+    "checkpoints": Task("checkpoints", "checkpoints", 15.0),
+    "checkpoints-energy": Task("checkpoints", "checkpoints-energy", 15.0),
+}
+
+
+def task(name: str, duration_s: float | None = None) -> Task:
+    """A named task, optionally with another duration.
+
+    Raises:
+        TaskError: unknown name.
+    """
+    if name not in TASKS:
+        raise TaskError(f"unknown task {name!r}; known: {', '.join(TASKS)}")
+    t = TASKS[name]
+    return t if duration_s is None else Task(t.name, t.score, duration_s)
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Everything but the robot and the gait that determines an evaluation.
+
+    Attributes:
+        physics: PyBullet settings.
+        servo: servo model constants (its dt must equal the physics step).
+        control_hz: controller (IK) rate, Hz.
+        ik: ``dls`` (fast) or ``stochastic`` (the paper's; uses the seed).
+        max_height_m: the base flying higher than this is unstable.
+        max_speed_m_s: a base faster than this is unstable.
+        max_contact_n: a contact normal-force sum above this is unstable.
+    """
+
+    physics: PhysicsSettings = field(default_factory=PhysicsSettings)
+    servo: ServoParams = field(default_factory=ServoParams)
+    control_hz: float = 50.0
+    ik: Literal["dls", "stochastic"] = "dls"
+    max_height_m: float = 2.0
+    max_speed_m_s: float = 20.0
+    max_contact_n: float = 1e4
+
+    def __post_init__(self) -> None:
+        if not math.isclose(self.servo.dt_s, self.physics.dt_s):
+            raise LegbotsError("the servo period must equal the physics step")
+        if self.ik not in ("dls", "stochastic"):
+            raise LegbotsError(f"unknown IK method {self.ik!r} (dls, stochastic)")
+        steps = round(1.0 / (self.control_hz * self.physics.dt_s))
+        if steps < 1 or not math.isclose(steps * self.control_hz * self.physics.dt_s, 1.0):
+            raise LegbotsError("the control period must be a whole number of physics steps")
+
+    @property
+    def steps_per_control(self) -> int:
+        """Physics steps per controller tick."""
+        return round(1.0 / (self.control_hz * self.physics.dt_s))
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """A recorded trajectory at the control rate.
+
+    Attributes:
+        t_s: (k,) times, s.
+        link_poses: (k, n_links, 7) world poses (x, y, z m; qx, qy, qz, qw).
+        joint_rad: (k, n_joints) measured joint angles, rad.
+        target_rad: (k, n_joints) joint targets, rad.
+        feet: (k, n_legs) bool, leg's foot on the ground.
+    """
+
+    t_s: Array
+    link_poses: Array
+    joint_rad: Array
+    target_rad: Array
+    feet: NDArray[np.bool_]
+
+
+@dataclass(frozen=True, eq=False)
+class EvalResult:
+    """Outcome of one evaluation.
+
+    Attributes:
+        score: value to minimize (a penalty unless ``status`` is ok).
+        status: ok, unstable, timeout or failed.
+        terms: every score term plus episode figures (sim_time_s, steps, ...).
+        timings: wall seconds (``setup_s``, ``sim_s``).
+        recording: the trajectory when asked for.
+    """
+
+    score: float
+    status: Status
+    terms: Mapping[str, float]
+    timings: Mapping[str, float]
+    recording: Recording | None = None
+
+
+def _yaw(q: Array) -> float:
+    x, y, z, w = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class Controller:
+    """The generic controller bound to one robot: gait -> joint targets (rad).
+
+    Args:
+        robot: the compiled robot.
+        gait: controller parameters (as many legs as the robot).
+        ik: ``dls`` or ``stochastic``.
+        seed: seeds the stochastic IK.
+    """
+
+    def __init__(self, robot: CompiledRobot, gait: Gait, ik: str = "dls", seed: int = 1) -> None:
+        if gait.n_legs != len(robot.legs):
+            raise LegbotsError(f"the gait has {gait.n_legs} legs, {robot.name} has "
+                               f"{len(robot.legs)}")
+        self.robot, self.gait, self.ik = robot, gait, ik
+        self.chains: list[LegChain] = [leg_chain(robot, i) for i in range(len(robot.legs))]
+        self.groups = group_legs(self.chains)
+        self.rest_mm = np.array([fk(c, np.zeros(c.dof)) for c in self.chains])
+        self.q = np.zeros(len(robot.joints))
+        self.rng = np.random.default_rng(seed)
+
+    def targets(self, t_s: float, steering: Steering | None = None) -> Array:
+        """(n_joints,) joint targets at time t (warm-started from the last call)."""
+        feet = foot_targets(self.gait, self.rest_mm, t_s, steering)
+        if self.ik == "dls":
+            for g in self.groups:
+                self.q[g.joints] = ik_batch(g, feet[list(g.legs)], self.q[g.joints])
+        else:
+            for chain, target in zip(self.chains, feet, strict=True):
+                idx = list(chain.joints)
+                self.q[idx] = ik_stochastic(chain, target, self.q[idx], self.rng)
+        return self.q.copy()
+
+
+def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_task: Task,
+             settings: SimSettings | None = None, seed: int = 1,
+             on_frame: FrameCallback | None = None, record: bool = False) -> EvalResult:
+    """Evaluate a robot with a gait on a task.
+
+    Args:
+        robot: the compiled robot.
+        gait_values: controller parameters by name (defaults for missing ones).
+        the_task: the experiment.
+        settings: simulation settings (defaults: the paper's).
+        seed: seeds everything random in the evaluation.
+        on_frame: called at the control rate with (sim time, link poses).
+        record: keep the trajectory in the result.
+
+    Returns:
+        The result; an explosion gives status ``unstable`` and a penalty.
+
+    Raises:
+        ParameterError: a gait parameter is unknown or out of range (bad input,
+            raised before anything is simulated).
+    """
+    s = settings or SimSettings()
+    t0 = time.perf_counter()
+    gait = gait_from_values(len(robot.legs), gait_values)
+    ctrl = Controller(robot, gait, s.ik, seed)
+    checkpoints = the_task.name == "checkpoints"
+    gains = steering_from_values(dict(gait_values or {}), gait.dx_mm) if checkpoints else None
+    steering = Steering() if checkpoints else None
+    q_target = ctrl.targets(0.0, steering)
+    dt = s.physics.dt_s
+    n_ctrl = round(the_task.duration_s * s.control_hz)
+    per = s.steps_per_control
+    foot_of_leg = [robot.tips[leg.tip].link for leg in robot.legs]
+
+    ts, xy, energy, impulse = [0.0], [], [0.0], [0.0]
+    rec: dict[str, list[Array]] = {"t": [], "poses": [], "q": [], "target": [], "feet": []}
+    status = Status.OK
+    reason = ""
+    with World(robot, s.physics, q_target) as world:
+        setup = time.perf_counter() - t0
+        servo = ServoBank(s.servo, q_target)
+        start, _ = world.base_pose()
+        xy.append(np.zeros(2))
+        waypoint = 0
+        c_impulse = 0.0
+        feet_now: frozenset[int] = frozenset()
+        t_sim0 = time.perf_counter()
+        step = 0
+        for tick in range(n_ctrl):
+            for _ in range(per):
+                q = world.joint_angles()
+                world.apply_torques(servo.step(q, q_target))
+                world.step()
+                self_n, ground_n, feet_now = world.contacts()
+                c_impulse += (self_n + ground_n) * dt
+                step += 1
+            t = step * dt
+            pos, orn = world.base_pose()
+            v, _ = world.base_velocity()
+            bad = _instability(pos, v, self_n + ground_n, s)
+            if bad:
+                status, reason = Status.UNSTABLE, bad
+                break
+            rel = (pos[:2] - start[:2]) * 1e3
+            ts.append(t)
+            xy.append(rel)
+            energy.append(servo.energy_nms)
+            impulse.append(c_impulse)
+            if checkpoints:
+                assert gains is not None and steering is not None
+                waypoint = next_waypoint(waypoint, rel)
+                if waypoint >= len(WAYPOINTS_MM):
+                    break
+                steering = steer(steering, heading_error(rel, _yaw(orn),
+                                                         WAYPOINTS_MM[waypoint]), gains)
+            q_target = ctrl.targets(t, steering)
+            if on_frame is not None or record:
+                poses = world.link_poses()
+                if on_frame is not None:
+                    on_frame(t, poses)
+                if record:
+                    rec["t"].append(np.array(t))
+                    rec["poses"].append(poses)
+                    rec["q"].append(world.joint_angles())
+                    rec["target"].append(q_target.copy())
+                    rec["feet"].append(np.array([world._layout.link_of[f] in feet_now
+                                                 for f in foot_of_leg]))
+            del tick
+        sim_s = time.perf_counter() - t_sim0
+    terms_extra = {"sim_time_s": step * dt, "steps": float(step),
+                   "mass_kg": robot.mass_kg}
+    if status is Status.OK:
+        traj = Trajectory.from_arrays(ts, np.array(xy), energy, impulse)
+        res: ScoreResult = get_score(the_task.score)(traj)
+    else:
+        res = penalized(status, {"unstable_at_s": step * dt})
+    terms = {**res.terms, **terms_extra}
+    recording = None
+    if record:
+        recording = Recording(np.array(rec["t"]), np.array(rec["poses"]), np.array(rec["q"]),
+                              np.array(rec["target"]), np.array(rec["feet"], dtype=bool))
+    if reason:
+        terms["unstable_code"] = float(_REASONS.index(reason))
+    return EvalResult(res.score, res.status, terms, {"setup_s": setup, "sim_s": sim_s}, recording)
+
+
+_REASONS = ("nan", "flying", "speed", "contacts")
+
+
+def _instability(pos: Array, v: Array, contact_n: float, s: SimSettings) -> str:
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(v)) and math.isfinite(contact_n)):
+        return "nan"
+    if abs(pos[2]) > s.max_height_m or np.hypot(pos[0], pos[1]) > 100 * s.max_height_m:
+        return "flying"
+    if float(np.linalg.norm(v)) > s.max_speed_m_s:
+        return "speed"
+    if contact_n > s.max_contact_n:
+        return "contacts"
+    return ""

@@ -1,0 +1,109 @@
+"""``legbots evaluate``: one simulation of a robot with a gait, its score terms and a verdict."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from components import corpus
+from legbots_core.errors import LegbotsError
+from legbots_core.scores import Status
+from legbots_core.sim.episode import SimSettings, simulate, task
+from legbots_core.sim.world import PhysicsSettings
+from services.cli.common import console, parse_assignments, user_errors
+from store.recording import write_recording
+
+RobotArg = Annotated[str, typer.Argument(help="Corpus id (r01) or path to a robot file.")]
+
+
+def read_gait_file(path: Path) -> dict[str, float]:
+    """Gait parameters from a TOML file: ``name = value`` at the top or under ``[gait]``.
+
+    Raises:
+        LegbotsError: unreadable file, invalid TOML, or a value that is not a number
+            (the message names the file and the key).
+    """
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise LegbotsError(f"{path}: cannot read the gait file ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise LegbotsError(f"{path}: invalid TOML ({e})") from None
+    table = data["gait"] if isinstance(data.get("gait"), dict) else data
+    prefix = "gait." if table is not data else ""
+    out: dict[str, float] = {}
+    for key, value in table.items():
+        where = prefix + key
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise LegbotsError(f"{path}: {where}: expected a number, got {value!r}")
+        out[key] = float(value)
+    return out
+
+
+def verdict(terms: dict[str, float], status: Status, score: float) -> str:
+    """One line: distance, speed, energy, penalty."""
+    if status is not Status.OK:
+        return f"{status.value}: stopped at {terms.get('sim_time_s', 0):.2f} s, penalty {score:.3g}"
+    if "x_mm" in terms:
+        return (f"walked {terms['x_mm']:.0f} mm forward ({terms['speed_mm_s']:.0f} mm/s) and "
+                f"{terms['y_mm']:.0f} mm sideways in {terms['duration_s']:.1f} s, energy "
+                f"{terms['energy_nms']:.2f} N·m·s, contact impulse {terms['impulse_ns']:.3f} N·s "
+                f"(crawl factor {terms['crawl_factor']:.3g}), score {score:.4g}")
+    return (f"reached {terms['reached']:.0f} of 4 checkpoints in {terms['duration_s']:.1f} s, "
+            f"{terms['distance_mm']:.0f} mm from the next, energy {terms['energy_nms']:.2f} N·m·s,"
+            f" score {score:.4g}")
+
+
+@user_errors
+def evaluate(
+    robot: RobotArg,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="Robot parameter NAME=VALUE (mm, degrees).")] = None,
+    gait: Annotated[Path | None, typer.Option(
+        "--gait", help="TOML file of gait parameters.")] = None,
+    gait_set: Annotated[list[str] | None, typer.Option(
+        "--gait-set", help="Gait parameter NAME=VALUE (after --gait).")] = None,
+    task_name: Annotated[str, typer.Option(
+        "--task", help="walk, walk-energy, checkpoints or checkpoints-energy.")] = "walk",
+    duration: Annotated[float | None, typer.Option(
+        "--duration", help="Episode length, s (default: 6 walk, 15 checkpoints).")] = None,
+    no_backlash: Annotated[bool, typer.Option(
+        "--no-backlash", help="Rigid joints (no free play).")] = False,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the evaluation.")] = 1,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    record: Annotated[Path | None, typer.Option(
+        "--record", help="Keep the trajectory in a zarr group (DIR.zarr).")] = None,
+) -> None:
+    """Simulate one robot with one gait and print the score terms and a verdict."""
+    the_task = task(task_name, duration)
+    gait_values = read_gait_file(gait) if gait is not None else {}
+    gait_values.update(parse_assignments(gait_set, "--gait-set"))
+    spec = corpus.load(robot)
+    values = parse_assignments(set_)
+    compiled = corpus.compile(spec, values)
+    settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))
+    res = simulate(compiled, gait_values, the_task, settings, seed=seed, record=record is not None)
+    if record is not None and res.recording is not None:
+        write_recording(record, res.recording, {
+            "robot": spec.name, "robot_params": dict(compiled.params), "gait": gait_values,
+            "task": task_name, "seed": seed, "score": res.score, "status": res.status.value,
+            "link_names": [link.name for link in compiled.links]})
+    terms = dict(res.terms)
+    line = verdict(terms, res.status, res.score)
+    if as_json:
+        out: dict[str, Any] = {"robot": spec.name, "params": dict(compiled.params),
+                               "gait": gait_values, "task": task_name, "seed": seed,
+                               "score": res.score, "status": res.status.value, "terms": terms,
+                               "timings": dict(res.timings), "verdict": line}
+        typer.echo(json.dumps(out, indent=2))
+        return
+    t = Table("term", "value")
+    for k, v in terms.items():
+        t.add_row(k, f"{v:.6g}")
+    console.print(t)
+    console.print(f"[bold]{spec.name}[/] {line}", highlight=False)
