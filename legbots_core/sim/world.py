@@ -17,10 +17,7 @@ the rotor angle, as the paper's motor measured its own hinge.
 
 from __future__ import annotations
 
-import ctypes
 import math
-import os
-import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,30 +31,6 @@ from legbots_core.robot.model import CompiledRobot, Link, matrix
 
 Array = NDArray[np.float64]
 
-
-def _connect_direct() -> int:
-    """``pb.connect(DIRECT)`` without the build banner it prints on stdout.
-
-    The banner would spoil machine-readable output (``--json``); it is written
-    through C's buffered stdout, so fd 1 is pointed at /dev/null and C's buffer
-    flushed before fd 1 is restored.
-    """
-    sys.stdout.flush()
-    try:
-        saved = os.dup(1)
-    except OSError:  # no file descriptor 1 (embedded interpreters)
-        client: int = pb.connect(pb.DIRECT)
-        return client
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        client = pb.connect(pb.DIRECT)
-        ctypes.CDLL(None).fflush(None)
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
-    return client
 
 REFLECTED_INERTIA_KGM2 = 1.0e-4
 """XL-320 rotor inertia reflected through its 238:1 gear train (≈2e-9 kg·m² × 238²).
@@ -226,7 +199,7 @@ class World:
                  q0: Array | None = None) -> None:
         self.robot, self.settings = robot, settings
         self.n_joints = len(robot.joints)
-        self._c: int = _connect_direct()
+        self._c: int = pb.connect(pb.DIRECT)
         try:
             self._build(np.zeros(self.n_joints) if q0 is None else np.asarray(q0, float))
         except BaseException:

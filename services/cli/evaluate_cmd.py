@@ -16,6 +16,8 @@ from legbots_core.scores import Status
 from legbots_core.sim.episode import SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings
 from services.cli.common import console, parse_assignments, user_errors
+from store.artifacts import open_store
+from store.cache import StoreCache
 from store.recording import write_recording
 
 RobotArg = Annotated[str, typer.Argument(help="Corpus id (r01) or path to a robot file.")]
@@ -78,6 +80,9 @@ def evaluate(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
     record: Annotated[Path | None, typer.Option(
         "--record", help="Keep the trajectory in a zarr group (DIR.zarr).")] = None,
+    store: Annotated[str | None, typer.Option(
+        "--store", help="Store root compiled parts go through (default: $LEGBOTS_STORE or "
+                        "~/.cache/legbots/store).")] = None,
 ) -> None:
     """Simulate one robot with one gait and print the score terms and a verdict."""
     the_task = task(task_name, duration)
@@ -85,7 +90,7 @@ def evaluate(
     gait_values.update(parse_assignments(gait_set, "--gait-set"))
     spec = corpus.load(robot)
     values = parse_assignments(set_)
-    compiled = corpus.compile(spec, values)
+    compiled = corpus.compile(spec, values, compile_fn=StoreCache(open_store(store)).solid)
     settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))
     res = simulate(compiled, gait_values, the_task, settings, seed=seed, record=record is not None)
     if record is not None and res.recording is not None:
