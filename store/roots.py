@@ -100,6 +100,11 @@ class LocalRoot:
         self.url = str(self.local)
 
     def _p(self, key: str) -> Path:
+        """The path of ``key``; keys never leave the root (a crafted manifest naming
+        ``../x`` is refused, not followed)."""
+        parts = key.split("/")
+        if key.startswith("/") or any(p in ("", ".", "..") for p in parts):
+            raise CacheError(f"store key {key!r} is not a plain relative path")
         return self.local / key
 
     def read_many(self, keys: list[str]) -> dict[str, bytes]:
