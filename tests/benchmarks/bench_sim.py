@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pybullet as pb
 
 from components import corpus
 from legbots_core.gait import gait_from_values
@@ -26,9 +27,18 @@ GAIT = {"z": 60.0, "dx": 40.0, "freq": 1.5}
 
 
 def bare_stepping_s(robot: Any, physics: PhysicsSettings, steps: int) -> float:
-    """Wall seconds of ``steps`` bare stepSimulation calls on the same model in its posture."""
+    """Wall seconds of ``steps`` bare stepSimulation calls on the same model in its posture.
+
+    Bullet's own position motors (set once, no Python in the loop) hold the
+    posture, so the robot stands on its feet with contacts like a walking one;
+    left limp it would collapse into many more contacts and step slower.
+    """
     q0 = Controller(robot, gait_from_values(len(robot.legs), GAIT)).targets(0.0)
     with World(robot, physics, q0) as w:
+        joints = w._actuated
+        pb.setJointMotorControlArray(w.body, joints, pb.POSITION_CONTROL,
+                                     targetPositions=q0.tolist(),
+                                     forces=[0.5] * len(joints), physicsClientId=w._c)
         t = time.perf_counter()
         for _ in range(steps):
             w.step()

@@ -198,5 +198,5 @@ def test_torque_is_bounded_and_follows_the_velocity_error(
     omega_set = max(-W_MAX, min(W_MAX, 30.0 * err))
     assert abs(tau) <= 0.5
     assert tau * (omega_set - omega) >= 0.0  # τ never pushes against ω* − ω
-    if tau == 0.0 and omega_set != omega:
+    if tau == 0.0 and 0.04 * (omega_set - omega) != 0.0:  # (a subnormal ω underflows to 0)
         assert abs(omega) >= W_MAX * (1.0 - 1e-12)  # only an exhausted limit gives zero

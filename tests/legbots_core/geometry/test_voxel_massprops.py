@@ -50,11 +50,10 @@ def cylinder_inertia(m: float, r: float, h: float) -> np.ndarray:
 
 
 def holed_box() -> tuple[csg.Node, float, np.ndarray, np.ndarray]:
-    """60×40×30 box with two vertical r5 holes at x=±15 and one r4 hole along x.
+    """60×40×30 box with two vertical r5 holes at x=±15 and one r4 hole along x at y=12.
 
-    The closed form subtracts ideal cylinders (parallel-axis theorem); the two
-    kinds of hole cross, so the crossing lens is added back approximately by
-    keeping the horizontal hole clear of the vertical ones.
+    The closed form subtracts ideal cylinders (parallel-axis theorem); the holes
+    do not meet, so the subtraction is exact.
     """
     b = csg.Box((60, 40, 30))
     hz = csg.Cylinder(5, 40)
@@ -172,7 +171,7 @@ def test_fixed_mass_is_spread_over_inside_voxels() -> None:
     assert p.mass_kg == 0.0167
     _, i_diag = box_closed_form((24, 36, 24))
     m_box = DENSITY * 24 * 36 * 24 * MM**3
-    assert rel(np.diag(p.inertia), i_diag * 0.0167 / m_box) < 1e-9 + 0.01
+    assert rel(np.diag(p.inertia), i_diag * 0.0167 / m_box) < 0.01
 
 
 def test_bad_mass_arguments_are_rejected() -> None:
@@ -207,6 +206,18 @@ def test_translation_by_lattice_steps_moves_only_the_com(step: tuple[int, int, i
     assert moved.mass_kg == pytest.approx(BASE.mass_kg, rel=1e-12)
     assert np.allclose(moved.com, BASE.com + np.asarray(step) * MM, rtol=0, atol=1e-12)
     assert np.allclose(moved.inertia, BASE.inertia, rtol=1e-9, atol=1e-16)
+
+
+@pytest.mark.parametrize("turn", [(0, 0, 90), (90, 0, 0), (0, 90, 0), (90, 0, 90)])
+def test_a_quarter_turn_rotates_the_voxel_inertia_tensor(turn: tuple[int, int, int]) -> None:
+    """Quarter turns map the voxel lattice onto itself: voxelizing the turned part gives
+    exactly the turned tensor (an independent check of ``transformed``)."""
+    m = tf.rotation_xyz(turn)
+    turned = props(SHAPE.rotate(turn), 1.0)
+    base = props(SHAPE, 1.0)
+    assert turned.mass_kg == pytest.approx(base.mass_kg, rel=1e-12)
+    assert np.allclose(turned.inertia, base.transformed(m).inertia, rtol=1e-9, atol=1e-15)
+    assert np.allclose(turned.com, base.transformed(m).com, atol=1e-12)
 
 
 @settings(max_examples=25, deadline=None)

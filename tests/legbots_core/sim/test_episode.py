@@ -75,6 +75,7 @@ def test_checkpoint_runs_stop_at_the_duration_without_reaching_all(robot: Compil
                    FAST)
     assert res.status is Status.OK
     assert res.terms["left"] >= 1 and res.score >= 1e6
+    assert res.terms["sim_time_s"] == pytest.approx(1.0)
 
 
 def test_bad_gait_input_is_rejected_before_simulating(robot: CompiledRobot) -> None:
@@ -100,4 +101,5 @@ def test_batched_ik_agrees_with_the_per_leg_reference(robot: CompiledRobot) -> N
         assert np.abs(tips - targets).max() < 1e-3
         assert np.all(got >= group.lower) and np.all(got <= group.upper)
         ref_tips = np.array([fk(c, q) for c, q in zip(chains, ref, strict=True)])
+        assert np.abs(ref_tips - targets).max() < 1e-3
         assert np.abs(tips - ref_tips).max() < 0.5

@@ -87,6 +87,7 @@ def test_backlash_play_on_the_ground_overshoots_only_at_impacts(robot: CompiledR
     half = 0.5 * s.backlash_rad
     assert np.percentile(plays, 99) <= half * 1.1
     assert plays.max() <= half * 1.5
+    assert plays.max() >= half * 0.9, "the play is used: the test can fail"
 
 
 def test_links_carry_the_voxel_inertias(robot: CompiledRobot) -> None:
