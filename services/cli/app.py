@@ -7,7 +7,16 @@ from typing import Annotated
 import typer
 
 from legbots_core import __version__
-from services.cli import components_cmd
+from services.cli import (
+    components_cmd,
+    corpus_cmd,
+    evaluate_cmd,
+    live_cmd,
+    runs_cmd,
+    store_cmd,
+    submit_cmd,
+    validate_cmd,
+)
 
 app = typer.Typer(
     name="legbots",
@@ -17,6 +26,17 @@ app = typer.Typer(
     add_completion=False,
 )
 app.add_typer(components_cmd.app, name="components")
+app.add_typer(store_cmd.app, name="store")
+app.add_typer(corpus_cmd.app, name="corpus")
+app.command("evaluate")(evaluate_cmd.evaluate)
+app.command("validate")(validate_cmd.validate)
+app.command("submit")(submit_cmd.submit)
+app.command("runs")(runs_cmd.runs)
+app.command("status")(runs_cmd.status)
+app.command("best")(runs_cmd.best)
+app.command("view")(live_cmd.view)
+app.command("watch")(live_cmd.watch)
+app.command("replay")(live_cmd.replay)
 
 
 def _version(value: bool) -> None:

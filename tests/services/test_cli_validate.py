@@ -277,7 +277,8 @@ def check(workdir: Path, text: str, path: tuple[str, ...] | None) -> None:
         return
     assert out.startswith("error: "), out
     if path is None:  # garbled text: a syntax error or some key
-        assert "invalid TOML" in out or re.match(r"error: \S+?(:\d+)?: \S+: ", out), out
+        key_path = r'(?:[^\s"]|"[^"]*")+'  # parts may be quoted: gait.search." x"
+        assert "invalid TOML" in out or re.match(rf"error: \S+?(:\d+)?: {key_path}: ", out), out
         return
     names = {".".join(path[:i]) for i in range(1, len(path) + 1)}
     named = re.match(r"error: \S+?(:\d+)?: (\S+): ", out)

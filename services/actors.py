@@ -1,0 +1,314 @@
+"""Ray: the local runtime, the evaluator actors and a fault-tolerant pool (ray's only home).
+
+Evaluator actors are thin shells over :func:`services.evaluation.evaluate_request`.
+They restart when their process dies (``max_restarts=-1``); the call in flight
+then fails with a ``RayActorError`` and the pool dispatches the same request
+again, to whichever actor is free: evaluations are deterministic, so a retry
+gives the same record, and the pool returns each candidate exactly once.
+Actors are recycled (replaced by fresh processes) after a number of evaluations,
+against the slow leaks of long-lived PyBullet processes.
+
+Loopback by default (ECOSYSTEM §2): ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``
+makes Ray advertise 127.0.0.1 instead of the machine's address, usage stats
+are off, and the dashboard listens on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import ray
+from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
+from ray.util.metrics import Counter, Gauge, Histogram
+
+from legbots_core.errors import LegbotsError
+from legbots_core.scores import PENALTIES, Status
+from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+from services.streaming import StreamError, WorkerStream
+
+NAMESPACE = "legbots"
+LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
+
+
+def loopback_environment() -> None:
+    """Set the variables that keep a Ray started from this process on 127.0.0.1."""
+    for k, v in LOOPBACK_ENV.items():
+        os.environ.setdefault(k, v)
+
+
+@dataclass(frozen=True)
+class Runtime:
+    """Where the driver is connected.
+
+    Attributes:
+        address: GCS address of the cluster.
+        dashboard_url: the dashboard's URL, or None without one.
+        embedded: this process started the cluster (and stops it).
+    """
+
+    address: str
+    dashboard_url: str | None
+    embedded: bool
+
+
+def connect(address: str | None = None, *, num_cpus: int | None = None, dashboard: bool = True,
+            dashboard_port: int = 8265) -> Runtime:
+    """Attach to a cluster (``address``, or ``RAY_ADDRESS`` inside a Ray job) or start one.
+
+    Args:
+        address: a cluster address; None starts an embedded local Ray unless the
+            process runs inside a Ray job.
+        num_cpus: CPUs of an embedded cluster (default: all).
+        dashboard: start the dashboard with an embedded cluster (needs ray[default]).
+        dashboard_port: its port (on 127.0.0.1).
+    """
+    loopback_environment()
+    if ray.is_initialized():
+        ctx = ray.get_runtime_context()
+        return Runtime(ctx.gcs_address, None, False)
+    if address is None and "RAY_ADDRESS" not in os.environ:
+        info = ray.init(num_cpus=num_cpus, include_dashboard=dashboard,
+                        dashboard_host="127.0.0.1", dashboard_port=dashboard_port,
+                        namespace=NAMESPACE, log_to_driver=False, configure_logging=False)
+        url = info.dashboard_url or None
+        return Runtime(info.address_info["gcs_address"], f"http://{url}" if url else None, True)
+    info = ray.init(address=address, namespace=NAMESPACE, log_to_driver=False,
+                    configure_logging=False)
+    return Runtime(info.address_info["gcs_address"], info.dashboard_url or None, False)
+
+
+def cluster_cpus() -> int:
+    """CPUs of the connected cluster (evaluator actors take one each)."""
+    return int(ray.cluster_resources().get("CPU", 1))
+
+
+def shutdown(rt: Runtime) -> None:
+    """Disconnect (and stop an embedded cluster)."""
+    if ray.is_initialized():
+        ray.shutdown()
+
+
+@ray.remote(max_restarts=-1, max_task_retries=0, num_cpus=1)
+class Evaluator:
+    """One worker process: one PyBullet client at a time, compiled robots kept by key."""
+
+    def __init__(self, run_id: str, index: int, stream_endpoint: str | None = None) -> None:
+        self.stream = _worker_stream(stream_endpoint, run_id, index)
+        self.ctx = WorkerContext() if self.stream is None else self.stream.context
+        self.run_id, self.index = run_id, index
+        tags = {"run": run_id}
+        keys = ("run",)
+        self.m_evals = Counter("legbots_evaluations", "Evaluations finished", keys)
+        self.m_seconds = Histogram("legbots_evaluation_seconds", "Wall time of one evaluation",
+                                   [0.1, 0.25, 0.5, 1, 2, 4, 8, 16, 32], keys)
+        self.m_hits = Counter("legbots_robot_cache_hits", "Compiled robots reused", keys)
+        self.m_misses = Counter("legbots_robot_cache_misses", "Robots compiled", keys)
+        for m in (self.m_evals, self.m_seconds, self.m_hits, self.m_misses):
+            m.set_default_tags(tags)
+
+    def evaluate(self, request: Mapping[str, Any]) -> dict[str, Any]:
+        """Run one request (see services.evaluation)."""
+        hits, misses = self.ctx.hits, self.ctx.misses
+        if self.stream is None:
+            rec = evaluate_request(EvalRequest.from_dict(request), self.ctx)
+        else:
+            with self.stream.evaluation(request) as frames:
+                rec = evaluate_request(EvalRequest.from_dict(request), self.ctx, frames.on_frame)
+                frames.end({k: rec.get(k) for k in ("score", "status", "robot_key")})
+        self.m_evals.inc()
+        self.m_seconds.observe(rec["timings_s"].get("total_s", 0.0))
+        if self.ctx.hits > hits:
+            self.m_hits.inc(self.ctx.hits - hits)
+        if self.ctx.misses > misses:
+            self.m_misses.inc(self.ctx.misses - misses)
+        rec["worker"] = self.index
+        return rec
+
+    def pid(self) -> int:
+        """The worker's process id (tests kill it)."""
+        return os.getpid()
+
+    def close(self) -> None:
+        """Close the worker's zenoh session (before the actor is killed)."""
+        if self.stream is not None:
+            self.stream.close()
+            self.stream = None
+
+
+def _worker_stream(ep: str | None, run_id: str, index: int) -> WorkerStream | None:
+    """The worker's live stream, or None when not streaming or no hub listens (best effort)."""
+    if ep is None:
+        return None
+    try:
+        return WorkerStream(ep, run_id, index)
+    except StreamError:
+        return None
+
+
+def _failed(request: Mapping[str, Any], error: str) -> dict[str, Any]:
+    """The record of a request whose worker raised or kept dying (not memoized: retried
+    when the run resumes)."""
+    return {"candidate_id": request["candidate_id"], "score": PENALTIES[Status.FAILED],
+            "status": Status.FAILED.value, "terms": {}, "timings_s": {}, "error": error,
+            "seed": request.get("seed"), "robot_key": None, "memo_key": None}
+
+
+class EvaluatorPool:
+    """A fixed number of named evaluator actors and a dispatcher over them.
+
+    Args:
+        run_id: names the actors ``<run_id>-eval-<k>`` in the legbots namespace.
+        workers: number of actors (one CPU each).
+        recycle_after: replace an actor by a fresh process after this many evaluations.
+        max_attempts: a request whose worker died this many times is recorded as failed.
+        stream_endpoint: zenoh hub the workers publish live states to (None: no streaming).
+        store_root: the artifact store the workers compile parts through (their
+            ``LEGBOTS_STORE``; None: the workers' default).
+    """
+
+    def __init__(self, run_id: str, workers: int, recycle_after: int = 500,
+                 max_attempts: int = 5, stream_endpoint: str | None = None,
+                 store_root: str | None = None) -> None:
+        self.run_id, self.recycle_after, self.max_attempts = run_id, recycle_after, max_attempts
+        self.stream_endpoint = stream_endpoint
+        env = {"OPENBLAS_NUM_THREADS": "1"}  # small BLAS calls: threads only contend
+        if store_root is not None:
+            env["LEGBOTS_STORE"] = str(store_root)
+        self.runtime_env: dict[str, Any] = {"env_vars": env}
+        self.actors = [self._spawn(k) for k in range(workers)]
+        self.done_by = [0] * workers
+        self.lost = 0
+        self.best = Gauge("legbots_best_score", "Best score so far", ("run",))
+        self.best.set_default_tags({"run": run_id})
+        self.evals_total = Counter("legbots_coordinator_evaluations",
+                                   "Evaluations collected by the coordinator", ("run",))
+        self.evals_total.set_default_tags({"run": run_id})
+
+    def _spawn(self, k: int) -> Any:
+        name = f"{self.run_id}-eval-{k}"
+        try:  # a leftover from a killed coordinator: replace it
+            ray.kill(ray.get_actor(name, namespace=NAMESPACE), no_restart=True)
+        except ValueError:
+            pass
+        return Evaluator.options(name=name, namespace=NAMESPACE,
+                                 runtime_env=self.runtime_env).remote(
+            self.run_id, k, self.stream_endpoint)
+
+    def pids(self) -> list[int]:
+        """Process ids of the actors."""
+        return list(ray.get([a.pid.remote() for a in self.actors]))
+
+    def run(self, requests: Iterable[Mapping[str, Any]],
+            on_result: Callable[[dict[str, Any]], None] | None = None) -> dict[str, dict[str, Any]]:
+        """Evaluate every request; results by candidate id, each exactly once.
+
+        Results are collected as they complete (any order); a worker that dies
+        mid-evaluation is restarted by Ray and its request dispatched again.
+        """
+        queue = deque(dict(r) for r in requests)
+        attempts: dict[str, int] = {}
+        idle = deque(range(len(self.actors)))
+        pending: dict[Any, tuple[int, dict[str, Any]]] = {}
+        out: dict[str, dict[str, Any]] = {}
+        while queue or pending:
+            while queue and idle:
+                k = idle.popleft()
+                req = queue.popleft()
+                pending[self.actors[k].evaluate.remote(req)] = (k, req)
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                k, req = pending.pop(ref)
+                cid = req["candidate_id"]
+                try:
+                    rec = ray.get(ref)
+                except RayActorError:
+                    self.lost += 1
+                    attempts[cid] = attempts.get(cid, 0) + 1
+                    if attempts[cid] < self.max_attempts:
+                        queue.appendleft(req)
+                        idle.append(k)
+                        continue
+                    rec = _failed(req, f"worker died {attempts[cid]} times")
+                except RayTaskError as e:  # a bug in the worker: record, do not crash the run
+                    rec = _failed(req, f"{type(e).__name__}: {e}")
+                if cid not in out:
+                    out[cid] = rec
+                    self.evals_total.inc()
+                    if on_result is not None:
+                        on_result(rec)
+                self.done_by[k] += 1
+                idle.append(k)
+        self._recycle()
+        return out
+
+    def set_best(self, score: float) -> None:
+        """Publish the best score as a Ray metric."""
+        self.best.set(score)
+
+    def _recycle(self) -> None:
+        for k, n in enumerate(self.done_by):
+            if n >= self.recycle_after:
+                _close_actors([self.actors[k]])
+                ray.kill(self.actors[k], no_restart=True)
+                self.actors[k] = self._spawn(k)
+                self.done_by[k] = 0
+
+    def close(self) -> None:
+        """Close the actors' zenoh sessions, then kill the actors."""
+        _close_actors(self.actors)
+        for a in self.actors:
+            try:
+                ray.kill(a, no_restart=True)
+            except Exception:  # already gone
+                pass
+
+
+def _close_actors(actors: list[Any], timeout_s: float = 5.0) -> None:
+    """Ask actors to close their sessions (a dead or hung actor is skipped)."""
+    try:
+        ray.get([a.close.remote() for a in actors], timeout=timeout_s)
+    except Exception:  # dead, restarting or hung: killing it next is enough
+        pass
+
+
+def wait_until_ready(pool: EvaluatorPool, timeout_s: float = 60.0) -> None:
+    """Block until every actor answers (actor start-up is a few seconds)."""
+    deadline = time.monotonic() + timeout_s
+    for a in pool.actors:
+        try:
+            ray.get(a.pid.remote(), timeout=max(0.1, deadline - time.monotonic()))
+        except GetTimeoutError:
+            raise TimeoutError("evaluator actors did not start") from None
+
+
+def submit_job(address: str, entrypoint: str, submission_id: str,
+               working_dir: str | None = None, env: Mapping[str, str] | None = None) -> str:
+    """Submit ``entrypoint`` as a Ray Job to the cluster whose dashboard is ``address``.
+
+    Returns the submission id; a job already submitted under that id is left alone
+    (submitting the same experiment again resumes it when that job ends).
+    """
+    from ray.job_submission import JobSubmissionClient
+
+    try:
+        client = JobSubmissionClient(address)
+    except Exception as e:  # unreachable, not a dashboard, refused token...
+        raise LegbotsError(f"--address {address}: cannot reach a Ray dashboard there "
+                           f"({type(e).__name__}: {e})") from None
+    runtime_env: dict[str, Any] = {"env_vars": {**LOOPBACK_ENV, **dict(env or {})}}
+    if working_dir is not None:
+        runtime_env["working_dir"] = working_dir
+    try:
+        existing = client.get_job_status(submission_id)
+    except Exception:  # unknown id: submit it
+        existing = None
+    if existing is not None and not existing.is_terminal():
+        return submission_id
+    sid = submission_id if existing is None else f"{submission_id}-{int(time.time())}"
+    return str(client.submit_job(entrypoint=entrypoint, submission_id=sid,
+                                 runtime_env=runtime_env))

@@ -1,0 +1,190 @@
+"""``legbots submit``: run an experiment locally (embedded Ray) or on a cluster (Ray Jobs)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shlex
+import shutil
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.live import Live
+
+from legbots_core.errors import LegbotsError
+from legbots_core.experiment_bind import strategy_settings
+from legbots_core.experiment_campaign import Run, load_runs
+from legbots_core.experiment_model import Experiment, run_id, simulation_dict, to_dict
+from services import actors, streaming
+from services.cli.common import console, user_errors
+from services.cli.validate_cmd import check_run
+from services.coordinator import Coordinator, Problem
+from services.progress import Display
+from services.runs import run_status
+from store import ledger as ledgers
+from store.roots import LocalRoot, open_root
+
+
+def local_root(store: str | None, exp: Experiment) -> Path:
+    """The local directory holding artifacts and run ledgers.
+
+    Raises:
+        LegbotsError: the root is a URL (ledgers need a local directory for now).
+    """
+    root = open_root(store or exp.store_root)
+    if not isinstance(root, LocalRoot):
+        raise LegbotsError(f"{root.url}: run ledgers need a local store root (a directory); "
+                           "object-store roots serve artifacts only")
+    root.local.mkdir(parents=True, exist_ok=True)
+    return root.local
+
+
+def _workers(exp: Experiment, override: int | None) -> int:
+    if override is not None:
+        return max(1, override)
+    if exp.workers == "auto":
+        return max(1, os.cpu_count() or 1)
+    return int(exp.workers)
+
+
+def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
+              dashboard: bool, quiet: bool, stream: str | None = None) -> dict[str, Any]:
+    """Run one experiment to its end on an embedded (or the job's) Ray; returns a summary."""
+    exp = run.experiment
+    space, _ = check_run(run, {})
+    settings = strategy_settings(exp, space)
+    rid = run_id(exp)
+    root = local_root(store, exp)
+    run_path = ledgers.run_dir(root, rid)
+    if restart and run_path.exists():
+        if run_status(root, rid) == "running":
+            raise LegbotsError(f"run {rid} is running (its ledger is locked): stop it before "
+                               "--restart")
+        shutil.rmtree(run_path)
+    resumed = run_path.exists()
+    problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
+                      _simulation_table(exp), exp.seed)
+    rt = actors.connect(num_cpus=None, dashboard=dashboard)
+    try:
+        return _run_connected(run, rt, root, rid, run_path, resumed, problem, settings, space,
+                              _workers(exp, workers), quiet, stream)
+    finally:
+        if rt.embedded:
+            actors.shutdown(rt)
+
+
+def _run_connected(run: Run, rt: actors.Runtime, root: Path, rid: str, run_path: Path,
+                   resumed: bool, problem: Problem, settings: Any, space: Any, n: int,
+                   quiet: bool, stream: str | None) -> dict[str, Any]:
+    exp = run.experiment
+    cpus = actors.cluster_cpus()
+    if n > cpus:
+        console.print(f"{n} workers asked, the cluster has {cpus} CPUs: using {cpus}",
+                      highlight=False)
+        n = cpus
+    console.print(f"run [bold]{rid}[/] ({'resumed' if resumed else 'new'}): {exp.robot.ref}, "
+                  f"{exp.task.name}, dimension {space.dimension}, {n} workers", highlight=False)
+    if rt.dashboard_url:
+        console.print(f"Ray dashboard: {rt.dashboard_url}", highlight=False)
+    console.print(f"run directory: {run_path}", highlight=False)
+    live = streaming.open_run_stream(exp.streaming.enabled, rid, exp.streaming.endpoint, stream)
+    if live is not None:
+        console.print(f"live: legbots view --connect {live.endpoint} --run {rid}", highlight=False)
+    pool = actors.EvaluatorPool(rid, n, stream_endpoint=live.endpoint if live else None,
+                                store_root=str(root))
+    display = Display(rid, exp.budget.max_evaluations)
+
+    def on_progress(p: Any) -> None:
+        display.update(p)
+        if live is not None:
+            live.progress(p)
+
+    coord = Coordinator(rid, problem, settings, pool, root, exp.budget.max_wall_s,
+                        on_progress=on_progress,
+                        meta={"experiment": to_dict(exp), "source": exp.source,
+                              "robot_params": list(space.morphology.names)
+                              + [n for n, _ in space.morphology_fixed]})
+    interrupted = False
+    try:
+        if quiet:
+            strategy = coord.run()
+        else:
+            with Live(display, console=console, refresh_per_second=4, transient=False):
+                strategy = coord.run()
+    except KeyboardInterrupt:
+        interrupted = True
+        strategy = None
+    finally:
+        pool.close()
+        if live is not None:
+            live.close()
+    st = coord.progress
+    if interrupted:
+        console.print(f"stopped at a resumable point: run `legbots submit {exp.source}` again "
+                      "to resume", highlight=False)
+    summary = {"run_id": rid, "run_dir": str(run_path), "best_score": st.best_score,
+               "best_terms": st.best_terms, "best_candidate": st.best_candidate,
+               "evaluations": st.evaluations, "finished": bool(strategy and strategy.finished),
+               "interrupted": interrupted}
+    return summary
+
+
+def _simulation_table(exp: Experiment) -> dict[str, Any]:
+    return simulation_dict(exp.simulation)
+
+
+@user_errors
+def submit(
+    file: Annotated[Path, typer.Argument(help="Experiment or campaign file (TOML).")],
+    address: Annotated[str | None, typer.Option(
+        "--address", help="Ray dashboard of a cluster, http://HOST:8265 (submits a Ray Job).")
+    ] = None,
+    restart: Annotated[bool, typer.Option(
+        "--restart", help="Start afresh instead of resuming.")] = False,
+    workers: Annotated[int | None, typer.Option(
+        "--workers", help="Evaluator actors (default: the experiment's).")] = None,
+    store: Annotated[str | None, typer.Option(
+        "--store", help="Store root (default: $LEGBOTS_STORE or ~/.cache/legbots/store).")
+    ] = None,
+    no_dashboard: Annotated[bool, typer.Option(
+        "--no-dashboard", help="Do not start the Ray dashboard.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No live display.")] = False,
+    stream: Annotated[str | None, typer.Option(
+        "--stream", help="zenoh endpoint to listen on for viewers (default: $LEGBOTS_ZENOH, "
+        "then the experiment's [streaming], tcp/127.0.0.1:7447).")] = None,
+) -> None:
+    """Run an experiment; submitting the same experiment again resumes it."""
+    runs = load_runs(file)
+    if address is not None:
+        for run in runs:
+            check_run(run, {})
+        rid = run_id(runs[0].experiment) if len(runs) == 1 else \
+            f"{file.stem}-{hashlib.sha256(file.read_bytes()).hexdigest()[:12]}"
+        args = ["legbots", "submit", file.name, "--quiet"]
+        if restart:
+            args.append("--restart")
+        if store:
+            args += ["--store", store]
+        if workers is not None:
+            args += ["--workers", str(workers)]
+        sid = actors.submit_job(address, shlex.join(args), rid,
+                                working_dir=str(file.resolve().parent))
+        console.print(f"submitted {len(runs)} run(s) as Ray job {sid}; follow it with\n"
+                      f"  RAY_ADDRESS={address} ray job logs --follow {sid}\n"
+                      f"  legbots runs", highlight=False)
+        return
+    for run in runs:
+        s = run_local(run, store, restart, workers, not no_dashboard, quiet, stream)
+        if s["interrupted"]:
+            raise typer.Exit(130)
+        best = s["best_terms"]
+        console.print(f"\n[bold]{s['run_id']}[/]: {s['evaluations']} evaluations, best score "
+                      f"{s['best_score']:.5g}", highlight=False)
+        if "x_mm" in best:
+            console.print(f"  best walk: {best['x_mm']:.0f} mm forward in "
+                          f"{best['duration_s']:.0f} s ({best['speed_mm_s']:.0f} mm/s), energy "
+                          f"{best['energy_nms']:.2f} N·m·s", highlight=False)
+        console.print(f"  results: {s['run_dir']}\n  next: legbots best {s['run_id']}   "
+                      f"(parameters, and the commands to replay or export it)",
+                      highlight=False)

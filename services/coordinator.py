@@ -1,0 +1,274 @@
+"""The coordinator: ask a generation, dispatch it, collect, tell once, log, checkpoint.
+
+The loop of DESIGN (Coordinator) around :class:`legbots_core.strategy.Strategy`:
+
+1. ``ask()`` the next generation (normalized candidates with content ids);
+2. decode each candidate into morphology (rounded to whole mm by the compiler)
+   and gait values, and into an evaluation request;
+3. take results already in the ledger (same memo key: a resumed run re-uses
+   finished work), dispatch the rest to the evaluator pool and collect them as
+   they complete, matched by candidate id;
+4. ``tell()`` the whole generation once (failures carry explicit penalties),
+   append every new evaluation and the generation's statistics to the ledger,
+   checkpoint the strategy, report progress.
+
+The final result depends only on the experiment: not on the number of workers,
+nor on completion order, nor on interruptions (the strategy resumes from its
+last checkpoint and re-asks the same generation; the ledger serves what was
+already evaluated).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from legbots_core.experiment_bind import SearchSpace
+from legbots_core.strategy import Candidate, Strategy, StrategySettings
+from services.evaluation import CODE_VERSION, EvalRequest
+from store import ledger as ledgers
+
+
+class Pool(Protocol):
+    """What the coordinator needs from an evaluator pool (services.actors.EvaluatorPool)."""
+
+    def run(self, requests: list[dict[str, Any]],
+            on_result: Callable[[dict[str, Any]], None] | None = None
+            ) -> dict[str, dict[str, Any]]: ...
+
+    def set_best(self, score: float) -> None: ...
+
+
+@dataclass(frozen=True)
+class Problem:
+    """The search space and how a candidate becomes an evaluation request.
+
+    Attributes:
+        robot: corpus id or robot file path.
+        space: what is searched and what is fixed (legbots_core.experiment_bind).
+        task: task name.
+        duration_s: episode length (None: the task's).
+        simulation: the experiment's ``[simulation]`` table.
+        seed: evaluation seed (evaluations are deterministic; the seed drives the
+            stochastic IK when it is chosen).
+    """
+
+    robot: str
+    space: SearchSpace
+    task: str = "walk"
+    duration_s: float | None = None
+    simulation: Mapping[str, Any] = field(default_factory=dict)
+    seed: int = 1
+
+    @property
+    def dimension(self) -> int:
+        """d = searched morphology + searched gait parameters."""
+        return self.space.dimension
+
+    def decode(self, x: tuple[float, ...]) -> tuple[dict[str, float], dict[str, float]]:
+        """(robot values, gait values) of a normalized vector; morphology in whole units."""
+        robot, gait = self.space.decode(np.asarray(x))
+        return {n: _round_half_away(v) for n, v in robot.items()}, gait
+
+    def request(self, c: Candidate) -> EvalRequest:
+        """The evaluation request of candidate ``c``."""
+        robot, gait = self.decode(c.x)
+        return EvalRequest(c.id, self.robot, robot, gait, self.task, self.duration_s,
+                           dict(self.simulation), self.seed)
+
+
+def _round_half_away(v: float) -> float:
+    """Whole mm (or degrees), half away from zero, as the compiler and the paper's cache."""
+    return math.copysign(math.floor(abs(v) + 0.5), v) + 0.0
+
+
+@dataclass
+class Progress:
+    """What the progress display shows after each evaluation and generation."""
+
+    generation: int = 0
+    run: int = 0
+    regime: str = "default"
+    popsize: int = 0
+    sigma: float = 0.0
+    evaluations: int = 0
+    new_evaluations: int = 0
+    reused: int = 0
+    best_score: float = math.inf
+    best_terms: dict[str, float] = field(default_factory=dict)
+    best_candidate: str = ""
+    elapsed_s: float = 0.0
+    max_evaluations: int | None = None
+    finished: bool = False
+    failures: int = 0
+    robot_hits: int = 0
+    robot_lookups: int = 0
+    last_worker: int = -1
+
+    @property
+    def evals_per_s(self) -> float:
+        """New evaluations per wall second."""
+        return self.new_evaluations / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+    @property
+    def eta_s(self) -> float | None:
+        """Seconds to the evaluation budget at the current rate (None without one)."""
+        if self.max_evaluations is None or self.evals_per_s <= 0:
+            return None
+        return max(0, self.max_evaluations - self.evaluations) / self.evals_per_s
+
+
+def _penalized_value(rec: Mapping[str, Any]) -> float:
+    v = float(rec["score"])
+    return v if math.isfinite(v) else 5e9
+
+
+class Coordinator:
+    """Drives one run to completion (or until ``stop()`` / the wall budget).
+
+    Args:
+        run_id: the run's id (ledger name).
+        problem: search space and request template.
+        settings: strategy settings (dimension must match the problem).
+        pool: evaluator pool.
+        ledger_root: the local store root holding run ledgers.
+        max_wall_s: stop (resumably) after this many wall seconds.
+        on_progress: called after every evaluation and every generation.
+        meta: written once as the ledger's first record (type ``run``): what the run
+            is (experiment, robot, task), for ``legbots runs`` and ``legbots best``.
+    """
+
+    def __init__(self, run_id: str, problem: Problem, settings: StrategySettings, pool: Pool,
+                 ledger_root: Path, max_wall_s: float | None = None,
+                 on_progress: Callable[[Progress], None] | None = None,
+                 meta: Mapping[str, Any] | None = None) -> None:
+        if settings.dimension != problem.dimension:
+            raise ValueError("strategy dimension does not match the problem")
+        self.run_id, self.problem, self.settings, self.pool = run_id, problem, settings, pool
+        self.root, self.max_wall_s, self.on_progress = ledger_root, max_wall_s, on_progress
+        self._stop = False
+        self.meta = dict(meta or {})
+        self.progress = Progress(max_evaluations=settings.max_evaluations)
+
+    def stop(self) -> None:
+        """Ask the loop to stop at the next generation boundary (resumable)."""
+        self._stop = True
+
+    def _restore(self) -> tuple[Strategy, dict[str, dict[str, Any]]]:
+        """The strategy from its last checkpoint, and the ledger's evaluations by memo key."""
+        memo: dict[str, dict[str, Any]] = {}
+        blob = None
+        generations = 0
+        if self.run_id in ledgers.runs(self.root):
+            for r in ledgers.read(self.root, self.run_id).records:
+                if r.get("type") == "evaluation" and r.get("memo_key"):
+                    memo[r["memo_key"]] = r
+                generations += r.get("type") == "generation"
+            blob = ledgers.load_checkpoint(self.root, self.run_id, "strategy")
+        strategy = (Strategy.restore(blob, expected=self.settings) if blob is not None
+                    else Strategy(self.settings))
+        for rec in memo.values():
+            self._track_best(rec)
+        self.progress.generation = generations
+        self.progress.evaluations = strategy.status.evaluations
+        return strategy, memo
+
+    def _track_best(self, rec: Mapping[str, Any]) -> None:
+        p = self.progress
+        if rec["status"] != "ok":
+            p.failures += 1
+        if _penalized_value(rec) < p.best_score:
+            p.best_score = _penalized_value(rec)
+            p.best_terms = dict(rec.get("terms", {}))
+            p.best_candidate = rec["candidate_id"]
+
+    def _log(self, log: ledgers.LedgerWriter, rec: Mapping[str, Any], params: Mapping[str, Any],
+             generation: int) -> None:
+        """One evaluation in the ledger: the fields of LedgerWriter.evaluation and the record."""
+        log.append("evaluation", {
+            "candidate_id": rec["candidate_id"], "generation": generation,
+            "params": dict(params), "score": rec["score"], "terms": rec.get("terms", {}),
+            "scores": {"score": rec["score"], **rec.get("terms", {})},
+            "status": rec["status"], "timings_s": rec.get("timings_s", {}),
+            "robot_address": rec.get("robot_address"), "robot_key": rec.get("robot_key"),
+            "seed": rec.get("seed"), "code_version": rec.get("code_version", CODE_VERSION),
+            "memo_key": rec.get("memo_key"), "worker": rec.get("worker"),
+            "error": rec.get("error")})
+
+    def run(self) -> Strategy:
+        """Run until the strategy finishes, the budget is used or ``stop()`` is called."""
+        t0 = time.monotonic()
+        strategy, memo = self._restore()
+        p = self.progress
+        with ledgers.LedgerWriter(self.root, self.run_id) as log:
+            if log.seq == 0:  # a new ledger: what the run is, for `legbots runs` and `best`
+                log.append("run", {"run_id": self.run_id, "robot": self.problem.robot,
+                                   "task": self.problem.task, "dimension": self.problem.dimension,
+                                   "code_version": CODE_VERSION, **self.meta})
+            pr = self.problem  # what `legbots replay` needs to re-simulate an evaluation
+            log.append("problem", {"robot": pr.robot, "task": pr.task, "duration_s": pr.duration_s,
+                                   "simulation": dict(pr.simulation), "seed": pr.seed})
+            while not strategy.finished and not self._stop:
+                if self.max_wall_s is not None and time.monotonic() - t0 >= self.max_wall_s:
+                    break
+                cands = strategy.ask()
+                generation = p.generation
+                reqs = {c.id: self.problem.request(c) for c in cands}
+                params = {cid: {**r.robot_values, **r.gait_values} for cid, r in reqs.items()}
+                results: dict[str, Mapping[str, Any]] = {}
+                todo = []
+                for cid, req in reqs.items():
+                    hit = memo.get(req.memo_key())
+                    if hit is not None:
+                        results[cid] = {**hit, "candidate_id": cid}
+                        p.reused += 1
+                    else:
+                        todo.append(req.as_dict())
+
+                def collected(rec: dict[str, Any], params: dict[str, Any] = params,
+                              generation: int = generation) -> None:
+                    # Logged as it arrives: a coordinator killed mid-generation loses nothing.
+                    self._log(log, rec, params[rec["candidate_id"]], generation)
+                    if rec.get("memo_key"):  # a worker's failure record may have none
+                        memo[rec["memo_key"]] = rec
+                    p.last_worker = int(rec.get("worker", -1))
+                    if "robot_cache" in rec:
+                        p.robot_lookups += 1
+                        p.robot_hits += rec["robot_cache"] == "hit"
+                    p.new_evaluations += 1
+                    p.evaluations += 1
+                    self._track_best(rec)
+                    p.elapsed_s = time.monotonic() - t0
+                    if self.on_progress is not None:
+                        self.on_progress(p)
+
+                if todo:
+                    results.update(self.pool.run(todo, on_result=collected))
+                values = {cid: _penalized_value(results[cid]) for cid in reqs}
+                strategy.tell(values)
+                st = strategy.status
+                p.generation += 1
+                p.run, p.regime, p.popsize, p.sigma = st.run, str(st.regime), st.popsize, st.sigma
+                p.evaluations = st.evaluations
+                p.elapsed_s = time.monotonic() - t0
+                p.finished = st.finished
+                log.generation(p.generation, {
+                    "run": st.run, "regime": str(st.regime), "popsize": st.popsize,
+                    "sigma": st.sigma, "evaluations": st.evaluations, "best_f": st.best_f,
+                    "generation_best": min(values.values()),
+                    "generation_median": float(np.median(list(values.values())))})
+                log.checkpoint("strategy", strategy.checkpoint())
+                self.pool.set_best(p.best_score)
+                if self.on_progress is not None:
+                    self.on_progress(p)
+            if strategy.finished:
+                st = strategy.status
+                log.append("finished", {"evaluations": st.evaluations, "best_f": st.best_f,
+                                        "best_candidate": p.best_candidate})
+        return strategy

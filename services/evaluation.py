@@ -1,0 +1,201 @@
+"""The evaluation a worker runs: a plain request in, a plain record out.
+
+Requests and records are JSON-native dicts, so they cross process and machine
+boundaries (Ray, ledgers) without pickling code objects, and their canonical
+form gives the memo key: the same rounded morphology, gait, task, settings and
+seed always give the same evaluation (DESIGN, Coordinator).
+
+The function is deterministic (a fresh PyBullet world per evaluation) and
+never raises for a bad simulation: an exception while compiling or simulating
+becomes status ``failed`` with its explicit penalty and the error text.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import math
+import os
+import time
+import traceback
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from components import corpus
+from legbots_core import __version__
+from legbots_core.robot import CompiledRobot, RobotSpec
+from legbots_core.scores import PENALTIES, Status
+from legbots_core.servo import ServoParams
+from legbots_core.sim.episode import FrameCallback, SimSettings, simulate, task
+from legbots_core.sim.world import PhysicsSettings
+from store.artifacts import open_store
+from store.cache import StoreCache
+
+
+def single_blas_thread() -> bool:
+    """Run numpy's OpenBLAS on one thread, as in Ray workers (which start with one).
+
+    Matrix products summed over several threads differ in the last bits, and the
+    simulation amplifies that: a replay must use the workers' thread count to give
+    bit-identical terms. Returns False when numpy's OpenBLAS is not found.
+    """
+    libs = Path(np.__file__).resolve().parent.parent / "numpy.libs"
+    for lib in sorted(libs.glob("libscipy_openblas*.so*")):
+        dll = ctypes.CDLL(str(lib))
+        for fn in ("scipy_openblas_set_num_threads64_", "openblas_set_num_threads"):
+            if hasattr(dll, fn):
+                getattr(dll, fn)(1)
+                return True
+    return False
+
+
+single_blas_thread()  # every process that evaluates: the CLI, the coordinator, the workers
+
+PACKAGES = ("legbots_core", "components", "store", "services")
+
+
+def _code_digest() -> str:
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for pkg in PACKAGES:
+        for p in sorted((root / pkg).rglob("*")):
+            if p.suffix in (".py", ".toml") and "__pycache__" not in p.parts:
+                h.update(str(p.relative_to(root)).encode())
+                h.update(p.read_bytes())
+    return h.hexdigest()[:12]
+
+
+CODE_VERSION = f"{__version__}+{_code_digest()}"
+"""The package version and a digest of the sources that ran the evaluation."""
+
+
+@dataclass(frozen=True)
+class EvalRequest:
+    """One evaluation to run (JSON-native fields only).
+
+    Attributes:
+        candidate_id: the strategy's id for the candidate.
+        robot: corpus id or robot file path.
+        robot_values: morphology parameters (rounded by the compiler).
+        gait_values: controller parameters.
+        task: task name (legbots_core.sim.episode.TASKS).
+        duration_s: episode length, s (None: the task's).
+        simulation: the ``[simulation]`` table of the experiment (see
+            legbots_core.experiment_model.simulation_dict); missing keys take defaults.
+        seed: the evaluation's seed.
+    """
+
+    candidate_id: str
+    robot: str
+    robot_values: Mapping[str, float]
+    gait_values: Mapping[str, float]
+    task: str = "walk"
+    duration_s: float | None = None
+    simulation: Mapping[str, Any] = field(default_factory=dict)
+    seed: int = 1
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-native form."""
+        return {f.name: (dict(v) if isinstance(v := getattr(self, f.name), Mapping) else v)
+                for f in fields(self)}
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any]) -> EvalRequest:
+        """Inverse of :meth:`as_dict`."""
+        return EvalRequest(**{f.name: d[f.name] for f in fields(EvalRequest) if f.name in d})
+
+    def memo_key(self) -> str:
+        """sha256 of everything that determines the result (not the candidate id)."""
+        d = self.as_dict()
+        d.pop("candidate_id")
+        # Whole units, half away from zero, as the compiler rounds (not banker's round()).
+        d["robot_values"] = {k: math.copysign(math.floor(abs(float(v)) + 0.5), float(v)) + 0.0
+                             for k, v in d["robot_values"].items()}
+        d["code"] = CODE_VERSION
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+
+
+class WorkerContext:
+    """What a worker keeps between evaluations: loaded robot files, compiled robots.
+
+    Args:
+        store_root: the artifact store compiled parts go through (None: ``LEGBOTS_STORE``
+            or the default root).
+        max_robots: compiled robots kept in memory (least recently used dropped).
+    """
+
+    def __init__(self, store_root: str | None = None, max_robots: int = 32) -> None:
+        self.cache = StoreCache(open_store(store_root))
+        self._specs: dict[str, RobotSpec] = {}
+        self._robots: OrderedDict[str, CompiledRobot] = OrderedDict()
+        self.max_robots = max_robots
+        self.hits = 0
+        self.misses = 0
+
+    def robot(self, name: str, values: Mapping[str, float]) -> tuple[CompiledRobot, str, bool]:
+        """The compiled robot, its key and whether it was a memory hit."""
+        spec = self._specs.get(name)
+        if spec is None:
+            spec = self._specs[name] = corpus.load(name)
+        resolved = spec.resolve(values)
+        key = hashlib.sha256(json.dumps({"robot": name, "values": resolved},
+                                        sort_keys=True).encode()).hexdigest()
+        hit = self._robots.get(key)
+        if hit is not None:
+            self.hits += 1
+            self._robots.move_to_end(key)
+            return hit, key, True
+        self.misses += 1
+        compiled = corpus.compile(spec, resolved, compile_fn=self.cache.solid)
+        self._robots[key] = compiled
+        while len(self._robots) > self.max_robots:
+            self._robots.popitem(last=False)
+        return compiled, key, False
+
+
+def sim_settings(table: Mapping[str, Any]) -> SimSettings:
+    """SimSettings from a ``[simulation]`` table (flat physics and control keys, ``servo``)."""
+    phys = {f.name for f in fields(PhysicsSettings)}
+    ctrl = {f.name for f in fields(SimSettings)} - {"physics", "servo"}
+    servo = {f.name for f in fields(ServoParams)}
+    return SimSettings(
+        physics=PhysicsSettings(**{k: v for k, v in table.items() if k in phys}),
+        servo=ServoParams(**{k: v for k, v in dict(table.get("servo", {})).items()
+                             if k in servo}),
+        **{k: v for k, v in table.items() if k in ctrl})
+
+
+def evaluate_request(req: EvalRequest, ctx: WorkerContext,
+                     on_frame: FrameCallback | None = None) -> dict[str, Any]:
+    """Run one request; the record is JSON-native and never an exception.
+
+    Returns:
+        candidate_id, score, status, terms, timings_s (compile_s, setup_s, sim_s,
+        total_s), robot_key, seed, code_version, pid, memo_key, error (failed only).
+    """
+    t0 = time.perf_counter()
+    record: dict[str, Any] = {"candidate_id": req.candidate_id, "seed": req.seed,
+                              "code_version": CODE_VERSION, "pid": os.getpid(),
+                              "memo_key": req.memo_key(), "robot_key": None}
+    try:
+        robot, key, hit = ctx.robot(req.robot, req.robot_values)
+        record["robot_key"] = key
+        record["robot_cache"] = "hit" if hit else "miss"
+        t1 = time.perf_counter()
+        settings = sim_settings(req.simulation)
+        res = simulate(robot, req.gait_values, task(req.task, req.duration_s), settings,
+                       seed=req.seed, on_frame=on_frame)
+        record.update(score=res.score, status=res.status.value, terms=dict(res.terms),
+                      timings_s={"compile_s": t1 - t0, **res.timings})
+    except Exception as e:  # a failure is a value (STYLE rule 5)
+        record.update(score=PENALTIES[Status.FAILED], status=Status.FAILED.value, terms={},
+                      timings_s={}, error=f"{type(e).__name__}: {e}",
+                      traceback=traceback.format_exc(limit=5))
+    record["timings_s"]["total_s"] = time.perf_counter() - t0
+    return record

@@ -1,0 +1,222 @@
+"""Live streaming: what a subscriber costs an evaluation, and frame latency on loopback.
+
+The hub and the subscriber run in their own processes, as in a run (coordinator,
+viewer); the worker is this process, with numpy's BLAS on one thread as in a Ray
+worker (with two BLAS threads, zenoh's I/O thread waking on the other core makes
+OpenBLAS spin-wait: +10 % in that configuration, which no worker has).
+
+1. Wall time of one 6 s walk of r01 (the evaluation a worker runs) in three ways,
+   interleaved: no stream at all, streaming with nobody subscribed (publisher
+   matching skips everything), and streaming at the default 30 frames per simulated
+   second with a subscriber attached in another process. The figure is the ratio of
+   the medians, subscriber against no stream (target <= 1.03).
+2. End-to-end latency: frames published at 30 Hz wall (600 frames) from this process
+   through the hub to the subscriber, which takes
+   receive time - publication time (the frame header's wall clock; same machine).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services import streaming as st
+from services.evaluation import EvalRequest, WorkerContext, evaluate_request, single_blas_thread
+from tests.benchmarks.common import write
+
+REQ = EvalRequest("bench.c000", "r01", {}, {"z": 60.0, "dx": 40.0, "freq": 1.5}, "walk")
+SUBSCRIBER = """
+import json, sys, time, zenoh
+from services import streaming as st
+from services.evaluation import single_blas_thread
+s = st.open_client(sys.argv[1])
+sub = s.declare_subscriber(st.eval_key("bench", "*", "frame"), zenoh.handlers.FifoChannel(4096))
+print("ready", flush=True)
+lat = []
+while len(lat) < int(sys.argv[2]):  # blocking receive: a subscriber that costs no polling
+    smp = sub.recv()
+    lat.append(time.time() - st.decode_frame(smp.payload.to_bytes()).t_pub)
+sub.undeclare(); s.close()
+print(json.dumps({"frames": len(lat), "latency_s": lat}), flush=True)
+"""
+
+
+TOGGLED = """
+import sys, zenoh
+from services import streaming as st
+from services.evaluation import single_blas_thread
+s = st.open_client(sys.argv[1])
+sub = None
+for line in sys.stdin:  # "on": subscribe (blocking receive in a thread), "off": undeclare
+    if line.strip() == "on":
+        sub = s.declare_subscriber(st.eval_key("bench", "*", "frame"),
+                                   zenoh.handlers.RingChannel(4096))
+    elif sub is not None:
+        sub.undeclare()
+        sub = None
+    print("ok", flush=True)
+s.close()
+"""
+HUB = """
+import sys
+from services import streaming as st
+from services.evaluation import single_blas_thread
+with st.RunStream("bench", sys.argv[1]):
+    print("ready", flush=True)
+    sys.stdin.read()  # until the benchmark closes the pipe
+"""
+
+
+@contextmanager
+def _hub(ep: str) -> Iterator[None]:
+    """The hub in its own process, as the coordinator is in a run."""
+    p = subprocess.Popen([sys.executable, "-c", HUB, ep], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+        yield
+    finally:
+        assert p.stdin is not None
+        p.stdin.close()
+        p.wait(30)
+
+
+def _endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _subscriber(ep: str, frames: int) -> subprocess.Popen[str]:
+    p = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, ep, str(frames)],
+                         stdout=subprocess.PIPE, text=True)
+    assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+    return p
+
+
+def _eval_s(ws: st.WorkerStream | None, ctx: WorkerContext) -> dict[str, float]:
+    """Wall and CPU (this thread) seconds of one evaluation, frames sent, and the wall and
+    CPU seconds spent in the frame callback."""
+    t, c = time.perf_counter(), time.thread_time()
+    if ws is None:
+        evaluate_request(REQ, ctx)
+        return {"wall": time.perf_counter() - t, "cpu": time.thread_time() - c, "frames": 0,
+                "cb_wall": 0.0, "cb_cpu": 0.0}
+    spent = [0.0, 0.0]
+    with ws.evaluation(REQ.as_dict()) as fp:
+        sent = fp.sent
+
+        def on_frame(t_s: float, poses: Any) -> None:
+            t1, c1 = time.perf_counter(), time.thread_time()
+            fp.on_frame(t_s, poses)
+            spent[0] += time.perf_counter() - t1
+            spent[1] += time.thread_time() - c1
+
+        evaluate_request(REQ, ctx, on_frame)
+        return {"wall": time.perf_counter() - t, "cpu": time.thread_time() - c,
+                "frames": fp.sent - sent, "cb_wall": spent[0], "cb_cpu": spent[1]}
+
+
+def overhead(repeat: int = 9) -> dict[str, Any]:
+    """Medians of the three ways and the ratios (see the module docstring).
+
+    The three ways alternate evaluation by evaluation, in rotating order; one
+    subscriber process subscribes or unsubscribes on command half a second before
+    each evaluation (outside the timing). Wall-time ratios move with the machine's load; the CPU
+    time of the evaluating thread much less.
+    """
+    ep = _endpoint()
+    runs: dict[str, list[dict[str, float]]] = {"none": [], "unsubscribed": [], "subscribed": []}
+    with _hub(ep), st.WorkerStream(ep, "bench", 0) as ws:
+        sub = subprocess.Popen([sys.executable, "-c", TOGGLED, ep], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True)
+        assert sub.stdin is not None and sub.stdout is not None
+
+        def command(word: str) -> None:
+            sub.stdin.write(word + "\n")  # type: ignore[union-attr]
+            sub.stdin.flush()  # type: ignore[union-attr]
+            assert sub.stdout.readline().strip() == "ok"  # type: ignore[union-attr]
+            time.sleep(0.5)
+
+        try:
+            evaluate_request(REQ, ws.context)  # compile once, warm up
+            ways = ["none", "unsubscribed", "subscribed"]
+            for k in range(repeat):  # every order in turn; each run after the same pause
+                for way in ways[k % 3:] + ways[:k % 3]:
+                    command("on" if way == "subscribed" else "off")
+                    runs[way].append(_eval_s(None if way == "none" else ws, ws.context))
+        finally:
+            sub.stdin.close()
+            sub.wait(30)
+
+    def med(way: str, what: str) -> float:
+        return statistics.median(r[what] for r in runs[way])
+
+    return {"eval_wall_s": {k: med(k, "wall") for k in runs},
+            "eval_cpu_s": {k: med(k, "cpu") for k in runs}, "samples": runs,
+            "frames_per_eval": med("subscribed", "frames"),
+            "unsubscribed_frames": med("unsubscribed", "frames"),
+            "callback_wall_ms_per_eval": med("subscribed", "cb_wall") * 1e3,
+            "callback_cpu_ms_per_eval": med("subscribed", "cb_cpu") * 1e3,
+            "callback_share": med("subscribed", "cb_cpu") / med("none", "cpu"),
+            "ratio_subscribed": med("subscribed", "wall") / med("none", "wall"),
+            "ratio_unsubscribed": med("unsubscribed", "wall") / med("none", "wall"),
+            "cpu_ratio_subscribed": med("subscribed", "cpu") / med("none", "cpu"),
+            "cpu_ratio_unsubscribed": med("unsubscribed", "cpu") / med("none", "cpu")}
+
+
+def latency(n: int = 600, hz: float = 30.0) -> dict[str, Any]:
+    """p50/p99/max of publication-to-delivery latency over ``n`` frames."""
+    ep = _endpoint()
+    poses = np.random.default_rng(0).normal(size=(13, 7))
+    with _hub(ep), st.WorkerStream(ep, "bench", 0) as ws:
+        sub = _subscriber(ep, n)
+        with ws.evaluation(REQ.as_dict()) as fp:
+            while not fp._frame.matching_status.matching:
+                time.sleep(0.01)
+            t0 = time.perf_counter()
+            for k in range(n):
+                time.sleep(max(0.0, t0 + k / hz - time.perf_counter()))
+                fp.on_frame((k + 1) / hz, poses)
+        out, _ = sub.communicate(timeout=60)
+    got = json.loads(out.strip().splitlines()[-1])
+    lat = np.array(got["latency_s"]) * 1e3
+    return {"frames_sent": n, "frames_received": got["frames"],
+            "p50_ms": float(np.percentile(lat, 50)), "p99_ms": float(np.percentile(lat, 99)),
+            "max_ms": float(lat.max())}
+
+
+def main(out_dir: Path) -> dict[str, Any]:
+    single_blas_thread()  # as in a Ray worker (OMP_NUM_THREADS=1): see live_cmd
+    o = overhead()
+    lat = latency()
+    m, c = o["eval_wall_s"], o["eval_cpu_s"]
+    print(f"6 s walk of r01, wall: no stream {m['none']:.3f} s, unsubscribed "
+          f"{m['unsubscribed']:.3f} s (ratio {o['ratio_unsubscribed']:.3f}), subscriber attached "
+          f"{m['subscribed']:.3f} s (ratio {o['ratio_subscribed']:.3f}, target <= 1.03)")
+    print(f"  CPU of the evaluating thread: {c['none']:.3f} / {c['unsubscribed']:.3f} / "
+          f"{c['subscribed']:.3f} s (ratios {o['cpu_ratio_unsubscribed']:.3f}, "
+          f"{o['cpu_ratio_subscribed']:.3f}); {o['frames_per_eval']:.0f} frames, frame callback "
+          f"{o['callback_wall_ms_per_eval']:.1f} ms wall, {o['callback_cpu_ms_per_eval']:.1f} ms "
+          f"CPU per evaluation ({100 * o['callback_share']:.1f} % of the evaluation's CPU)")
+    print(f"latency over {lat['frames_received']}/{lat['frames_sent']} frames: p50 "
+          f"{lat['p50_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms")
+    figures = {"overhead": o, "latency": lat, "target_ratio": 1.03,
+               "load_average": list(os.getloadavg())}
+    write(out_dir, "live", figures)
+    return figures
+
+
+if __name__ == "__main__":
+    main(Path("bench-results"))

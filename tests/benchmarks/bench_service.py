@@ -1,0 +1,135 @@
+"""The optimization service: throughput with 1 and 2 actors against a serial loop, overhead.
+
+Issue [service]: evaluations per second for r01 6 s episodes (backlash on, the
+defaults) with 1 and 2 evaluator actors against a serial in-process loop over
+the same requests (parallel efficiency = serial time / (workers × pool time),
+target ≥ 0.95 at 2 workers), and the coordinator's own cost per evaluation
+(ask, decode, memo lookup, tell, ledger, checkpoint) with a pool that answers
+at once, as a fraction of one evaluation (target ≤ 1 %).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from legbots_core.experiment_bind import strategy_settings
+from legbots_core.experiment_campaign import parse_runs
+from legbots_core.experiment_model import run_id, simulation_dict
+from services import actors
+from services.cli.validate_cmd import check_run
+from services.coordinator import Coordinator, Problem
+from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+from tests.benchmarks.common import write
+
+EXPERIMENT = """
+[experiment]
+name = "bench"
+seed = 2
+[robot]
+id = "r01"
+[robot.fixed]
+BODY = 20
+L1 = 45
+L2 = 65
+L3 = 75
+[task]
+name = "walk"
+[budget]
+max_evaluations = 200
+"""
+N = 16
+
+
+def requests(problem: Problem, n: int) -> list[dict[str, Any]]:
+    rng = np.random.default_rng(4)
+    out = []
+    for k in range(n):
+        x = tuple(float(v) for v in np.clip(0.5 + 0.15 * rng.standard_normal(problem.dimension),
+                                            0, 1))
+        robot, gait = problem.decode(x)
+        out.append(EvalRequest(f"b{k:03d}", problem.robot, robot, gait, problem.task, None,
+                               dict(problem.simulation), 1).as_dict())
+    return out
+
+
+class InstantPool:
+    """Answers every request at once with a precomputed record (coordinator cost only)."""
+
+    def __init__(self, record: dict[str, Any]) -> None:
+        self.record = record
+
+    def run(self, reqs: list[dict[str, Any]], on_result: Any = None) -> dict[str, Any]:
+        out = {}
+        for r in reqs:
+            rec = {**self.record, "candidate_id": r["candidate_id"],
+                   "memo_key": EvalRequest.from_dict(r).memo_key(),
+                   "score": float(hash(r["candidate_id"]) % 1000) / 1000.0}
+            out[r["candidate_id"]] = rec
+            if on_result is not None:
+                on_result(rec)
+        return out
+
+    def set_best(self, score: float) -> None:
+        pass
+
+
+def main(out_dir: Path) -> dict[str, Any]:
+    (run,) = parse_runs(EXPERIMENT, "bench.toml")
+    exp = run.experiment
+    space, _ = check_run(run, {})
+    problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
+                      simulation_dict(exp.simulation), exp.seed)
+    reqs = requests(problem, N)
+    with tempfile.TemporaryDirectory() as tmp:
+        ctx = WorkerContext(str(Path(tmp) / "store"))
+        evaluate_request(EvalRequest.from_dict(reqs[0]), ctx)  # compile once (warm, as actors)
+        t = time.perf_counter()
+        serial = [evaluate_request(EvalRequest.from_dict(r), ctx) for r in reqs]
+        t_serial = time.perf_counter() - t
+        rows = [{"workers": 0, "label": "serial in-process", "wall_s": t_serial,
+                 "evals_per_s": N / t_serial, "efficiency": 1.0}]
+        rt = actors.connect(num_cpus=2, dashboard=False)
+        try:
+            for workers in (1, 2):
+                pool = actors.EvaluatorPool(f"bench-{workers}", workers,
+                                            store_root=str(Path(tmp) / "store"))
+                actors.wait_until_ready(pool)
+                pool.run([{**reqs[0], "candidate_id": f"warm{k}"} for k in range(workers)])
+                t = time.perf_counter()
+                got = pool.run(reqs)
+                wall = time.perf_counter() - t
+                pool.close()
+                same = all(got[r["candidate_id"]]["score"] == s["score"]
+                           for r, s in zip(reqs, serial, strict=True))
+                rows.append({"workers": workers, "label": f"{workers} actor(s)", "wall_s": wall,
+                             "evals_per_s": N / wall,
+                             "efficiency": t_serial / (workers * wall), "same_scores": same})
+        finally:
+            actors.shutdown(rt)
+        eval_s = t_serial / N
+        record = dict(serial[0])
+        settings = strategy_settings(exp, space)
+        coord = Coordinator(run_id(exp), problem, settings, InstantPool(record), Path(tmp))
+        t = time.perf_counter()
+        st = coord.run()
+        t_coord = time.perf_counter() - t
+        per_eval = t_coord / st.status.evaluations
+    print(f"{'':22} {'wall s':>8} {'evals/s':>8} {'efficiency':>10}")
+    for r in rows:
+        print(f"{r['label']:22} {r['wall_s']:8.2f} {r['evals_per_s']:8.2f} {r['efficiency']:10.3f}")
+    print(f"one evaluation (r01, 6 s, backlash): {eval_s:.3f} s; coordinator overhead "
+          f"{per_eval * 1e3:.2f} ms per evaluation = {per_eval / eval_s:.2%} of an evaluation "
+          f"({st.status.evaluations} evaluations)")
+    figures = {"rows": rows, "evaluation_s": eval_s, "coordinator_ms_per_eval": per_eval * 1e3,
+               "coordinator_fraction": per_eval / eval_s, "requests": N}
+    write(out_dir, "service", figures)
+    return figures
+
+
+if __name__ == "__main__":
+    main(Path("bench-results"))

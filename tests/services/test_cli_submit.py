@@ -1,0 +1,60 @@
+"""`legbots submit`, `runs`, `status`, `best` through the CLI (a real local Ray)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from services.cli.app import app
+from tests.services.conftest import TINY
+
+runner = CliRunner()
+
+
+def run(*args: str) -> tuple[int, str]:
+    r = runner.invoke(app, list(args))
+    return r.exit_code, " ".join(r.output.split())
+
+
+@pytest.mark.slow
+def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path) -> None:
+    exp = tmp_path / "tiny.toml"
+    exp.write_text(TINY)
+    store = str(tmp_path / "store")
+    code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
+    assert code == 0, out
+    assert "13 evaluations" in out and "legbots best tiny-" in out
+    rid = out.split("legbots best ")[1].split()[0]
+    code, out = run("runs", "--store", store)
+    assert code == 0 and rid in out and "finished" in out and "r01" in out
+    code, out = run("status", rid, "--store", store)
+    assert code == 0 and "13 evaluations" in out
+    code, out = run("best", rid, "--store", store)
+    assert code == 0
+    assert "legbots evaluate r01" in out and "--gait-set" in out and "--set" in out
+    # Submitting again resumes the finished run: nothing is evaluated twice.
+    code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
+    assert code == 0 and "(resumed)" in out and "13 evaluations" in out
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["submit", "does-not-exist.toml"], "does-not-exist.toml"),
+    (["best", "no-such-run", "--store", "{tmp}"], "no-such-run"),
+    (["status", "no-such-run", "--store", "{tmp}"], "no-such-run"),
+])
+def test_bad_input_exits_2_without_traceback(tmp_path: Path, args: list[str],
+                                             needle: str) -> None:
+    code, out = run(*[a.replace("{tmp}", str(tmp_path)) for a in args])
+    assert code == 2, out
+    assert needle in out and "Traceback" not in out
+
+
+def test_an_unreachable_cluster_address_exits_2(tmp_path: Path) -> None:
+    exp = tmp_path / "tiny.toml"
+    exp.write_text(TINY)
+    code, out = run("submit", str(exp), "--address", "http://127.0.0.1:9")
+    assert code == 2, out
+    assert "127.0.0.1:9" in out and "Traceback" not in out

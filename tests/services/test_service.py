@@ -1,0 +1,192 @@
+"""The optimization service on a real local Ray: end to end, workers, faults, resume, metrics."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from legbots_core.experiment_bind import strategy_settings
+from legbots_core.experiment_campaign import parse_runs
+from legbots_core.experiment_model import run_id, simulation_dict
+from services import actors
+from services.cli.validate_cmd import check_run
+from services.coordinator import Coordinator, Problem
+from services.runs import summarize
+from store import ledger as ledgers
+from tests.services.conftest import TINY
+
+
+def setup(text: str = TINY) -> tuple[str, Problem, Any]:
+    (run,) = parse_runs(text, "tiny.toml")
+    exp = run.experiment
+    space, _ = check_run(run, {})
+    problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
+                      simulation_dict(exp.simulation), exp.seed)
+    return run_id(exp), problem, strategy_settings(exp, space)
+
+
+def run_to_end(root: Path, workers: int, rid: str | None = None) -> tuple[Any, list[dict]]:
+    r, problem, settings = setup()
+    rid = rid or r
+    pool = actors.EvaluatorPool(rid, workers, store_root=str(root / "store"))
+    try:
+        strategy = Coordinator(rid, problem, settings, pool, root).run()
+    finally:
+        pool.close()
+    evals = [x for x in ledgers.read(root, rid).records if x["type"] == "evaluation"]
+    return strategy.status, evals
+
+
+def by_id(evals: list[dict]) -> dict[str, float]:
+    return {e["candidate_id"]: e["score"] for e in evals}
+
+
+@pytest.mark.slow
+def test_a_tiny_experiment_runs_end_to_end_and_is_recorded(ray_cluster: Any,
+                                                           tmp_path: Path) -> None:
+    status, evals = run_to_end(tmp_path, 2)
+    # 5 (λ=4 and the re-injected x0) + 4 + 4: a fourth generation would pass the budget of 15.
+    assert status.finished and status.evaluations == len(evals) == 13
+    assert all(e["status"] == "ok" for e in evals)
+    assert len(by_id(evals)) == len(evals), "every candidate recorded once"
+    s = summarize(tmp_path, setup()[0])
+    assert s.status == "finished" and s.best is not None
+    assert s.best["score"] == pytest.approx(status.best_f)
+    assert s.meta["robot"] == "r01" and s.meta["task"] == "walk" and s.meta["dimension"] == 4
+
+
+@pytest.mark.slow
+def test_one_and_two_workers_give_the_same_result(ray_cluster: Any, tmp_path: Path) -> None:
+    one, e1 = run_to_end(tmp_path / "one", 1)
+    two, e2 = run_to_end(tmp_path / "two", 2)
+    assert one.best_f == two.best_f and one.best_x == two.best_x
+    assert by_id(e1) == by_id(e2)
+
+
+@pytest.mark.slow
+def test_a_killed_evaluator_loses_nothing_and_tells_nothing_twice(ray_cluster: Any,
+                                                                  tmp_path: Path) -> None:
+    """The other worker is killed when the first result arrives: it is mid-evaluation."""
+    text = TINY.replace("duration_s = 0.3", "duration_s = 1.5")
+    rid, problem, settings = setup(text)
+    ref_pool = actors.EvaluatorPool(rid + "-ref", 2, store_root=str(tmp_path / "store"))
+    try:
+        reference = Coordinator(rid, problem, settings, ref_pool, tmp_path / "ref").run()
+    finally:
+        ref_pool.close()
+    ref_evals = [x for x in ledgers.read(tmp_path / "ref", rid).records
+                 if x["type"] == "evaluation"]
+    pool = actors.EvaluatorPool(rid, 2, store_root=str(tmp_path / "store"))
+    actors.wait_until_ready(pool)
+    pids = pool.pids()
+    killed: list[int] = []
+
+    def kill_the_other(p: Any) -> None:
+        if not killed and p.new_evaluations == 1:
+            other = 1 - int(p.last_worker)
+            os.kill(pids[other], signal.SIGKILL)
+            killed.append(pids[other])
+
+    try:
+        status = Coordinator(rid, problem, settings, pool, tmp_path / "run",
+                             on_progress=kill_the_other).run()
+    finally:
+        pool.close()
+    evals = [x for x in ledgers.read(tmp_path / "run", rid).records if x["type"] == "evaluation"]
+    assert killed, "a worker was killed during the run"
+    assert pool.lost >= 1, "its evaluation was in flight and dispatched again"
+    assert len(evals) == len(by_id(evals)) == status.status.evaluations
+    assert by_id(evals) == by_id(ref_evals)
+    assert status.status.best_f == reference.status.best_f
+
+
+CHILD = """
+import sys
+from pathlib import Path
+from services import actors
+from services.coordinator import Coordinator
+from tests.services.test_service import setup
+actors.connect(sys.argv[1])
+rid, problem, settings = setup()
+pool = actors.EvaluatorPool(rid + "-child", 2, store_root=sys.argv[2] + "/store")
+Coordinator(rid, problem, settings, pool, Path(sys.argv[2])).run()
+"""
+
+
+@pytest.mark.slow
+def test_a_killed_and_resumed_coordinator_ends_like_an_uninterrupted_one(
+        ray_cluster: Any, tmp_path: Path) -> None:
+    rid, _, _ = setup()
+    reference, ref_evals = run_to_end(tmp_path / "ref", 2)
+    root = tmp_path / "run"
+    child = subprocess.Popen([sys.executable, "-c", CHILD, ray_cluster.address, str(root)],
+                             cwd=Path(__file__).resolve().parents[2])
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:  # kill it once it has logged a few evaluations
+            n = 0
+            if rid in ledgers.runs(root):
+                n = sum(1 for r in ledgers.read(root, rid).records if r["type"] == "evaluation")
+            if n >= 7:
+                break
+            time.sleep(0.05)
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(timeout=30)
+    before = sum(1 for r in ledgers.read(root, rid).records if r["type"] == "evaluation")
+    assert 7 <= before < 13, "killed mid-run (the whole run makes 13)"
+    resumed, evals = run_to_end(root, 2, rid)
+    assert resumed.best_f == reference.best_f and resumed.best_x == reference.best_x
+    assert by_id(evals) == by_id(ref_evals)
+
+
+@pytest.mark.slow
+def test_evaluation_metrics_reach_rays_metrics_endpoint(ray_cluster: Any,
+                                                        tmp_path: Path) -> None:
+    run_to_end(tmp_path, 2)
+    import ray
+
+    port = next(n["MetricsExportPort"] for n in ray.nodes() if n["Alive"])
+    token_file = Path.home() / ".ray" / "auth_token"
+    headers = {"Authorization": f"Bearer {token_file.read_text().strip()}"} \
+        if token_file.exists() else {}
+    deadline, text = time.monotonic() + 60, ""
+    while time.monotonic() < deadline:
+        req = urllib.request.Request(f"http://127.0.0.1:{port}/metrics", headers=headers)
+        try:
+            text = urllib.request.urlopen(req, timeout=5).read().decode()
+        except OSError:
+            text = ""
+        if "legbots_evaluations" in text and "legbots_best_score" in text:
+            break
+        time.sleep(2)
+    rid = setup()[0]
+    lines = [ln for ln in text.splitlines()
+             if ln.split("{")[0] in ("ray_legbots_evaluations_total", "legbots_evaluations_total",
+                                      "ray_legbots_evaluations", "legbots_evaluations")
+             and f'run="{rid}"' in ln]
+    assert lines, "the evaluation counter of this run is exported"
+    assert sum(float(ln.rsplit(" ", 1)[1]) for ln in lines) >= 13
+
+
+def test_the_run_summary_names_the_best(tmp_path: Path) -> None:
+    """Ledger reading alone (no Ray): status, counts and the best record."""
+    with ledgers.LedgerWriter(tmp_path, "r1") as log:
+        log.append("run", {"robot": "r01", "task": "walk"})
+        for k, score in enumerate((3.0, 1.0, 2.0)):
+            log.append("evaluation", {"candidate_id": f"c{k}", "score": score, "status": "ok",
+                                      "terms": {"x_mm": 10.0 * k}, "params": {}})
+        s = summarize(tmp_path, "r1")
+        assert s.status == "running"
+    s = summarize(tmp_path, "r1")
+    assert s.status == "stopped" and s.evaluations == 3
+    assert s.best is not None and s.best["candidate_id"] == "c1"
+    assert s.meta["robot"] == "r01" and s.meta["task"] == "walk"
