@@ -25,6 +25,7 @@ is a campaign (:mod:`legbots_core.experiment_campaign`).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import re
 from collections.abc import Mapping
@@ -194,9 +195,18 @@ def gait_specs(checkpoints: bool, n_legs: int = _MAX_PHASES) -> dict[str, ParamS
 def _gait_names(t: Table) -> list[tuple[str, str]]:
     """(key path, name) of every parameter named in the gait section (search and fixed)."""
     raw = t.data.get("search")
-    search = list(raw) if isinstance(raw, dict | list) else []
-    return [*((t.key(f"fixed.{n}"), n) for n in t.mapping("fixed")),
-            *((t.key(f"search.{n}"), n) for n in search if isinstance(n, str))]
+    if isinstance(raw, list):  # an array: name its entries by index
+        search = [(t.key(f"search[{i}]"), n) for i, n in enumerate(raw) if isinstance(n, str)]
+    elif isinstance(raw, dict):
+        search = [(t.key(f"search.{key_part(n)}"), n) for n in raw if isinstance(n, str)]
+    else:
+        search = []
+    return [*((t.key(f"fixed.{key_part(n)}"), n) for n in t.mapping("fixed")), *search]
+
+
+def key_part(name: str) -> str:
+    """A key as written in a TOML key path: bare when it can be, else quoted (``" x"``)."""
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else json.dumps(name)
 
 
 def _gait(doc: Table, checkpoints: bool) -> GaitSection:

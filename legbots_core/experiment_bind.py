@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from legbots_core.experiment import gait_specs
+from legbots_core.experiment import gait_specs, key_part
 from legbots_core.experiment_model import Experiment, Fixed, Search
 from legbots_core.experiment_reader import (
     Context,
@@ -85,7 +85,7 @@ def _narrow(spec: ParamSpec, rng: tuple[float, float] | None) -> ParamSpec:
 def _space(ctx: Context, key: str, search: Search | None, fixed: Fixed,
            specs: Mapping[str, ParamSpec], what: str) -> ParamSpace:
     for name, value in fixed:
-        k = f"{key}.fixed.{name}"
+        k = f"{key}.fixed.{key_part(name)}"
         spec = _spec(ctx, k, name, specs, what)
         if not spec.low <= value <= spec.high:
             raise ctx.error(OutOfRangeError, k, f"{value:g} is out of range: expected a number "
@@ -95,7 +95,7 @@ def _space(ctx: Context, key: str, search: Search | None, fixed: Fixed,
         return ParamSpace(tuple(s for n, s in specs.items() if n not in held))
     out = []
     for name, rng in search:
-        k = f"{key}.search.{name}"
+        k = f"{key}.search.{key_part(name)}"
         spec = _spec(ctx, k, name, specs, what)
         if rng is not None and not spec.low <= rng[0] < rng[1] <= spec.high:
             raise ctx.error(OutOfRangeError, k, f"[{rng[0]:g}, {rng[1]:g}] is not inside the "

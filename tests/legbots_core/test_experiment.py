@@ -195,7 +195,7 @@ BAD = [  # (edit of MINIMAL, error class, key path named, text of the message)
     (("gait.fixed", "maxTurn = 0.5"), UnknownKeyError, "gait.fixed.maxTurn",
      "only used by the checkpoints"),
     (("gait.fixed", "freq = 5"), OutOfRangeError, "gait.fixed.freq", "[0, 4]"),
-    (("gait", 'search = ["x", "zz"]'), UnknownKeyError, "gait.search.zz", "did you mean 'z'"),
+    (("gait", 'search = ["x", "zz"]'), UnknownKeyError, "gait.search[1]", "did you mean 'z'"),
     (("gait", "search = { z = [10, 400] }"), OutOfRangeError, "gait.search.z", "[0, 300] mm"),
     (("gait", "search = 3"), WrongTypeError, "gait.search", "an array of parameter names"),
     (("task", 'score = "checkpoints"'), InvalidValueError, "task.score", "'distance'"),
