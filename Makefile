@@ -24,10 +24,7 @@ test: lint
 	$(BIN)/pytest -q
 
 demo: $(STAMP)
-	$(BIN)/legbots components show xl320
-	$(BIN)/legbots components show arm_u --set Height=30
-	$(BIN)/legbots components export arm_u --set Height=30 --out .legbots/demo/arm_u.stl
-	$(BIN)/legbots components export arm_u --set Height=30 --out .legbots/demo/arm_u.3mf
+	OPENBLAS_NUM_THREADS=1 $(BIN)/legbots submit experiments/quickstart.toml
 
 bench: $(STAMP)
 	$(BIN)/python -m tests.benchmarks --out bench-results
