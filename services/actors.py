@@ -310,5 +310,12 @@ def submit_job(address: str, entrypoint: str, submission_id: str,
     if existing is not None and not existing.is_terminal():
         return submission_id
     sid = submission_id if existing is None else f"{submission_id}-{int(time.time())}"
-    return str(client.submit_job(entrypoint=entrypoint, submission_id=sid,
-                                 runtime_env=runtime_env))
+    deadline = time.monotonic() + 90.0
+    while True:
+        try:
+            return str(client.submit_job(entrypoint=entrypoint, submission_id=sid,
+                                         runtime_env=runtime_env))
+        except RuntimeError as e:  # a fresh cluster's job agent answers "try again later"
+            if "try again" not in str(e) or time.monotonic() > deadline:
+                raise LegbotsError(f"--address {address}: the job was refused: {e}") from None
+            time.sleep(2.0)

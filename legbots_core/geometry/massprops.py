@@ -112,6 +112,18 @@ def combine(bodies: Sequence[MassProperties]) -> MassProperties:
     return MassProperties.make(mass, com, inertia, sum(b.volume_m3 for b in bodies))
 
 
+def _mass(volume_m3: float, density_kg_m3: float | None, total_mass_kg: float | None) -> float:
+    """The fixed mass, or density × volume; positive."""
+    if total_mass_kg is not None:
+        mass = float(total_mass_kg)
+    else:
+        assert density_kg_m3 is not None
+        mass = float(density_kg_m3) * volume_m3
+    if not mass > 0:
+        raise GeometryError(f"mass must be positive, got {mass}")
+    return mass
+
+
 def from_voxels(grid: VoxelGrid, *, density_kg_m3: float | None = None,
                 total_mass_kg: float | None = None,
                 volume_m3: float | None = None) -> MassProperties:
@@ -133,13 +145,7 @@ def from_voxels(grid: VoxelGrid, *, density_kg_m3: float | None = None,
         raise GeometryError("no voxel inside the solid (is the part thinner than the pitch?)")
     p_m = grid.pitch_mm * MM
     volume = n * p_m**3
-    if total_mass_kg is not None:
-        mass = float(total_mass_kg)
-    else:
-        assert density_kg_m3 is not None
-        mass = float(density_kg_m3) * volume
-    if not mass > 0:
-        raise GeometryError(f"mass must be positive, got {mass}")
+    mass = _mass(volume, density_kg_m3, total_mass_kg)
     x, y, z = (grid.axis_centres_mm(a) * MM for a in range(3))
     cxy = occ.sum(axis=2, dtype=np.int64)
     cxz = occ.sum(axis=1, dtype=np.int64)
@@ -177,13 +183,7 @@ def from_columns(cm: ColumnMoments, *, density_kg_m3: float | None = None,
         raise GeometryError("no material inside the voxel columns (is the part thinner than "
                             "the pitch?)")
     volume = cm.volume_mm3 * MM**3
-    if total_mass_kg is not None:
-        mass = float(total_mass_kg)
-    else:
-        assert density_kg_m3 is not None
-        mass = float(density_kg_m3) * volume
-    if not mass > 0:
-        raise GeometryError(f"mass must be positive, got {mass}")
+    mass = _mass(volume, density_kg_m3, total_mass_kg)
     mean = np.asarray(cm.first_mm4) / cm.volume_mm3                     # about cm.about_mm
     central = np.asarray(cm.second_mm5) / cm.volume_mm3 - np.outer(mean, mean)  # mm²
     inertia = mass * (np.trace(central) * np.eye(3) - central) * MM**2

@@ -42,7 +42,7 @@ name = "walk"
 [budget]
 max_evaluations = 200
 """
-N = 16
+N = 10
 
 
 def requests(problem: Problem, n: int) -> list[dict[str, Any]]:

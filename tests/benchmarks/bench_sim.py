@@ -14,10 +14,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pybullet as pb
 
 from components import corpus
 from legbots_core.gait import gait_from_values
+from legbots_core.servo import ServoBank, ServoParams
 from legbots_core.sim.episode import Controller, SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings, World
 from tests.benchmarks.common import write
@@ -26,21 +26,37 @@ ROBOTS = ("r01", "r04", "r15")
 GAIT = {"z": 60.0, "dx": 40.0, "freq": 1.5}
 
 
-def bare_stepping_s(robot: Any, physics: PhysicsSettings, steps: int) -> float:
-    """Wall seconds of ``steps`` bare stepSimulation calls on the same model in its posture.
+def walk_torques(robot: Any, physics: PhysicsSettings, steps: int) -> list[np.ndarray]:
+    """The joint torques of the walk, step by step (the evaluation's own loop, logged)."""
+    ctrl = Controller(robot, gait_from_values(len(robot.legs), GAIT))
+    q_target = ctrl.targets(0.0)
+    bank = ServoBank(ServoParams(), q_target)
+    per = SimSettings().steps_per_control
+    log = []
+    with World(robot, physics, q_target) as w:
+        for k in range(steps):
+            tau = bank.step(w.joint_angles(), q_target).copy()
+            log.append(tau)
+            w.apply_torques(tau)
+            w.step()
+            w.contacts()
+            if (k + 1) % per == 0:
+                q_target = ctrl.targets((k + 1) * physics.dt_s)
+    return log
 
-    Bullet's own position motors (set once, no Python in the loop) hold the
-    posture, so the robot stands on its feet with contacts like a walking one;
-    left limp it would collapse into many more contacts and step slower.
+
+def bare_stepping_s(robot: Any, physics: PhysicsSettings, torques: list[np.ndarray]) -> float:
+    """Wall seconds of stepping the same model through the same motion with nothing else.
+
+    The walk's torques are replayed (a torque lasts one step in PyBullet, so each step
+    still needs its setJointMotorControlArray): same contacts, same solver work, and
+    none of the servo model, state reads, contact queries or controller.
     """
     q0 = Controller(robot, gait_from_values(len(robot.legs), GAIT)).targets(0.0)
     with World(robot, physics, q0) as w:
-        joints = w._actuated
-        pb.setJointMotorControlArray(w.body, joints, pb.POSITION_CONTROL,
-                                     targetPositions=q0.tolist(),
-                                     forces=[0.5] * len(joints), physicsClientId=w._c)
         t = time.perf_counter()
-        for _ in range(steps):
+        for tau in torques:
+            w.apply_torques(tau)
             w.step()
         return time.perf_counter() - t
 
@@ -55,11 +71,12 @@ def main(out_dir: Path) -> dict[str, Any]:
         for backlash in (False, True):
             physics = PhysicsSettings(backlash=backlash)
             walks, bares = [], []
+            torques = walk_torques(robot, physics, 6000)
             for _ in range(3):
                 t = time.perf_counter()
                 res = simulate(robot, GAIT, task("walk"), SimSettings(physics=physics))
                 walks.append(time.perf_counter() - t)
-                bares.append(bare_stepping_s(robot, physics, int(res.terms["steps"])))
+                bares.append(bare_stepping_s(robot, physics, torques))
             rows.append({"robot": rid, "legs": len(robot.legs), "joints": len(robot.joints),
                          "backlash": backlash, "eval_s": min(walks), "bare_s": min(bares),
                          "ratio": min(walks) / min(bares), "status": str(res.status),

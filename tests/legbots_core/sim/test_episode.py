@@ -40,13 +40,19 @@ def test_an_evaluation_is_bit_identical_in_another_process(robot: CompiledRobot)
     assert there["terms"] == {k: v.hex() for k, v in here.terms.items()}
 
 
-def test_an_exploding_simulation_is_a_status_not_an_exception(robot: CompiledRobot) -> None:
-    """A rotor lighter than the servo's gain allows (kd·dt/I = 40) makes the PD diverge."""
-    bad = SimSettings(physics=PhysicsSettings(backlash=True, rotor_inertia_kgm2=1e-9))
-    res = simulate(robot, TOY_GAIT, task("walk", 2.0), bad)
+@pytest.mark.parametrize(("limits", "code"), [
+    ({"max_speed_m_s": 0.005}, 2.0),   # the base moving faster than this
+    ({"max_height_m": 0.001}, 1.0),    # the base higher than this ("flying off")
+])
+def test_an_unstable_simulation_is_a_status_not_an_exception(robot: CompiledRobot,
+                                                             limits: dict, code: float) -> None:
+    """The detector stops the run early with status unstable and the explicit penalty."""
+    res = simulate(robot, TOY_GAIT, task("walk", 2.0),
+                   SimSettings(physics=PhysicsSettings(backlash=False), **limits))
     assert res.status is Status.UNSTABLE
     assert res.score == PENALTIES[Status.UNSTABLE]
     assert res.terms["sim_time_s"] < 2.0
+    assert res.terms["unstable_code"] == code
 
 
 def test_a_walk_returns_every_term(robot: CompiledRobot) -> None:

@@ -1,0 +1,67 @@
+"""`legbots submit --address` against a cluster started with `ray start --head` (Ray Jobs)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.services.conftest import TINY
+
+BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.mark.slow
+def test_a_submission_runs_as_a_ray_job_on_a_started_cluster(tmp_path: Path) -> None:
+    ray_dir = Path(tempfile.mkdtemp(prefix="lbray-", dir="/tmp"))  # short: AF_UNIX paths ≤ 107
+    ray = shutil.which("ray", path=str(BIN))
+    if ray is None:
+        pytest.skip("the ray CLI is not installed next to this interpreter")
+    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+           "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(ray_dir),
+           "PATH": f"{BIN}:{os.environ.get('PATH', '')}"}
+    gcs, dash = free_port(), free_port()
+    started = subprocess.run(
+        [ray, "start", "--head", f"--port={gcs}", "--num-cpus=2", "--include-dashboard=true",
+         "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}", "--disable-usage-stats",
+         f"--temp-dir={ray_dir}"], env=env, capture_output=True, text=True, timeout=120)
+    assert started.returncode == 0, started.stderr
+    try:
+        exp = tmp_path / "job" / "tiny.toml"
+        exp.parent.mkdir()
+        exp.write_text(TINY)
+        store = tmp_path / "store"
+        address = f"http://127.0.0.1:{dash}"
+        out = subprocess.run([str(BIN / "legbots"), "submit", str(exp), "--address", address,
+                              "--store", str(store)], env=env, capture_output=True, text=True,
+                             timeout=120)
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert "submitted 1 run(s) as Ray job tiny-" in out.stdout
+        deadline = time.monotonic() + 240
+        runs = ""
+        while time.monotonic() < deadline:
+            runs = subprocess.run([str(BIN / "legbots"), "runs", "--store", str(store)], env=env,
+                                  capture_output=True, text=True, timeout=60).stdout
+            if "finished" in runs:
+                break
+            time.sleep(2)
+        assert "finished" in runs, runs
+        assert " 13 " in runs, "the job ran the whole experiment"
+    finally:
+        # Not `ray stop`: it would stop every cluster of the machine, the session's too.
+        # Every process of this cluster carries its temp dir in its command line.
+        subprocess.run(["pkill", "-9", "-f", str(ray_dir)], capture_output=True, timeout=60)
+        shutil.rmtree(ray_dir, ignore_errors=True)
