@@ -33,11 +33,17 @@ def test_a_submission_runs_as_a_ray_job_on_a_started_cluster(tmp_path: Path) -> 
     env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
            "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(ray_dir),
            "PATH": f"{BIN}:{os.environ.get('PATH', '')}"}
-    gcs, dash = free_port(), free_port()
+    gcs, dash, agent, agent_grpc, metrics, client, renv = (free_port() for _ in range(7))
+    # Free ports for everything a second cluster on this machine would otherwise share with
+    # the session's (the job agent's default 52365 among them).
     started = subprocess.run(
         [ray, "start", "--head", f"--port={gcs}", "--num-cpus=2", "--include-dashboard=true",
-         "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}", "--disable-usage-stats",
-         f"--temp-dir={ray_dir}"], env=env, capture_output=True, text=True, timeout=120)
+         "--dashboard-host=127.0.0.1", f"--dashboard-port={dash}",
+         f"--dashboard-agent-listen-port={agent}", f"--dashboard-agent-grpc-port={agent_grpc}",
+         f"--metrics-export-port={metrics}", f"--ray-client-server-port={client}",
+         f"--runtime-env-agent-port={renv}",
+         "--disable-usage-stats", f"--temp-dir={ray_dir}"],
+        env=env, capture_output=True, text=True, timeout=120)
     assert started.returncode == 0, started.stderr
     try:
         exp = tmp_path / "job" / "tiny.toml"
