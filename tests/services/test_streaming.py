@@ -156,7 +156,11 @@ def test_liveliness_appears_and_disappears_with_a_run() -> None:
                     drain(sub, lambda got: any(e.data == {"key": worker, "alive": False}
                                                for e in got), "alive")]
             assert (st.run_token("run-b"), True) in seen  # (history and live may both tell)
-            assert [x for x in seen if x[0] == worker] == [(worker, True), (worker, False)]
+            # A token declared while the subscription's history query is answered may be told
+            # twice (history and live): repeats aside, it appears, then disappears.
+            states = [a for k, a in seen if k == worker]
+            changes = [a for i, a in enumerate(states) if i == 0 or a != states[i - 1]]
+            assert changes == [True, False], states
             sub.close()
         finally:
             s.close()
