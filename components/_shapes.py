@@ -10,11 +10,12 @@ approximation keeps the plain base shape, on the solid side.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from components import xl320
 from components.arm_u import u_fork
 from components.xl320 import (
     BODY_CENTRE_Y_MM,
@@ -23,6 +24,7 @@ from components.xl320 import (
     HORN_FACE_MM,
     SHAFT_TO_END_MM,
 )
+from legbots_core.component import Build, Model, Part
 from legbots_core.geometry import csg
 from legbots_core.geometry import transforms as tf
 
@@ -216,3 +218,25 @@ def u_clamp(length_mm: float, radius_mm: float, thickness_mm: float) -> csg.Node
     welds = [csg.Box((1.0 + t / 2.0, 2 * r, t)).translate((lx - 0.5 + t / 4.0, 0.0, s * zc))
              for s in (1.0, -1.0)]
     return csg.union(u_fork(lx, r, t), *welds)
+
+
+def star_body(component: str, params: Mapping[str, float], poses: Sequence[tf.Matrix],
+              holes: Sequence[Sequence[float]], disc_radius_mm: float,
+              azimuths_deg: Sequence[float], arm_length_mm: float,
+              arm_width_mm: float) -> Build:
+    """A body of two star plates (top and bottom) around servos placed at ``poses``.
+
+    The plates sit on both faces of the servo layer, each pierced by the screw holes
+    ``holes`` (their x, y); servo k carries the male anchor ``leg<k>``.
+    """
+    t = params["Thickness"]
+    parts = []
+    for name, side in (("top", 1.0), ("bottom", -1.0)):
+        z = side * (xl320.HALF_WIDTH_MM + t / 2.0)
+        plate = star_plate(disc_radius_mm, azimuths_deg, arm_length_mm, arm_width_mm, t, z)
+        parts.append(Part(name, plate - screw_holes([(x, y, z) for x, y, _ in holes],
+                                                     (0, 0, 1), t + 2.0)))
+    models: list[Model] = []
+    for k, m in enumerate(poses, start=1):
+        models.extend(xl320.servo_models(m, prefix=f"servo{k}", anchor=f"leg{k}"))
+    return Build(component, dict(params), parts=tuple(parts), models=tuple(models))

@@ -22,11 +22,10 @@ from components._shapes import (
     leg_azimuths,
     polar,
     ring_radius,
-    screw_holes,
     servo_points,
-    star_plate,
+    star_body,
 )
-from legbots_core.component import Build, Component, Model, Param, Part
+from legbots_core.component import Build, Component, Param
 from legbots_core.geometry import transforms as tf
 
 CLAMP_HALF_SPAN_MM = 20.0
@@ -43,22 +42,13 @@ def servo_poses(size_mm: float, legs: int) -> list[tf.Matrix]:
 
 
 def _build(p: Mapping[str, float]) -> Build:
-    size, legs, t = p["Size"], int(p["Legs"]), p["Thickness"]
+    size, legs = p["Size"], int(p["Legs"])
     poses = servo_poses(size, legs)
     r = float(poses[0][:3, 3] @ poses[0][:3, 3]) ** 0.5
     inner = r - FAR_END_MM
     holes = servo_points(poses, [(0.0, y, 0.0) for y in (-5.0, FAR_END_MM - 4.0)])
-    parts = []
-    for name, side in (("top", 1.0), ("bottom", -1.0)):
-        z = side * (xl320.HALF_WIDTH_MM + t / 2.0)
-        plate = star_plate(min(inner + 4.0, 30.0), leg_azimuths(legs), r + 5.0,
-                           xl320.BODY_MM[2] + 1.0, t, z)
-        parts.append(Part(name, plate - screw_holes([(x, y, z) for x, y, _ in holes],
-                                                     (0, 0, 1), t + 2.0)))
-    models: list[Model] = []
-    for k, m in enumerate(poses, start=1):
-        models.extend(xl320.servo_models(m, prefix=f"servo{k}", anchor=f"leg{k}"))
-    return Build("body_side", dict(p), parts=tuple(parts), models=tuple(models))
+    return star_body("body_side", p, poses, holes, min(inner + 4.0, 30.0), leg_azimuths(legs),
+                     r + 5.0, xl320.BODY_MM[2] + 1.0)
 
 
 COMPONENT = Component(
