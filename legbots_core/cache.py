@@ -6,9 +6,10 @@ compiles parts or robots takes a :class:`CompileCache` argument; the store's
 :class:`NoCache` (here) compiles every time, for tests and one-off commands.
 
 A **part** is one solid of one component build, compiled
-(:class:`~legbots_core.solid.CompiledSolid`). A **robot** is kept generic until
-the robot compiler lands: a :class:`RobotRecord` of JSON-native metadata, named
-numeric arrays, URDF text and the addresses of the parts it references.
+(:class:`~legbots_core.solid.CompiledSolid`). A **robot** is a :class:`RobotRecord`
+of JSON-native metadata, named numeric arrays, URDF text and the addresses of the
+parts it references; :mod:`legbots_core.robot.record` turns compiled robots into
+records and back.
 """
 
 from __future__ import annotations
@@ -101,6 +102,10 @@ class CompileCache(Protocol):
         """``solid`` (of ``component`` built at ``values``) compiled: hit -> load, miss -> build."""
         ...
 
+    def part(self, address: str) -> CompiledSolid | None:
+        """The compiled solid stored at ``address``; None if absent or found corrupt."""
+        ...
+
     def robot(self, key: Mapping[str, Any],
               build: Callable[[], RobotRecord]) -> tuple[str, RobotRecord]:
         """The robot identified by the JSON-native ``key``: (address, record)."""
@@ -131,6 +136,10 @@ class NoCache:
         """``compile_solid(solid, settings)``."""
         self._misses += 1
         return compile_solid(solid, settings)
+
+    def part(self, address: str) -> CompiledSolid | None:
+        """None: nothing is stored."""
+        return None
 
     def robot(self, key: Mapping[str, Any],
               build: Callable[[], RobotRecord]) -> tuple[str, RobotRecord]:

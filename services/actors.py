@@ -119,7 +119,7 @@ class Evaluator:
         else:
             with self.stream.evaluation(request) as frames:
                 rec = evaluate_request(EvalRequest.from_dict(request), self.ctx, frames.on_frame)
-                frames.end({k: rec.get(k) for k in ("score", "status", "robot_key")})
+                frames.end({k: rec.get(k) for k in ("score", "status", "robot_address")})
         self.m_evals.inc()
         self.m_seconds.observe(rec["timings_s"].get("total_s", 0.0))
         if self.ctx.hits > hits:
@@ -155,7 +155,7 @@ def _failed(request: Mapping[str, Any], error: str) -> dict[str, Any]:
     when the run resumes)."""
     return {"candidate_id": request["candidate_id"], "score": PENALTIES[Status.FAILED],
             "status": Status.FAILED.value, "terms": {}, "timings_s": {}, "error": error,
-            "seed": request.get("seed"), "robot_key": None, "memo_key": None}
+            "seed": request.get("seed"), "robot_address": None, "memo_key": None}
 
 
 class EvaluatorPool:

@@ -196,7 +196,7 @@ class Coordinator:
             "params": dict(params), "score": rec["score"], "terms": rec.get("terms", {}),
             "scores": {"score": rec["score"], **rec.get("terms", {})},
             "status": rec["status"], "timings_s": rec.get("timings_s", {}),
-            "robot_address": rec.get("robot_address"), "robot_key": rec.get("robot_key"),
+            "robot_address": rec.get("robot_address"),
             "seed": rec.get("seed"), "code_version": rec.get("code_version", CODE_VERSION),
             "memo_key": rec.get("memo_key"), "worker": rec.get("worker"),
             "error": rec.get("error")})

@@ -27,15 +27,18 @@ from typing import Any
 
 import numpy as np
 
-from components import corpus
+from components import REGISTRY, corpus
 from legbots_core import __version__
-from legbots_core.robot import CompiledRobot, RobotSpec
+from legbots_core.robot import CompiledRobot, RobotSpec, compile_cached, from_record
+from legbots_core.robot.record import LazyMeshes
 from legbots_core.scores import PENALTIES, Status
 from legbots_core.servo import ServoParams
 from legbots_core.sim.episode import FrameCallback, SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings
+from store.address import is_address
 from store.artifacts import open_store
 from store.cache import StoreCache
+from store.parts import get_robot
 
 
 def single_blas_thread() -> bool:
@@ -125,7 +128,7 @@ class WorkerContext:
     """What a worker keeps between evaluations: loaded robot files, compiled robots.
 
     Args:
-        store_root: the artifact store compiled parts go through (None: ``LEGBOTS_STORE``
+        store_root: the artifact store compiled robots and parts go through (None: ``LEGBOTS_STORE``
             or the default root).
         max_robots: compiled robots kept in memory (least recently used dropped).
     """
@@ -133,30 +136,45 @@ class WorkerContext:
     def __init__(self, store_root: str | None = None, max_robots: int = 32) -> None:
         self.cache = StoreCache(open_store(store_root))
         self._specs: dict[str, RobotSpec] = {}
-        self._robots: OrderedDict[str, CompiledRobot] = OrderedDict()
+        self._robots: OrderedDict[str, tuple[str, CompiledRobot]] = OrderedDict()
         self.max_robots = max_robots
         self.hits = 0
         self.misses = 0
 
     def robot(self, name: str, values: Mapping[str, float]) -> tuple[CompiledRobot, str, bool]:
-        """The compiled robot, its key and whether it was a memory hit."""
+        """The compiled robot, the address of its record in the store and whether it
+        was a memory hit (a robot compiled once is kept; one compiled elsewhere is
+        one record read)."""
         spec = self._specs.get(name)
         if spec is None:
             spec = self._specs[name] = corpus.load(name)
         resolved = spec.resolve(values)
-        key = hashlib.sha256(json.dumps({"robot": name, "values": resolved},
-                                        sort_keys=True).encode()).hexdigest()
-        hit = self._robots.get(key)
+        mkey = json.dumps({"robot": name, "values": resolved}, sort_keys=True)
+        hit = self._robots.get(mkey)
         if hit is not None:
             self.hits += 1
-            self._robots.move_to_end(key)
-            return hit, key, True
+            self._robots.move_to_end(mkey)
+            return hit[1], hit[0], True
         self.misses += 1
-        compiled = corpus.compile(spec, resolved, compile_fn=self.cache.solid)
-        self._robots[key] = compiled
+        address, compiled = compile_cached(spec, REGISTRY, self.cache, resolved)
+        self._robots[mkey] = (address, compiled)
         while len(self._robots) > self.max_robots:
             self._robots.popitem(last=False)
-        return compiled, key, False
+        return compiled, address, False
+
+
+    def compiled(self, address: str) -> CompiledRobot | None:
+        """The robot whose record is at ``address``: from memory if compiled here, else
+        from the store (meshes load from its parts); None if neither has it."""
+        for a, robot in self._robots.values():
+            if a == address:
+                return robot
+        if not is_address(address):
+            return None
+        rec = get_robot(self.cache.store, address)
+        if rec is None:
+            return None
+        return from_record(rec, LazyMeshes(rec.meta["meshes"], self.cache.part))
 
 
 def sim_settings(table: Mapping[str, Any]) -> SimSettings:
@@ -177,15 +195,15 @@ def evaluate_request(req: EvalRequest, ctx: WorkerContext,
 
     Returns:
         candidate_id, score, status, terms, timings_s (compile_s, setup_s, sim_s,
-        total_s), robot_key, seed, code_version, pid, memo_key, error (failed only).
+        total_s), robot_address, seed, code_version, pid, memo_key, error (failed only).
     """
     t0 = time.perf_counter()
     record: dict[str, Any] = {"candidate_id": req.candidate_id, "seed": req.seed,
                               "code_version": CODE_VERSION, "pid": os.getpid(),
-                              "memo_key": req.memo_key(), "robot_key": None}
+                              "memo_key": req.memo_key(), "robot_address": None}
     try:
-        robot, key, hit = ctx.robot(req.robot, req.robot_values)
-        record["robot_key"] = key
+        robot, address, hit = ctx.robot(req.robot, req.robot_values)
+        record["robot_address"] = address
         record["robot_cache"] = "hit" if hit else "miss"
         t1 = time.perf_counter()
         settings = sim_settings(req.simulation)

@@ -6,7 +6,7 @@ Key space (every key under ``legbots/``; ``<run>`` and ``<eval>`` are plain chun
 - ``legbots/runs/<run>/evals/<eval>/meta``: JSON, the evaluation request, its robot
   key and link names; repeated every simulated second, then once more when done.
 - ``legbots/runs/<run>/evals/<eval>/frame``: binary frames, see :data:`FRAME_HEADER`.
-- ``legbots/geometry/<robot_key>``: a queryable that returns the robot's geometry
+- ``legbots/geometry/<robot_address>``: a queryable that returns the robot's geometry
   (:func:`encode_geometry`), so a viewer that joins late can draw any robot.
 - liveliness tokens ``legbots/alive/runs/<run>`` and ``legbots/alive/workers/<run>/<k>``.
 
@@ -81,9 +81,9 @@ def eval_key(run: str, ev: str, what: str) -> str:
     return f"legbots/runs/{run}/evals/{ev}/{what}"
 
 
-def geometry_key(robot_key: str) -> str:
+def geometry_key(robot_address: str) -> str:
     """Key of a robot's geometry."""
-    return f"legbots/geometry/{robot_key}"
+    return f"legbots/geometry/{robot_address}"
 
 
 def run_token(run: str) -> str:
@@ -361,7 +361,7 @@ def decode_geometry(data: bytes) -> Geometry:
 
 
 class GeometryServer:
-    """A queryable on ``legbots/geometry/*`` answering from ``lookup(robot_key)``.
+    """A queryable on ``legbots/geometry/*`` answering from ``lookup(robot_address)``.
 
     Args:
         session: an open session (close it, or :meth:`close` this, before exit).
@@ -396,15 +396,15 @@ class GeometryServer:
         self._q.undeclare()
 
 
-def fetch_geometry(session: zenoh.Session, robot_key: str,
+def fetch_geometry(session: zenoh.Session, robot_address: str,
                    timeout_s: float = 5.0) -> Geometry | None:
-    """The geometry of ``robot_key`` from any server, or None if nobody has it."""
-    for reply in session.get(geometry_key(chunk(robot_key)), timeout=timeout_s):
+    """The geometry of ``robot_address`` from any server, or None if nobody has it."""
+    for reply in session.get(geometry_key(chunk(robot_address)), timeout=timeout_s):
         if reply.ok is not None:
             try:
                 return decode_geometry(reply.ok.payload.to_bytes())
             except (ValueError, KeyError) as e:
-                log.warning("bad geometry reply for %s: %s", robot_key, e)
+                log.warning("bad geometry reply for %s: %s", robot_address, e)
     return None
 
 
@@ -525,13 +525,13 @@ class _StreamingContext(WorkerContext):
     def robot(self, name: str, values: Mapping[str, float]) -> tuple[CompiledRobot, str, bool]:
         with self._lock:
             robot, key, hit = super().robot(name, values)
-        self._stream.frames.update_meta(robot_key=key, links=[ln.name for ln in robot.links])
+        self._stream.frames.update_meta(robot_address=key, links=[ln.name for ln in robot.links])
         return robot, key, hit
 
-    def compiled(self, key: str) -> CompiledRobot | None:
-        """The compiled robot of ``key`` if this worker holds it."""
+    def compiled(self, address: str) -> CompiledRobot | None:
+        """The robot of ``address`` if this worker holds it or its store has it."""
         with self._lock:
-            return self._robots.get(key)
+            return super().compiled(address)
 
 
 # --- subscribers --------------------------------------------------------------------------

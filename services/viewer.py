@@ -102,7 +102,7 @@ class Viewer:
         self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.state = ViewState()
         self.shown: str | None = None
-        self.robot_key: str | None = None
+        self.robot_address: str | None = None
         self.links: list[Any] = []
         self.meshes: list[Any] = []
         self.geometries: dict[str, st.Geometry | None] = {}  # None: being fetched
@@ -149,7 +149,7 @@ class Viewer:
                 self.meshes.append(sc.add_mesh_simple(
                     f"/robot/l{i}/v{j}", v_m.astype(np.float32), f.astype(np.int32),
                     color=PART_RGB if kind == "part" else MODEL_RGB))
-        self.robot_key = key
+        self.robot_address = key
 
     # --- the loop ---------------------------------------------------------------------
 
@@ -167,7 +167,7 @@ class Viewer:
         if self.shown is None or self.shown not in self.state.last_frame:
             return
         meta = self.state.metas.get(self.shown, {})
-        key = meta.get("robot_key")
+        key = meta.get("robot_address")
         if key is None:
             return
         if key not in self.geometries and now - self.failed.get(key, -math.inf) > 5.0:
@@ -176,7 +176,7 @@ class Viewer:
         geo = self.geometries.get(key)
         if geo is None:
             return
-        if self.robot_key != key:
+        if self.robot_address != key:
             self._draw(key, geo)
         _, frame = self.state.last_frame[self.shown]
         if frame.poses.shape[0] != len(self.links):

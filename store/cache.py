@@ -51,6 +51,15 @@ class StoreCache:
 
         return part_from(self.store.get_or_build(addr.digest(key), "part", key, build))
 
+    def part(self, address: str) -> CompiledSolid | None:
+        """The part at ``address`` (verified); None if absent or corrupt (quarantined).
+
+        Raises:
+            CacheError: a malformed address or an artifact of another kind.
+        """
+        art = self.store.get(address)
+        return None if art is None else part_from(art)
+
     def robot(self, key: Mapping[str, Any],
               build: Callable[[], RobotRecord]) -> tuple[str, RobotRecord]:
         """The robot of ``key``: hit -> load, miss -> ``build()`` and put."""

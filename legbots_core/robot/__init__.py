@@ -13,10 +13,12 @@ from legbots_core.robot.assembly import (
 )
 from legbots_core.robot.check import check_robot, load_robot
 from legbots_core.robot.model import CompiledRobot, Joint, Leg, Link, Tip, Visual
+from legbots_core.robot.record import compile_cached, from_record, robot_inputs, to_record
 from legbots_core.robot.spec import NodeSpec, RobotFileError, RobotSpec, parse_robot
 
 __all__ = [
     "CompileFn", "CompiledRobot", "Joint", "Leg", "Link", "NodeSpec", "RobotFileError",
-    "RobotSpec", "Tip", "Visual", "assembled_csg", "check_robot", "compile_robot", "find_legs",
-    "load_robot", "parse_robot", "plain_compile",
+    "RobotSpec", "Tip", "Visual", "assembled_csg", "check_robot", "compile_cached",
+    "compile_robot", "find_legs", "from_record", "load_robot", "parse_robot", "plain_compile",
+    "robot_inputs", "to_record",
 ]

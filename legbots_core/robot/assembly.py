@@ -131,7 +131,7 @@ def assembled_csg(spec: RobotSpec, registry: Registry,
                        for n in spec.nodes))
 
 
-def _mesh_key(component: str, params: Mapping[str, float], solid: str) -> str:
+def mesh_key(component: str, params: Mapping[str, float], solid: str) -> str:
     text = repr((component, sorted(params.items()), solid))
     return f"{component}-{solid}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
 
@@ -173,7 +173,7 @@ def compile_robot(spec: RobotSpec, registry: Registry,
     for node in spec.nodes:
         b = pl.builds[node.id]
         for solid in b.solids:
-            key = _mesh_key(b.component, b.params, solid.name)
+            key = mesh_key(b.component, b.params, solid.name)
             if key not in compiled:
                 try:
                     compiled[key] = compile_fn(registry[node.component], b.params, solid,

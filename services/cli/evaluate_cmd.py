@@ -10,8 +10,9 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from components import corpus
+from components import REGISTRY, corpus
 from legbots_core.errors import LegbotsError
+from legbots_core.robot import compile_cached
 from legbots_core.scores import Status
 from legbots_core.sim.episode import SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings
@@ -81,7 +82,7 @@ def evaluate(
     record: Annotated[Path | None, typer.Option(
         "--record", help="Keep the trajectory in a zarr group (DIR.zarr).")] = None,
     store: Annotated[str | None, typer.Option(
-        "--store", help="Store root compiled parts go through (default: $LEGBOTS_STORE or "
+        "--store", help="Store root compiled robots go through (default: $LEGBOTS_STORE or "
                         "~/.cache/legbots/store).")] = None,
 ) -> None:
     """Simulate one robot with one gait and print the score terms and a verdict."""
@@ -90,7 +91,7 @@ def evaluate(
     gait_values.update(parse_assignments(gait_set, "--gait-set"))
     spec = corpus.load(robot)
     values = parse_assignments(set_)
-    compiled = corpus.compile(spec, values, compile_fn=StoreCache(open_store(store)).solid)
+    _, compiled = compile_cached(spec, REGISTRY, StoreCache(open_store(store)), values)
     settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))
     res = simulate(compiled, gait_values, the_task, settings, seed=seed, record=record is not None)
     if record is not None and res.recording is not None:

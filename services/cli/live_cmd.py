@@ -160,7 +160,7 @@ def replay_evaluation(run: str, req: EvalRequest, stream: st.RunStream | None,
     geo = st.GeometryServer(stream.session, {key: robot}.get) if stream else None
     try:
         if fp is not None:
-            fp.begin(req.candidate_id, {"request": req.as_dict(), "robot_key": key,
+            fp.begin(req.candidate_id, {"request": req.as_dict(), "robot_address": key,
                                         "links": [ln.name for ln in robot.links],
                                         "replay": True})
             deadline = time.monotonic() + wait_s
@@ -178,7 +178,7 @@ def replay_evaluation(run: str, req: EvalRequest, stream: st.RunStream | None,
                        sim_settings(req.simulation), seed=req.seed, on_frame=on_frame,
                        record=record is not None)
         out: dict[str, Any] = {"score": res.score, "status": res.status.value,
-                               "terms": dict(res.terms), "robot_key": key}
+                               "terms": dict(res.terms), "robot_address": key}
         if fp is not None:
             fp.end(out)
     finally:

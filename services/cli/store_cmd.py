@@ -8,8 +8,9 @@ from typing import Annotated, Any
 import typer
 from rich.markup import escape
 
-from components import REGISTRY
+from components import REGISTRY, corpus
 from legbots_core.component import lookup
+from legbots_core.robot import compile_cached
 from legbots_core.solid import CompileSettings
 from services.cli.common import console, fail, parse_assignments, user_errors
 from store import address as addr
@@ -159,22 +160,33 @@ def gc(store: StoreOpt = None,
 
 @app.command("compile")
 @user_errors
-def compile_(name: Annotated[str, typer.Argument(help="Component name.")],
+def compile_(name: Annotated[str, typer.Argument(
+                 help="Component name, corpus robot id (r01) or robot file.")],
              set_: Annotated[list[str] | None, typer.Option(
                  "--set", help="Parameter override NAME=VALUE.")] = None,
              pitch: Annotated[float, typer.Option("--pitch", help="Voxel pitch, mm.")] = 1.0,
              store: StoreOpt = None) -> None:
-    """Compile every solid of a component through the store; print their addresses."""
-    comp = lookup(REGISTRY, name)
+    """Compile a component's solids, or a whole robot, through the store; print addresses."""
     values = parse_assignments(set_)
     settings = CompileSettings(voxel_pitch_mm=pitch)
     st: Store = open_store(store)
     cache = StoreCache(st)
+    if (name not in REGISTRY and name in corpus.ids()) or name.endswith(".toml"):
+        before = st.stats()
+        address, robot = compile_cached(corpus.load(name), REGISTRY, cache, values, settings)
+        after = st.stats()
+        state = "hit" if after.misses == before.misses else (
+            f"built ({after.misses - before.misses - 1} part(s) built, "
+            f"{after.hits - before.hits} reused)")
+        console.print(f"{address}  robot {escape(robot.name)}  {state}", highlight=False)
+        st.flush_stats()
+        return
+    comp = lookup(REGISTRY, name)
     b = comp.build(values)
     for s in b.solids:
-        before = st.stats().hits
+        before_hits = st.stats().hits
         cache.solid(comp, values, s, settings)
-        hit = "hit" if st.stats().hits > before else "built"
+        hit = "hit" if st.stats().hits > before_hits else "built"
         console.print(f"{cache.part_address(comp, values, s.name, settings)}  "
                       f"{escape(s.name)}  {hit}", highlight=False)
     st.flush_stats()

@@ -1,16 +1,15 @@
-"""Compile cache: cold (empty store) vs warm (all hits) for every solid of every component.
+"""Compile cache: cold (empty store) vs warm (all hits), per solid and for robot r01.
 
 Issue [store]: a hit should cost under 1 % of an evaluation. Figures, on a local
 root in /tmp: per solid of ``components.REGISTRY``, the plain compile
 (``compile_solid``, no store), the cold compile through the store (build +
 publish + read back) and the warm one (verified load), in ms, with the
-cold/warm ratio and the bytes the artifact takes; the same for a stand-in
-robot record (the xl320 + arm_u pair of the tests, 3 parts + 1 record), and
-the warm robot load as a fraction of the stepping time of one 6 s evaluation
-(6000 steps of 1 ms at about 20 000 steps/s, ECOSYSTEM §6, so 0.30 s).
-
-The corpus robot r01 is not in yet ([corpus], issue 3): its figures come when
-the robot compiler lands; the stand-in pair gives the shape of them.
+cold/warm ratio and the bytes the artifact takes. For r01 at the defaults: the
+cold compile (empty store), the warm one (one robot record read, a fresh cache
+each time), the warm one with every mesh loaded (what a viewer needs), a new
+morphology with one parameter changed (most parts hit), the bytes per robot,
+and the warm load against what it saves time for, measured in the same run:
+6 s of limp PyBullet stepping of the same model and a 6 s walk evaluation.
 """
 
 from __future__ import annotations
@@ -20,17 +19,19 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from components import REGISTRY
+from components import REGISTRY, corpus
+from legbots_core.robot import compile_cached
+from legbots_core.robot.export import whole_mesh
+from legbots_core.robot.urdf import write_urdf
+from legbots_core.sim.episode import simulate, task
 from legbots_core.solid import CompileSettings, compile_solid
 from store import address as addr
 from store.artifacts import Store, open_store
 from store.cache import StoreCache
-from store.parts import get_robot
+from tests.benchmarks.bench_compile import step_time_ms
 from tests.benchmarks.common import timeit, write
-from tests.store._child import compile_robot
 
 SETTINGS = CompileSettings()
-EVAL_STEPPING_S = 6000 / 20_000.0  # 6 s at 1 ms per step, ~20 k steps/s (ECOSYSTEM §6)
 REPEAT = 5
 
 
@@ -72,31 +73,54 @@ def solid_rows() -> list[dict[str, Any]]:
     return rows
 
 
-def robot_row() -> dict[str, Any]:
+def robot_row(rid: str = "r01") -> dict[str, Any]:
+    """Robot ``rid`` at the defaults: cold, warm, one parameter changed; against its stepping."""
+    spec = corpus.load(rid)
     dirs: list[Path] = []
 
     def cold() -> None:
         st, d = _fresh()
         dirs.append(d)
-        compile_robot(StoreCache(st))
+        compile_cached(spec, REGISTRY, StoreCache(st), None, SETTINGS)
 
-    cold_t = timeit(cold, repeat=REPEAT)
+    cold_t = timeit(cold, repeat=3, warmup=0)
     st, d = _fresh()
     dirs.append(d)
-    cache = StoreCache(st)
-    a, _, _ = compile_robot(cache)
-    warm_all = timeit(lambda: compile_robot(cache), repeat=REPEAT * 3)
-    warm_record = timeit(lambda: get_robot(st, a), repeat=REPEAT * 3)
+    address, robot = compile_cached(spec, REGISTRY, StoreCache(st), None, SETTINGS)
+    warm_t = timeit(lambda: compile_cached(spec, REGISTRY, StoreCache(st), None, SETTINGS),
+                    repeat=REPEAT * 3)
+
+    def with_meshes() -> None:
+        _, r = compile_cached(spec, REGISTRY, StoreCache(st), None, SETTINGS)
+        for k in r.meshes:
+            r.meshes[k]
+
+    meshes_t = timeit(with_meshes, repeat=REPEAT)
+    record_bytes = next(e.size for e in st.entries("robot"))
+    part_bytes = sum(e.size for e in st.entries("part"))
     disk = st.root.size("objects")
+    first = spec.params[1]  # L1 for r01: a new morphology, most parts reused
+    values = iter(range(int(first.default) + 1, int(first.default) + 100))
+    moved_t = timeit(lambda: compile_cached(spec, REGISTRY, StoreCache(st),
+                                            {first.name: float(next(values))}, SETTINGS),
+                     repeat=3, warmup=0)
+    with tempfile.TemporaryDirectory() as tmp:
+        urdf = write_urdf(robot, Path(tmp) / rid)
+        lowest = float(whole_mesh(robot).bounds_mm[0, 2]) * 1e-3
+        limp_ms = min(step_time_ms(urdf, lowest)[1] for _ in range(3))
+    eval_ms = timeit(lambda: simulate(robot, {}, task("walk"), seed=1), repeat=3,
+                     warmup=0)["best_ms"]
     for p in dirs:
         shutil.rmtree(p, ignore_errors=True)
-    return {"robot": "stand-in pair (xl320 + arm_u), not r01",
-            "cold_ms": cold_t["median_ms"], "warm_parts_and_record_ms": warm_all["median_ms"],
-            "warm_record_only_ms": warm_record["median_ms"],
-            "cold_over_warm": cold_t["median_ms"] / warm_all["median_ms"],
-            "warm_fraction_of_6s_eval": warm_all["median_ms"] / 1e3 / EVAL_STEPPING_S,
-            "warm_record_fraction_of_6s_eval": warm_record["median_ms"] / 1e3 / EVAL_STEPPING_S,
-            "bytes_in_store": disk}
+    return {"robot": rid, "cold_ms": cold_t["median_ms"], "warm_ms": warm_t["median_ms"],
+            "warm_with_meshes_ms": meshes_t["median_ms"],
+            "one_param_changed_ms": moved_t["median_ms"], "changed_param": first.name,
+            "cold_over_warm": cold_t["median_ms"] / warm_t["median_ms"],
+            "limp_stepping_6s_ms": limp_ms, "evaluation_6s_ms": eval_ms,
+            "warm_fraction_of_stepping": warm_t["median_ms"] / limp_ms,
+            "warm_fraction_of_evaluation": warm_t["median_ms"] / eval_ms,
+            "record_bytes": record_bytes, "part_bytes": part_bytes, "bytes_in_store": disk,
+            "address": address}
 
 
 def main(out_dir: Path) -> dict[str, Any]:
@@ -115,16 +139,16 @@ def main(out_dir: Path) -> dict[str, Any]:
           f"ratio {total['cold_over_warm']:.0f}, {total['mean_payload_bytes']:.0f} bytes per "
           "part on average")
     rob = robot_row()
-    print(f"stand-in robot: cold {rob['cold_ms']:.1f} ms, "
-          f"warm {rob['warm_parts_and_record_ms']:.1f} ms "
-          f"(record only {rob['warm_record_only_ms']:.2f} ms), ratio "
-          f"{rob['cold_over_warm']:.1f}, warm = {100 * rob['warm_fraction_of_6s_eval']:.2f} % "
-          f"of a 6 s evaluation's stepping (record only "
-          f"{100 * rob['warm_record_fraction_of_6s_eval']:.2f} %), "
-          f"{rob['bytes_in_store']} bytes in the store")
-    print("robot r01: pending the corpus ([corpus], issue 3)")
-    figures = {"solids": rows, "all_solids": total, "robot": rob,
-               "eval_stepping_s": EVAL_STEPPING_S, "r01": "pending the corpus (issue 3)"}
+    print(f"robot {rob['robot']}: cold {rob['cold_ms']:.0f} ms, warm {rob['warm_ms']:.2f} ms "
+          f"(ratio {rob['cold_over_warm']:.0f}; with every mesh {rob['warm_with_meshes_ms']:.1f} "
+          f"ms), {rob['changed_param']} changed {rob['one_param_changed_ms']:.0f} ms")
+    print(f"  warm = {100 * rob['warm_fraction_of_stepping']:.2f} % of 6 s of limp stepping "
+          f"({rob['limp_stepping_6s_ms']:.0f} ms), "
+          f"{100 * rob['warm_fraction_of_evaluation']:.2f} % of a 6 s walk evaluation "
+          f"({rob['evaluation_6s_ms']:.0f} ms)")
+    print(f"  bytes: robot record {rob['record_bytes']}, its parts {rob['part_bytes']}, "
+          f"on disk {rob['bytes_in_store']}")
+    figures = {"solids": rows, "all_solids": total, "robot": rob}
     write(out_dir, "store", figures)
     return figures
 

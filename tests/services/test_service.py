@@ -21,6 +21,7 @@ from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.runs import summarize
 from store import ledger as ledgers
+from store.artifacts import open_store
 from tests.services.conftest import TINY
 
 
@@ -57,6 +58,11 @@ def test_a_tiny_experiment_runs_end_to_end_and_is_recorded(ray_cluster: Any,
     assert status.finished and status.evaluations == len(evals) == 13
     assert all(e["status"] == "ok" for e in evals)
     assert len(by_id(evals)) == len(evals), "every candidate recorded once"
+    # every evaluation names the robot record it ran, a valid artifact in the run's store
+    store = open_store(tmp_path / "store")
+    robots = {e["robot_address"] for e in evals}
+    assert robots == {e.address for e in store.entries("robot")}
+    assert all(store.verify(a) is None for a in robots)
     s = summarize(tmp_path, setup()[0])
     assert s.status == "finished" and s.best is not None
     assert s.best["score"] == pytest.approx(status.best_f)

@@ -127,7 +127,7 @@ def test_a_late_viewer_fetches_the_geometry_and_the_meta(hub: st.RunStream) -> N
         # the evaluation is over; a viewer joins now
         s = st.open_client(hub.endpoint)
         try:
-            geo = wait_for(lambda: st.fetch_geometry(s, rec["robot_key"], 2.0))
+            geo = wait_for(lambda: st.fetch_geometry(s, rec["robot_address"], 2.0))
         finally:
             s.close()
     robot, _, _ = WorkerContext().robot("r01", {})
@@ -136,7 +136,7 @@ def test_a_late_viewer_fetches_the_geometry_and_the_meta(hub: st.RunStream) -> N
     for key, mesh in robot.meshes.items():
         np.testing.assert_array_equal(geo.meshes[key][0], mesh.vertices.astype(np.float32))
         np.testing.assert_array_equal(geo.meshes[key][1], mesh.faces)
-    assert fp.meta["robot_key"] == rec["robot_key"] and fp.meta["state"] == "running"
+    assert fp.meta["robot_address"] == rec["robot_address"] and fp.meta["state"] == "running"
 
 
 def test_liveliness_appears_and_disappears_with_a_run() -> None:
@@ -302,7 +302,7 @@ def test_evaluator_actors_stream_and_close_their_sessions(
             recs = pool.run([REQ])
             events = drain(sub, lambda got: any(e.data.get("state") == "done" for e in got),
                            "frame", "meta")
-            geo = st.fetch_geometry(s, recs[REQ["candidate_id"]]["robot_key"])
+            geo = st.fetch_geometry(s, recs[REQ["candidate_id"]]["robot_address"])
         finally:
             pool.close()
         gone = wait_for(lambda: st.worker_token("run-a", 0) not in st.alive(s))

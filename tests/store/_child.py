@@ -2,7 +2,7 @@
 
 Modes:
     address VALUES_JSON      print the arm_u "u" part address at VALUES
-    compile ROOT SYNC_DIR I  wait for SYNC_DIR/go, compile the test robot, print a JSON summary
+    compile ROOT SYNC_DIR I  wait for SYNC_DIR/go, compile robot r03, print a JSON summary
     stall ROOT               publish one part but stop before the manifest (print READY, sleep)
 """
 
@@ -18,13 +18,14 @@ from typing import Any
 
 import numpy as np
 
-from components import REGISTRY
-from legbots_core.cache import RobotRecord, compile_component_cached
+from components import REGISTRY, corpus
+from legbots_core.cache import RobotRecord
+from legbots_core.robot import CompiledRobot, compile_cached, to_record
 from legbots_core.solid import CompiledSolid, CompileSettings, compile_solid
 from store import address as addr
 from store.artifacts import open_store
 from store.cache import StoreCache
-from store.parts import part_payload
+from store.parts import get_robot, part_payload
 
 SETTINGS = CompileSettings()
 
@@ -50,27 +51,29 @@ def record_digest(r: RobotRecord) -> str:
     return h.hexdigest()
 
 
-def compile_robot(cache: StoreCache, height_mm: float = 25.0) -> tuple[str, RobotRecord,
-                                                                        list[CompiledSolid]]:
-    """A stand-in robot (until the corpus lands): one xl320 and one arm_u, as a record."""
-    solids: list[CompiledSolid] = []
-    addresses: list[str] = []
-    for name, values in (("xl320", {}), ("arm_u", {"Height": height_mm})):
-        comp = REGISTRY[name]
-        cb = compile_component_cached(cache, comp, values, SETTINGS)
-        solids.extend(cb.solids)
-        addresses.extend(cache.part_address(comp, values, s.name, SETTINGS) for s in cb.solids)
-    # a robot compiler quantizes its robot-level parameters the same way
-    quantized = REGISTRY["arm_u"].resolve({"Height": height_mm})["Height"]
-    key = {"robot": "test_pair", "params": {"Height": quantized}, "parts": addresses}
+ROBOT = "r03"
+"""The corpus robot of the store tests: 4 legs of 2 joints, 9 distinct parts."""
+COARSE = CompileSettings(voxel_pitch_mm=2.0)
 
-    def build() -> RobotRecord:
-        masses = np.array([s.mass.mass_kg for s in solids])
-        return RobotRecord({"links": [s.name for s in solids], "mass_kg": float(masses.sum())},
-                           {"masses": masses}, "<robot name='test_pair'/>", tuple(addresses))
 
-    a, rec = cache.robot(key, build)
-    return a, rec, solids
+def robot_digest(robot: CompiledRobot, rec: RobotRecord) -> str:
+    """sha256 of everything in a compiled robot (its record rebuilt from it, URDF included)."""
+    return record_digest(to_record(robot, rec.meta["meshes"]))
+
+
+def compile_robot(cache: StoreCache, values: Mapping[str, float] | None = None
+                  ) -> tuple[str, RobotRecord, list[CompiledSolid], CompiledRobot]:
+    """Corpus robot r03 (2 mm voxels) through the store.
+
+    Returns its record's address, the record and its parts as stored, and the
+    compiled robot (the one built here on a miss, the one loaded on a hit).
+    """
+    address, robot = compile_cached(corpus.load(ROBOT), REGISTRY, cache, values, COARSE)
+    rec = get_robot(cache.store, address)
+    assert rec is not None
+    solids = [cache.part(a) for a in rec.parts]
+    assert all(s is not None for s in solids)
+    return address, rec, solids, robot  # type: ignore[return-value]
 
 
 def _open(root: str) -> Any:
@@ -88,8 +91,9 @@ def main(argv: list[str]) -> None:
         (sync / f"ready-{index}").touch()
         while not (sync / "go").exists():
             time.sleep(0.002)
-        a, rec, solids = compile_robot(StoreCache(st))
+        a, rec, solids, robot = compile_robot(StoreCache(st))
         print(json.dumps({"robot": a, "record": record_digest(rec),
+                          "compiled": robot_digest(robot, rec),
                           "solids": [solid_digest(s) for s in solids],
                           "stats": st.stats().as_dict()}))
     elif mode == "stall":

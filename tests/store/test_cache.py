@@ -29,23 +29,29 @@ def test_store_cache_satisfies_the_core_protocol(local_store: Store) -> None:
 
 def test_changing_one_parameter_rebuilds_only_that_components_parts(local_store: Store) -> None:
     cache = StoreCache(local_store)
-    _, _, first = compile_robot(cache, height_mm=25)
-    st = cache.stats()
-    assert (st.misses, st.hits) == (4, 0)  # servo, servo horns, U, robot record
-    _, _, same = compile_robot(cache, height_mm=25.4)  # rounds to the same whole mm
-    st = cache.stats()
-    assert (st.misses, st.hits) == (4, 4)
-    a2, rec2, moved = compile_robot(cache, height_mm=31)
-    st = cache.stats()
-    assert (st.misses, st.hits) == (4 + 2, 4 + 2)  # only the U and the robot record rebuilt
-    assert [solid_digest(s) for s in same] == [solid_digest(s) for s in first]
-    assert [solid_digest(s) for s in moved[:2]] == [solid_digest(s) for s in first[:2]]
-    assert solid_digest(moved[2]) != solid_digest(first[2])
-    assert rec2.parts[2] == addr.part_address(REGISTRY["arm_u"], {"Height": 31}, "u", S)
-    assert len(list(local_store.entries("part"))) == 4
+    a1, rec1, first, _ = compile_robot(cache, {"L2": 65})
+    n = len(rec1.parts)
+    assert (cache.stats().misses, cache.stats().hits) == (n + 1, 0)  # every part, the record
+    a_same, _, _, _ = compile_robot(cache, {"L2": 65.4})  # rounds to the same whole mm
+    assert a_same == a1
+    assert (cache.stats().misses, cache.stats().hits) == (n + 1, 1)  # one record read, no part
+    a2, rec2, moved, _ = compile_robot(cache, {"L2": 65.6})  # rounds to 66: another robot
+    assert a2 != a1
+    changed = set(rec2.parts) - set(rec1.parts)
+    kept = set(rec2.parts) & set(rec1.parts)
+    # L2 sizes the bottom legs only: their component's solids (the leg and the servo and
+    # horns it carries: a part is addressed by its component's parameters) are rebuilt
+    leg_solids = len(REGISTRY["bottom_leg_angle"].build().solids)
+    assert len(changed) == leg_solids == 3 and len(kept) == n - leg_solids
+    assert {local_store.get(a).key["component"] for a in changed} == {  # type: ignore[union-attr]
+        "bottom_leg_angle"}
+    assert (cache.stats().misses, cache.stats().hits) == (n + 1 + leg_solids + 1,
+                                                          1 + n - leg_solids)
+    before = {a: solid_digest(s) for a, s in zip(rec1.parts, first, strict=True)}
+    after = {a: solid_digest(s) for a, s in zip(rec2.parts, moved, strict=True)}
+    assert all(before[a] == after[a] for a in kept)
+    assert len(list(local_store.entries("part"))) == n + leg_solids
     assert len(list(local_store.entries("robot"))) == 2
-    assert a2 == addr.robot_address({"robot": "test_pair", "params": {"Height": 31},
-                                     "parts": list(rec2.parts)})
 
 
 def test_counters_add_up(local_store: Store) -> None:

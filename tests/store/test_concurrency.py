@@ -19,7 +19,7 @@ from store import maintenance
 from store.artifacts import Store
 from store.cache import StoreCache
 from store.parts import get_robot
-from tests.store._child import compile_robot, record_digest, solid_digest
+from tests.store._child import compile_robot, record_digest, robot_digest, solid_digest
 from tests.store.conftest import child_env
 
 N_PROCS = 8
@@ -55,25 +55,31 @@ def test_eight_processes_compiling_one_robot_leave_one_artifact_each_and_read_th
         for p in procs:
             if p.poll() is None:
                 p.kill()
-    # every process read the same robot and the same parts
+    # every process read the same robot and the same parts, and compiled the same robot
+    # whether it built it or loaded it
     assert len({o["robot"] for o in outs}) == 1
     assert len({o["record"] for o in outs}) == 1
+    assert len({o["compiled"] for o in outs}) == 1
     assert len({tuple(o["solids"]) for o in outs}) == 1
-    # one artifact per address: 3 parts (servo, servo horns, U) and 1 robot, all valid
+    n_parts = len(outs[0]["solids"])
+    assert n_parts >= 5
+    # one artifact per address: the robot's parts and one robot record, all valid
     entries = list(store.entries())
-    assert sorted(e.kind for e in entries) == ["part", "part", "part", "robot"]
+    assert sorted(e.kind for e in entries) == ["part"] * n_parts + ["robot"]
     assert sorted(store.addresses()) == sorted(e.address for e in entries)
     assert maintenance.verify_all(store) == []
     if store.root.local is not None:
         assert store.root.children("tmp") == []  # losers cleaned up after themselves
-    misses = sum(o["stats"]["misses"] for o in outs)
-    hits = sum(o["stats"]["hits"] for o in outs)
-    assert misses + hits == 4 * N_PROCS and misses >= 4
-    # and this process reads the very same data
-    a, rec, solids = compile_robot(StoreCache(store))
+    for o in outs:  # a robot hit reads one record; a robot miss looks every part up
+        looked_up = o["stats"]["hits"] + o["stats"]["misses"]
+        assert (o["stats"]["hits"], o["stats"]["misses"]) == (1, 0) or looked_up == n_parts + 1
+    assert sum(o["stats"]["misses"] for o in outs) >= n_parts + 1
+    # and this process reads the very same data, with one record read
+    a, rec, solids, robot = compile_robot(StoreCache(store))
     assert a == outs[0]["robot"] and record_digest(rec) == outs[0]["record"]
+    assert robot_digest(robot, rec) == outs[0]["compiled"]
     assert [solid_digest(s) for s in solids] == outs[0]["solids"]
-    assert store.stats().misses == 0
+    assert (store.stats().hits, store.stats().misses) == (1, 0)
     back = get_robot(store, a)
     assert back is not None and record_digest(back) == outs[0]["record"]
 
