@@ -31,7 +31,7 @@ import numpy as np
 
 from legbots_core.experiment_bind import SearchSpace
 from legbots_core.strategy import Candidate, Strategy, StrategySettings
-from services.evaluation import CODE_VERSION, EvalRequest
+from services.evaluation import CODE_VERSION, EvalRequest, ledger_request
 from store import ledger as ledgers
 
 
@@ -82,6 +82,12 @@ class Problem:
         return EvalRequest(c.id, self.robot, robot, gait, self.task, self.duration_s,
                            dict(self.simulation), self.seed)
 
+    def request_of(self, rec: Mapping[str, Any]) -> EvalRequest:
+        """The request of a ledger evaluation of this problem."""
+        return ledger_request({"robot": self.robot, "task": self.task,
+                               "duration_s": self.duration_s, "simulation": self.simulation,
+                               "seed": self.seed}, rec)
+
 
 def _round_half_away(v: float) -> float:
     """Whole mm (or degrees), half away from zero, as the compiler and the paper's cache."""
@@ -103,6 +109,7 @@ class Progress:
     best_score: float = math.inf
     best_terms: dict[str, float] = field(default_factory=dict)
     best_candidate: str = ""
+    best_request: dict[str, Any] = field(default_factory=dict)
     elapsed_s: float = 0.0
     max_evaluations: int | None = None
     finished: bool = False
@@ -174,12 +181,14 @@ class Coordinator:
         strategy = (Strategy.restore(blob, expected=self.settings) if blob is not None
                     else Strategy(self.settings))
         for rec in memo.values():
-            self._track_best(rec)
+            self._track_best(rec, lambda r=rec: self.problem.request_of(r).as_dict())
         self.progress.generation = generations
         self.progress.evaluations = strategy.status.evaluations
         return strategy, memo
 
-    def _track_best(self, rec: Mapping[str, Any]) -> None:
+    def _track_best(self, rec: Mapping[str, Any],
+                    request: Callable[[], dict[str, Any]]) -> None:
+        """Count a failure; take ``rec`` (and its request, for viewers) if it is the best."""
         p = self.progress
         if rec["status"] != "ok":
             p.failures += 1
@@ -187,6 +196,7 @@ class Coordinator:
             p.best_score = _penalized_value(rec)
             p.best_terms = dict(rec.get("terms", {}))
             p.best_candidate = rec["candidate_id"]
+            p.best_request = request()
 
     def _log(self, log: ledgers.LedgerWriter, rec: Mapping[str, Any], params: Mapping[str, Any],
              generation: int) -> None:
@@ -232,7 +242,8 @@ class Coordinator:
                         todo.append(req.as_dict())
 
                 def collected(rec: dict[str, Any], params: dict[str, Any] = params,
-                              generation: int = generation) -> None:
+                              generation: int = generation,
+                              reqs: dict[str, EvalRequest] = reqs) -> None:
                     # Logged as it arrives: a coordinator killed mid-generation loses nothing.
                     self._log(log, rec, params[rec["candidate_id"]], generation)
                     if rec.get("memo_key"):  # a worker's failure record may have none
@@ -243,7 +254,7 @@ class Coordinator:
                         p.robot_hits += rec["robot_cache"] == "hit"
                     p.new_evaluations += 1
                     p.evaluations += 1
-                    self._track_best(rec)
+                    self._track_best(rec, reqs[rec["candidate_id"]].as_dict)
                     p.elapsed_s = time.monotonic() - t0
                     if self.on_progress is not None:
                         self.on_progress(p)

@@ -124,6 +124,22 @@ class EvalRequest:
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 
 
+def ledger_request(problem: Mapping[str, Any], rec: Mapping[str, Any]) -> EvalRequest:
+    """The request that produced the ledger evaluation ``rec``.
+
+    Args:
+        problem: the run's ``problem`` record (robot, task, duration_s, simulation, seed).
+        rec: an evaluation record; its ``params`` are split by the robot's own parameters.
+    """
+    names = {p.name for p in corpus.load(problem["robot"]).params}
+    params = dict(rec.get("params", {}))
+    return EvalRequest(rec["candidate_id"], problem["robot"],
+                       {k: v for k, v in params.items() if k in names},
+                       {k: v for k, v in params.items() if k not in names}, problem["task"],
+                       problem["duration_s"], dict(problem["simulation"]),
+                       int(rec.get("seed") or problem["seed"]))
+
+
 class WorkerContext:
     """What a worker keeps between evaluations: loaded robot files, compiled robots.
 

@@ -4,7 +4,7 @@ Key space (every key under ``legbots/``; ``<run>`` and ``<eval>`` are plain chun
 
 - ``legbots/runs/<run>/progress``: JSON per generation (and per evaluation).
 - ``legbots/runs/<run>/evals/<eval>/meta``: JSON, the evaluation request, its robot
-  key and link names; repeated every simulated second, then once more when done.
+  address and link names; repeated every simulated second, then once more when done.
 - ``legbots/runs/<run>/evals/<eval>/frame``: binary frames, see :data:`FRAME_HEADER`.
 - ``legbots/geometry/<robot_address>``: a queryable that returns the robot's geometry
   (:func:`encode_geometry`), so a viewer that joins late can draw any robot.

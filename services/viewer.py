@@ -3,11 +3,16 @@
 The viewer is a zenoh client of the run's hub (services.streaming). It draws the
 ground, the robot of the evaluation it follows with its real meshes (printed parts
 magenta, bought servos dark grey), and the run progress (best score over
-evaluations) beside the scene. It follows the newest live evaluation, or the one
-picked in the ``evaluation`` list. The geometry of a robot comes from the workers'
-queryable by robot key; when no worker holds it any more, the viewer compiles the
-robot itself from the evaluation's meta (robot id and values), so a viewer that
-joins late can draw any robot.
+evaluations) beside the scene. By default it follows the run's **current best**
+evaluation: the progress names the best candidate and its request, and the viewer
+re-simulates it (evaluations are deterministic: the replay's score is checked
+against the run's) and plays it in a loop at real time, switching whenever a
+better one is found; until there is a best it shows the newest live evaluation.
+``follow newest`` shows the newest live evaluation; any live evaluation can be
+picked from the list. The geometry of a robot comes from the workers' queryable
+by robot address; when no worker has it, the viewer compiles the robot itself
+from the evaluation's meta (robot id and values), so a viewer that joins late can
+draw any robot.
 """
 
 from __future__ import annotations
@@ -24,8 +29,9 @@ import viser
 import viser.uplot as uplot
 import zenoh
 
-from components import corpus
+from legbots_core.sim.episode import simulate, task
 from services import streaming as st
+from services.evaluation import EvalRequest, WorkerContext, sim_settings
 
 log = logging.getLogger("legbots.viewer")
 
@@ -33,7 +39,8 @@ PART_RGB = (230, 30, 200)
 """Printed parts: a magenta no other scene element uses (the browser test counts it)."""
 MODEL_RGB = (50, 50, 60)
 """Bought models (XL-320 servos)."""
-FOLLOW = "follow newest"
+FOLLOW_BEST = "follow best"
+FOLLOW_NEWEST = "follow newest"
 
 
 @dataclass
@@ -72,11 +79,69 @@ class ViewState:
         return max(self.last_frame, key=lambda k: self.last_frame[k][0])
 
 
-def compile_geometry(meta: dict[str, Any]) -> st.Geometry:
-    """The geometry of an evaluation's robot, compiled here from its meta's request."""
-    req = meta["request"]
-    return st.decode_geometry(st.encode_geometry(corpus.compile(corpus.load(req["robot"]),
-                                                                req["robot_values"])))
+@dataclass(frozen=True)
+class Replay:
+    """The run's best evaluation, re-simulated here.
+
+    Attributes:
+        run: its run.
+        candidate: its candidate id.
+        score: the replay's score.
+        expected: the run's best score (equal when the replay is faithful).
+        address: its robot's address (the geometry's key).
+        times: (n,) simulated times of the frames, s.
+        poses: (n, links, 7) link poses (x, y, z m, qx, qy, qz, qw).
+    """
+
+    run: str
+    candidate: str
+    score: float
+    expected: float | None
+    address: str
+    times: np.ndarray
+    poses: np.ndarray
+
+    def at(self, wall_s: float) -> tuple[float, np.ndarray]:
+        """The (sim time, poses) shown ``wall_s`` seconds after the loop started."""
+        period = float(self.times[-1]) + 0.5  # half a second of rest between laps
+        t = wall_s % period
+        k = min(int(np.searchsorted(self.times, t)), len(self.times) - 1)
+        return float(self.times[k]), self.poses[k]
+
+
+class Compiler:
+    """Compiles robots and replays evaluations in the viewer (through the local store)."""
+
+    def __init__(self) -> None:
+        self.ctx = WorkerContext()
+        self._lock = threading.Lock()
+
+    def geometry(self, meta: dict[str, Any]) -> st.Geometry:
+        """The geometry of an evaluation's robot, compiled here from its meta's request."""
+        req = meta["request"]
+        with self._lock:
+            robot, _, _ = self.ctx.robot(req["robot"], req["robot_values"])
+        return st.decode_geometry(st.encode_geometry(robot))
+
+    def replay(self, run: str, progress: dict[str, Any]) -> tuple[Replay, st.Geometry]:
+        """Re-simulate the best evaluation named by ``progress``."""
+        req = EvalRequest.from_dict(progress["best_request"])
+        times: list[float] = []
+        poses: list[np.ndarray] = []
+
+        def on_frame(t_s: float, p: np.ndarray) -> None:
+            times.append(t_s)
+            poses.append(p.astype(np.float32))
+
+        with self._lock:
+            robot, address, _ = self.ctx.robot(req.robot, req.robot_values)
+            res = simulate(robot, req.gait_values, task(req.task, req.duration_s),
+                           sim_settings(req.simulation), seed=req.seed, on_frame=on_frame)
+        geo = st.decode_geometry(st.encode_geometry(robot))
+        if not times:
+            raise st.StreamError(f"the replay of {req.candidate_id} produced no frame")
+        return Replay(run, req.candidate_id, float(res.score), progress.get("best_score"),
+                      address, np.asarray(times), np.stack(poses)), geo
 
 
 def _quat_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
@@ -86,6 +151,10 @@ def _quat_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
     y = np.copysign(np.sqrt(max(0.0, 1 - r[0, 0] + r[1, 1] - r[2, 2])) / 2, r[0, 2] - r[2, 0])
     z = np.copysign(np.sqrt(max(0.0, 1 - r[0, 0] - r[1, 1] + r[2, 2])) / 2, r[1, 0] - r[0, 1])
     return float(w), float(x), float(y), float(z)
+
+
+def _fmt(x: Any) -> str:
+    return "—" if not isinstance(x, int | float) or not math.isfinite(x) else f"{x:.5g}"
 
 
 class Viewer:
@@ -106,15 +175,21 @@ class Viewer:
         self.links: list[Any] = []
         self.meshes: list[Any] = []
         self.geometries: dict[str, st.Geometry | None] = {}  # None: being fetched
-        self.failed: dict[str, float] = {}  # robot key -> when its geometry last failed
+        self.failed: dict[str, float] = {}  # robot address -> when its geometry last failed
         self.frames_drawn = 0
+        self.compiler = Compiler()
+        self.best: Replay | None = None
+        self.best_started = 0.0  # wall time the best's loop started
+        self.replaying: str | None = None  # the candidate being re-simulated
+        self.replay_failed: set[str] = set()
         sc, gui = self.server.scene, self.server.gui
         sc.set_up_direction("+z")
         sc.add_grid("/ground", width=4.0, height=4.0, cell_size=0.1, section_size=0.5)
         self.server.initial_camera.position = (0.45, -0.55, 0.35)
         self.server.initial_camera.look_at = (0.0, 0.0, 0.03)
         self.status = gui.add_markdown("connecting...")
-        self.pick = gui.add_dropdown("evaluation", (FOLLOW,), initial_value=FOLLOW)
+        self.pick = gui.add_dropdown("evaluation", (FOLLOW_BEST, FOLLOW_NEWEST),
+                                     initial_value=FOLLOW_BEST)
         self.sim_time = gui.add_number("sim time (s)", initial_value=0.0, disabled=True)
         self.plot = gui.add_uplot(
             data=(np.zeros(1), np.zeros(1)),
@@ -129,7 +204,7 @@ class Viewer:
         try:
             geo = st.fetch_geometry(session, key, 3.0)
             if geo is None:
-                geo = compile_geometry(meta)
+                geo = self.compiler.geometry(meta)
             self.geometries[key] = geo
         except Exception as e:  # shown as missing, tried again a few seconds later
             log.warning("no geometry for robot %s: %s", key, e)
@@ -153,16 +228,69 @@ class Viewer:
 
     # --- the loop ---------------------------------------------------------------------
 
+    def _want_best(self) -> None:
+        """Start re-simulating the run's best when the progress names a new one."""
+        runs = [r for r, p in self.state.progress.items()
+                if self.run in ("*", r) and p.get("best_request")]
+        if not runs or self.replaying is not None:
+            return
+        run = runs[-1]
+        p = self.state.progress[run]
+        cand = str(p.get("best_candidate", ""))
+        if cand in self.replay_failed or (self.best is not None
+                                          and (self.best.run, self.best.candidate) == (run, cand)):
+            return
+        self.replaying = cand
+        threading.Thread(target=self._replay, args=(run, dict(p)), daemon=True).start()
+
+    def _replay(self, run: str, progress: dict[str, Any]) -> None:
+        cand = str(progress.get("best_candidate", ""))
+        try:
+            replay, geo = self.compiler.replay(run, progress)
+            self.geometries[replay.address] = geo
+            self.best, self.best_started = replay, time.monotonic()
+        except Exception as e:  # shown as the newest live evaluation instead
+            log.warning("cannot replay the best evaluation %s: %s", cand, e)
+            self.replay_failed.add(cand)
+        finally:
+            self.replaying = None
+
+    def _pose(self, key: str, poses: np.ndarray, t_s: float) -> None:
+        """Draw the robot of ``key`` (geometry known) at ``poses``."""
+        geo = self.geometries.get(key)
+        if geo is None:
+            return
+        if self.robot_address != key:
+            self._draw(key, geo)
+        if poses.shape[0] != len(self.links):
+            return
+        with self.server.atomic():
+            for h, p in zip(self.links, poses, strict=True):
+                h.position = (float(p[0]), float(p[1]), float(p[2]))
+                h.wxyz = (float(p[6]), float(p[3]), float(p[4]), float(p[5]))
+            self.sim_time.value = round(t_s, 2)
+        self.frames_drawn += 1
+
     def _step(self, session: zenoh.Session, sub: st.StreamSubscriber) -> None:
         now = time.monotonic()
         for ev in sub.poll():
             self.state.apply(ev, now)
         picked = self.pick.value
-        options = (FOLLOW, *sorted(self.state.last_frame)[-50:])
+        options = (FOLLOW_BEST, FOLLOW_NEWEST, *sorted(self.state.last_frame)[-50:])
         if tuple(self.pick.options) != options:
             self.pick.options = options
-            self.pick.value = picked if picked in options else FOLLOW
-        self.shown = (self.state.newest(self.shown, now) if picked == FOLLOW else picked)
+            self.pick.value = picked if picked in options else FOLLOW_BEST
+        self._want_best()
+        best = self.best if picked == FOLLOW_BEST else None
+        if best is not None:
+            self.shown = f"best {best.candidate}"
+            self._progress()
+            t_s, poses = best.at(now - self.best_started)
+            self._pose(best.address, poses, t_s)
+            return
+        live = self.shown if self.shown in self.state.last_frame else None
+        self.shown = (self.state.newest(live, now)
+                      if picked in (FOLLOW_BEST, FOLLOW_NEWEST) else picked)
         self._progress()
         if self.shown is None or self.shown not in self.state.last_frame:
             return
@@ -173,20 +301,8 @@ class Viewer:
         if key not in self.geometries and now - self.failed.get(key, -math.inf) > 5.0:
             self.geometries[key] = None
             threading.Thread(target=self._fetch, args=(session, key, meta), daemon=True).start()
-        geo = self.geometries.get(key)
-        if geo is None:
-            return
-        if self.robot_address != key:
-            self._draw(key, geo)
         _, frame = self.state.last_frame[self.shown]
-        if frame.poses.shape[0] != len(self.links):
-            return
-        with self.server.atomic():
-            for h, p in zip(self.links, frame.poses, strict=True):
-                h.position = (float(p[0]), float(p[1]), float(p[2]))
-                h.wxyz = (float(p[6]), float(p[3]), float(p[4]), float(p[5]))
-            self.sim_time.value = round(frame.t_s, 2)
-        self.frames_drawn += 1
+        self._pose(key, frame.poses, frame.t_s)
 
     def _progress(self) -> None:
         runs = [r for r in self.state.progress if self.run in ("*", r)]
@@ -199,6 +315,12 @@ class Viewer:
                          f"{p.get('generation')}, {p.get('evaluations')} evaluations, best "
                          f"{'—' if best is None else f'{best:.4g}'}")
         lines.append(f"showing: `{self.shown or 'waiting for frames'}`")
+        b = self.best
+        if b is not None and self.shown == f"best {b.candidate}":
+            same = b.expected is not None and b.score == b.expected
+            lines.append(f"replayed here: score {b.score:.5g}"
+                         + (" (the run's, exactly)" if same else
+                            f" (the run reported {_fmt(b.expected)})"))
         text = "\n\n".join(lines)
         if self.status.content != text:
             self.status.content = text

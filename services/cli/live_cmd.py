@@ -11,12 +11,17 @@ from typing import Annotated, Any
 
 import typer
 
-from components import corpus
 from legbots_core.errors import LegbotsError
 from legbots_core.sim.episode import simulate, task
 from services import streaming as st
 from services.cli.common import console, user_errors
-from services.evaluation import EvalRequest, WorkerContext, sim_settings, single_blas_thread
+from services.evaluation import (
+    EvalRequest,
+    WorkerContext,
+    ledger_request,
+    sim_settings,
+    single_blas_thread,
+)
 from store import ledger as ledgers
 from store.recording import write_recording
 from store.roots import LocalRoot, open_root
@@ -136,17 +141,6 @@ def pick_evaluation(records: tuple[dict[str, Any], ...], run: str, eval_id: str 
     return problems[-1], min(ok, key=lambda r: float(r["score"]))
 
 
-def request_of(problem: Mapping[str, Any], rec: Mapping[str, Any]) -> EvalRequest:
-    """The request that produced ``rec`` (params split by the robot's own parameters)."""
-    names = {p.name for p in corpus.load(problem["robot"]).params}
-    params = dict(rec["params"])
-    return EvalRequest(rec["candidate_id"], problem["robot"],
-                       {k: v for k, v in params.items() if k in names},
-                       {k: v for k, v in params.items() if k not in names}, problem["task"],
-                       problem["duration_s"], problem["simulation"],
-                       int(rec.get("seed") or problem["seed"]))
-
-
 def replay_evaluation(run: str, req: EvalRequest, stream: st.RunStream | None,
                       realtime: bool, wait_s: float, record: Path | None) -> dict[str, Any]:
     """Re-simulate ``req``, publishing its frames under ``run`` (paced to the wall clock).
@@ -223,7 +217,7 @@ def replay(
         raise LegbotsError("--best and --eval exclude each other")
     st.chunk(run)
     problem, rec = pick_evaluation(ledgers.read(_local_root(store), run).records, run, eval_id)
-    req = request_of(problem, rec)
+    req = ledger_request(problem, rec)
     live = None if no_stream else st.RunStream(run, st.endpoint(stream))
     try:
         if live is not None:

@@ -344,7 +344,7 @@ def test_watch_prints_progress_and_live_evaluations(hub: st.RunStream) -> None:
 
 
 def test_a_viewer_compiles_a_robot_no_worker_holds_any_more(hub: st.RunStream) -> None:
-    from services.viewer import compile_geometry
+    from services.viewer import Compiler
 
     s = st.open_client(hub.endpoint)
     try:
@@ -352,7 +352,7 @@ def test_a_viewer_compiles_a_robot_no_worker_holds_any_more(hub: st.RunStream) -
     finally:
         s.close()
     req = {**REQ, "robot_values": {"L1": 60.0}}
-    geo = compile_geometry({"request": req})
+    geo = Compiler().geometry({"request": req})
     robot, _, _ = WorkerContext().robot("r01", {"L1": 60.0})
     assert [n for n, _ in geo.links] == [ln.name for ln in robot.links]
     assert {k: len(v[1]) for k, v in geo.meshes.items()} == {

@@ -1,0 +1,96 @@
+"""The viewer follows the run's current best: it replays it here, faithfully, and switches."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from services import streaming as st
+from services.coordinator import Progress
+from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+from services.viewer import FOLLOW_NEWEST, Viewer
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _request(cid: str, freq: float) -> EvalRequest:
+    return EvalRequest(cid, "r01", {}, {"freq": freq}, "walk", 1.0)
+
+
+@pytest.fixture
+def hub_and_viewer() -> Iterator[tuple[st.RunStream, Viewer]]:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with st.RunStream("run-v", ep) as hub:
+        v = Viewer(ep, "*", free_port())
+        try:
+            yield hub, v
+        finally:
+            v.server.stop()
+
+
+def _drive(v: Viewer, hub: st.RunStream, p: Progress, until: object,
+           timeout_s: float = 90.0) -> None:
+    session = st.open_client(v.ep)
+    try:
+        sub = st.StreamSubscriber(session, "*", frames=16)
+        try:
+            deadline = time.monotonic() + timeout_s
+            while not until() and time.monotonic() < deadline:  # type: ignore[operator]
+                hub.progress(p)  # as the coordinator does after every evaluation
+                v._step(session, sub)
+                time.sleep(0.05)
+            v._step(session, sub)
+        finally:
+            sub.close()
+    finally:
+        session.close()
+
+
+def test_the_viewer_replays_the_current_best_exactly_and_switches_to_a_better_one(
+        hub_and_viewer: tuple[st.RunStream, Viewer]) -> None:
+    hub, v = hub_and_viewer
+    ctx = WorkerContext()
+    first, second = _request("r000.default.g0000.c001", 1.0), _request(
+        "r000.default.g0001.c002", 1.5)
+    rec1, rec2 = evaluate_request(first, ctx), evaluate_request(second, ctx)
+    assert rec1["score"] != rec2["score"]
+    p = Progress(evaluations=1, best_score=rec1["score"], best_candidate=first.candidate_id,
+                 best_request=first.as_dict())
+    _drive(v, hub, p, lambda: v.best is not None and v.frames_drawn > 3)
+    assert v.best is not None and v.best.candidate == first.candidate_id
+    assert v.best.score == rec1["score"] == v.best.expected  # bit-identical replay
+    assert v.shown == f"best {first.candidate_id}"
+    assert v.robot_address == rec1["robot_address"] and len(v.links) == 13
+    assert 0.0 < float(v.best.times[-1]) <= 1.0 and v.best.poses.shape[1:] == (13, 7)
+    assert "the run's, exactly" in v.status.content
+    drawn = np.array([h.position for h in v.links])  # the links sit at one replayed frame
+    gaps = np.abs(v.best.poses[:, :, :3] - drawn[None]).max(axis=(1, 2))
+    assert gaps.min() < 1e-6 and np.ptp(v.best.poses[:, :, 0]) > 1e-3  # and the robot moves
+    # a better evaluation becomes the best: the viewer replays and shows it instead
+    p2 = Progress(evaluations=2, best_score=rec2["score"], best_candidate=second.candidate_id,
+                  best_request=second.as_dict())
+    _drive(v, hub, p2, lambda: v.best is not None and v.best.candidate == second.candidate_id)
+    assert v.best is not None and v.best.score == rec2["score"]
+    assert v.shown == f"best {second.candidate_id}"
+    # follow newest: no live evaluation, so nothing is followed
+    v.pick.value = FOLLOW_NEWEST
+    _drive(v, hub, p2, lambda: False, timeout_s=0.3)
+    assert v.shown is None
+
+
+def test_a_best_that_cannot_be_replayed_is_skipped_not_fatal(
+        hub_and_viewer: tuple[st.RunStream, Viewer]) -> None:
+    hub, v = hub_and_viewer
+    bad = EvalRequest("r000.default.g0000.c003", "no-such-robot", {}, {}, "walk", 1.0)
+    p = Progress(evaluations=1, best_score=1.0, best_candidate=bad.candidate_id,
+                 best_request=bad.as_dict())
+    _drive(v, hub, p, lambda: bad.candidate_id in v.replay_failed, timeout_s=30.0)
+    assert bad.candidate_id in v.replay_failed and v.best is None
