@@ -12,7 +12,7 @@ Sections (``experiments/README.md`` lists the examples)::
     [budget]      max_evaluations and/or max_wall_s (at least one)
     [workers]     count = N or "auto"
     [store]       root (a directory or an fsspec URL)
-    [streaming]   enabled, endpoint
+    [streaming]   enabled, endpoint, rate_hz, max_wall_hz
 
 ``search`` is ``"all"`` (the default: every parameter that is not fixed), an array
 of names (each on its full range) or a table ``NAME = "full" | [low, high]`` (a
@@ -317,14 +317,16 @@ def _workers(doc: Table) -> int | Literal["auto"]:
 
 
 def _streaming(doc: Table) -> StreamingSection:
-    t = doc.table("streaming", ("enabled", "endpoint"))
+    t = doc.table("streaming", ("enabled", "endpoint", "rate_hz", "max_wall_hz"))
     d = StreamingSection()
     endpoint = t.string("endpoint", d.endpoint, pattern=ENDPOINT_PATTERN,
                         hint="a zenoh endpoint PROTO/HOST:PORT such as 'tcp/127.0.0.1:7447'")
     m = re.fullmatch(ENDPOINT_PATTERN, endpoint)
     if m and not 0 < int(m.group(2)) < 65536:
         raise t.error(OutOfRangeError, "endpoint", f"port {m.group(2)} is not in [1, 65535]")
-    return StreamingSection(t.boolean("enabled", d.enabled), endpoint)
+    return StreamingSection(t.boolean("enabled", d.enabled), endpoint,
+                            t.number("rate_hz", d.rate_hz, low=0.0, high=1000.0),
+                            t.number("max_wall_hz", d.max_wall_hz, low=0.0, high=1000.0))
 
 
 def parse_mapping(data: Mapping[str, Any], ctx: Context | None = None,

@@ -131,10 +131,15 @@ class StreamingSection:
     Attributes:
         enabled: publish progress and frames.
         endpoint: zenoh endpoint (``tcp/127.0.0.1:7447``).
+        rate_hz: frames per simulated second (0: every control tick).
+        max_wall_hz: at most this many frames per wall second from one worker (0: no
+            cap); a simulation faster than real time sends no more than a screen shows.
     """
 
     enabled: bool = True
     endpoint: str = DEFAULT_ENDPOINT
+    rate_hz: float = 30.0
+    max_wall_hz: float = 60.0
 
 
 @dataclass(frozen=True)
@@ -221,7 +226,8 @@ def to_dict(e: Experiment) -> dict[str, Any]:
                               "max_wall_s": b.max_wall_s}),
         "workers": {"count": e.workers},
         "store": _drop_none({"root": e.store_root}),
-        "streaming": {"enabled": e.streaming.enabled, "endpoint": e.streaming.endpoint},
+        "streaming": {"enabled": e.streaming.enabled, "endpoint": e.streaming.endpoint,
+                      "rate_hz": e.streaming.rate_hz, "max_wall_hz": e.streaming.max_wall_hz},
     }
 
 

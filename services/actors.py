@@ -97,8 +97,9 @@ def shutdown(rt: Runtime) -> None:
 class Evaluator:
     """One worker process: one PyBullet client at a time, compiled robots kept by key."""
 
-    def __init__(self, run_id: str, index: int, stream_endpoint: str | None = None) -> None:
-        self.stream = _worker_stream(stream_endpoint, run_id, index)
+    def __init__(self, run_id: str, index: int, stream_endpoint: str | None = None,
+                 stream_rates: Mapping[str, float] | None = None) -> None:
+        self.stream = _worker_stream(stream_endpoint, run_id, index, stream_rates or {})
         self.ctx = WorkerContext() if self.stream is None else self.stream.context
         self.run_id, self.index = run_id, index
         tags = {"run": run_id}
@@ -140,12 +141,16 @@ class Evaluator:
             self.stream = None
 
 
-def _worker_stream(ep: str | None, run_id: str, index: int) -> WorkerStream | None:
-    """The worker's live stream, or None when not streaming or no hub listens (best effort)."""
+def _worker_stream(ep: str | None, run_id: str, index: int,
+                   rates: Mapping[str, float]) -> WorkerStream | None:
+    """The worker's live stream, or None when not streaming or no hub listens (best effort).
+
+    ``rates`` may hold ``rate_hz`` and ``max_wall_hz`` (see services.streaming)."""
     if ep is None:
         return None
     try:
-        return WorkerStream(ep, run_id, index)
+        return WorkerStream(ep, run_id, index, **{k: float(v) for k, v in rates.items()
+                                                 if k in ("rate_hz", "max_wall_hz")})
     except StreamError:
         return None
 
@@ -167,15 +172,19 @@ class EvaluatorPool:
         recycle_after: replace an actor by a fresh process after this many evaluations.
         max_attempts: a request whose worker died this many times is recorded as failed.
         stream_endpoint: zenoh hub the workers publish live states to (None: no streaming).
+        stream_rates: ``rate_hz`` and ``max_wall_hz`` of the workers' frames (the
+            experiment's ``[streaming]``; missing: the defaults).
         store_root: the artifact store the workers compile parts through (their
             ``LEGBOTS_STORE``; None: the workers' default).
     """
 
     def __init__(self, run_id: str, workers: int, recycle_after: int = 500,
                  max_attempts: int = 5, stream_endpoint: str | None = None,
-                 store_root: str | None = None) -> None:
+                 store_root: str | None = None,
+                 stream_rates: Mapping[str, float] | None = None) -> None:
         self.run_id, self.recycle_after, self.max_attempts = run_id, recycle_after, max_attempts
         self.stream_endpoint = stream_endpoint
+        self.stream_rates = dict(stream_rates or {})
         env = {"OPENBLAS_NUM_THREADS": "1"}  # small BLAS calls: threads only contend
         if store_root is not None:
             env["LEGBOTS_STORE"] = str(store_root)
@@ -197,7 +206,7 @@ class EvaluatorPool:
             pass
         return Evaluator.options(name=name, namespace=NAMESPACE,
                                  runtime_env=self.runtime_env).remote(
-            self.run_id, k, self.stream_endpoint)
+            self.run_id, k, self.stream_endpoint, self.stream_rates)
 
     def pids(self) -> list[int]:
         """Process ids of the actors."""

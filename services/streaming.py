@@ -47,6 +47,9 @@ ENV_ENDPOINT = "LEGBOTS_ZENOH"
 """Environment variable overriding the endpoint of the experiment file."""
 DEFAULT_RATE_HZ = 30.0
 """Frames per simulated second."""
+DEFAULT_MAX_WALL_HZ = 60.0
+"""At most this many frames per wall second from one publisher (a screen's refresh)."""
+"""Frames per simulated second."""
 FRAME_VERSION = 1
 FRAME_MAGIC = b"LBFR"
 FRAME_HEADER = struct.Struct("<4sHHIdd")
@@ -211,6 +214,11 @@ def decode_frame(data: bytes) -> Frame:
     return Frame(seq, t_s, t_pub, poses)
 
 
+MATCHING_REFRESH_S = 0.2
+"""How often (wall s) a publisher asks zenoh whether a subscriber matches: a viewer that
+joins gets frames within this delay."""
+
+
 class FramePublisher:
     """Publishes the frames of one worker's evaluations, rate-limited and non-blocking.
 
@@ -222,16 +230,21 @@ class FramePublisher:
         session: an open zenoh session (not closed here).
         run: the run id.
         rate_hz: frames per simulated second (0: every control tick).
+        max_wall_hz: at most this many frames per wall second (0: no cap): the
+            simulation runs several times faster than real time, and frames beyond a
+            screen's refresh are never seen but cost every process on their way.
         meta_every_s: the meta is repeated this often (simulated s) for late joiners.
     """
 
     def __init__(self, session: zenoh.Session, run: str, rate_hz: float = DEFAULT_RATE_HZ,
-                 meta_every_s: float = 1.0) -> None:
+                 meta_every_s: float = 1.0, max_wall_hz: float = DEFAULT_MAX_WALL_HZ) -> None:
         self.session, self.run = session, chunk(run)
-        self.rate_hz, self.meta_every_s = rate_hz, meta_every_s
-        self.sent = self.skipped = self.errors = 0
+        self.rate_hz, self.meta_every_s, self.max_wall_hz = rate_hz, meta_every_s, max_wall_hz
+        self.sent = self.skipped = self.errors = self.capped = 0
+        self._next_wall = -math.inf
         self._frame: Any = None
         self._meta_pub: Any = None
+        self._matching, self._matching_at = False, -math.inf
         self.meta: dict[str, Any] = {}
 
     def begin(self, ev: str, meta: Mapping[str, Any]) -> None:
@@ -244,7 +257,17 @@ class FramePublisher:
         self._meta_pub = self.session.declare_publisher(
             eval_key(self.run, ev, "meta"), encoding=zenoh.Encoding.APPLICATION_JSON)
         self._seq, self._next_t, self._next_meta = 0, 0.0, math.inf
+        self._matching_at = self._next_wall = -math.inf
         self.update_meta()
+
+    def _listening(self) -> bool:
+        """Whether a subscriber matches the frames, asked of zenoh at most every
+        :data:`MATCHING_REFRESH_S` (the query costs more than encoding a frame)."""
+        now = time.monotonic()
+        if now - self._matching_at >= MATCHING_REFRESH_S:
+            self._matching = bool(self._frame.matching_status.matching)
+            self._matching_at = now
+        return self._matching
 
     def update_meta(self, **fields: Any) -> None:
         """Merge ``fields`` into the meta and send it (when someone listens)."""
@@ -260,10 +283,18 @@ class FramePublisher:
         if self.rate_hz > 0:
             self._next_t = (math.floor(t_s * self.rate_hz + 1e-6) + 1) / self.rate_hz
         try:
-            if not pub.matching_status.matching:
+            if not self._listening():
                 self.skipped += 1
                 self._next_meta = t_s  # send the meta as soon as someone matches
                 return
+            if self.max_wall_hz > 0:
+                now = time.monotonic()
+                if now < self._next_wall:
+                    self.capped += 1
+                    return
+                period = 1.0 / self.max_wall_hz  # slots of this period; no burst after a pause
+                late = now - self._next_wall
+                self._next_wall = self._next_wall + period if late < period else now + period
             if t_s >= self._next_meta:
                 self.update_meta(t_s=t_s)
                 self._next_meta = t_s + self.meta_every_s
@@ -475,18 +506,20 @@ class WorkerStream:
         run: the run id.
         index: the worker's index.
         rate_hz: frames per simulated second.
+        max_wall_hz: at most this many frames per wall second (0: no cap).
 
     Raises:
         StreamError: no hub at ``ep``.
     """
 
-    def __init__(self, ep: str, run: str, index: int, rate_hz: float = DEFAULT_RATE_HZ) -> None:
+    def __init__(self, ep: str, run: str, index: int, rate_hz: float = DEFAULT_RATE_HZ,
+                 max_wall_hz: float = DEFAULT_MAX_WALL_HZ) -> None:
         self.session = open_client(ep)
         self.context = _StreamingContext(self)
         try:
             self._token = self.session.liveliness().declare_token(worker_token(run, index))
             self.geometry = GeometryServer(self.session, self.context.compiled)
-            self.frames = FramePublisher(self.session, run, rate_hz)
+            self.frames = FramePublisher(self.session, run, rate_hz, max_wall_hz=max_wall_hz)
         except BaseException:
             self.session.close()
             raise

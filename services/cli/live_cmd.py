@@ -150,7 +150,8 @@ def replay_evaluation(run: str, req: EvalRequest, stream: st.RunStream | None,
     """
     single_blas_thread()
     robot, key, _ = WorkerContext().robot(req.robot, req.robot_values)
-    fp = st.FramePublisher(stream.session, run) if stream else None
+    # every frame: one evaluation asked for (and at real time 30 per s, under any cap)
+    fp = st.FramePublisher(stream.session, run, max_wall_hz=0.0) if stream else None
     geo = st.GeometryServer(stream.session, {key: robot}.get) if stream else None
     try:
         if fp is not None:

@@ -92,7 +92,9 @@ def _run_connected(run: Run, rt: actors.Runtime, root: Path, rid: str, run_path:
     if live is not None:
         console.print(f"live: legbots view --connect {live.endpoint} --run {rid}", highlight=False)
     pool = actors.EvaluatorPool(rid, n, stream_endpoint=live.endpoint if live else None,
-                                store_root=str(root))
+                                store_root=str(root),
+                                stream_rates={"rate_hz": exp.streaming.rate_hz,
+                                              "max_wall_hz": exp.streaming.max_wall_hz})
     display = Display(rid, exp.budget.max_evaluations)
 
     def on_progress(p: Any) -> None:

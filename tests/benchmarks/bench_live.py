@@ -5,11 +5,14 @@ viewer); the worker is this process, with numpy's BLAS on one thread as in a Ray
 worker (with two BLAS threads, zenoh's I/O thread waking on the other core makes
 OpenBLAS spin-wait: +10 % in that configuration, which no worker has).
 
-1. Wall time of one 6 s walk of r01 (the evaluation a worker runs) in three ways,
+1. Wall time of one 6 s walk of r01 (the evaluation a worker runs) in four ways,
    interleaved: no stream at all, streaming with nobody subscribed (publisher
-   matching skips everything), and streaming at the default 30 frames per simulated
-   second with a subscriber attached in another process. The figure is the ratio of
-   the medians, subscriber against no stream (target <= 1.03).
+   matching skips everything), streaming at the defaults (30 frames per simulated
+   second, at most 60 per wall second) with a subscriber attached in another
+   process, and the same without the wall cap (30 per simulated second only: the
+   simulation runs about 4x faster than real time, so about 120 frames per wall
+   second). The figure is the ratio of the medians, subscriber against no stream
+   (target <= 1.03).
 2. End-to-end latency: frames published at 30 Hz wall (600 frames) from this process
    through the hub to the subscriber, which takes
    receive time - publication time (the frame header's wall clock; same machine).
@@ -128,7 +131,7 @@ def _eval_s(ws: st.WorkerStream | None, ctx: WorkerContext) -> dict[str, float]:
                 "frames": fp.sent - sent, "cb_wall": spent[0], "cb_cpu": spent[1]}
 
 
-def overhead(repeat: int = 9) -> dict[str, Any]:
+def overhead(repeat: int = 8) -> dict[str, Any]:
     """Medians of the three ways and the ratios (see the module docstring).
 
     The three ways alternate evaluation by evaluation, in rotating order; one
@@ -137,7 +140,8 @@ def overhead(repeat: int = 9) -> dict[str, Any]:
     time of the evaluating thread much less.
     """
     ep = _endpoint()
-    runs: dict[str, list[dict[str, float]]] = {"none": [], "unsubscribed": [], "subscribed": []}
+    ways = ["none", "unsubscribed", "subscribed", "subscribed_uncapped"]
+    runs: dict[str, list[dict[str, float]]] = {w: [] for w in ways}
     with _hub(ep), st.WorkerStream(ep, "bench", 0) as ws:
         sub = subprocess.Popen([sys.executable, "-c", TOGGLED, ep], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True)
@@ -151,11 +155,13 @@ def overhead(repeat: int = 9) -> dict[str, Any]:
 
         try:
             evaluate_request(REQ, ws.context)  # compile once, warm up
-            ways = ["none", "unsubscribed", "subscribed"]
+            cap = ws.frames.max_wall_hz
             for k in range(repeat):  # every order in turn; each run after the same pause
-                for way in ways[k % 3:] + ways[:k % 3]:
-                    command("on" if way == "subscribed" else "off")
+                for way in ways[k % 4:] + ways[:k % 4]:
+                    command("on" if way.startswith("subscribed") else "off")
+                    ws.frames.max_wall_hz = 0.0 if way == "subscribed_uncapped" else cap
                     runs[way].append(_eval_s(None if way == "none" else ws, ws.context))
+            ws.frames.max_wall_hz = cap
         finally:
             sub.stdin.close()
             sub.wait(30)
@@ -166,12 +172,14 @@ def overhead(repeat: int = 9) -> dict[str, Any]:
     return {"eval_wall_s": {k: med(k, "wall") for k in runs},
             "eval_cpu_s": {k: med(k, "cpu") for k in runs}, "samples": runs,
             "frames_per_eval": med("subscribed", "frames"),
+            "frames_per_eval_uncapped": med("subscribed_uncapped", "frames"),
             "unsubscribed_frames": med("unsubscribed", "frames"),
             "callback_wall_ms_per_eval": med("subscribed", "cb_wall") * 1e3,
             "callback_cpu_ms_per_eval": med("subscribed", "cb_cpu") * 1e3,
             "callback_share": med("subscribed", "cb_cpu") / med("none", "cpu"),
             "ratio_subscribed": med("subscribed", "wall") / med("none", "wall"),
             "ratio_unsubscribed": med("unsubscribed", "wall") / med("none", "wall"),
+            "ratio_subscribed_uncapped": med("subscribed_uncapped", "wall") / med("none", "wall"),
             "cpu_ratio_subscribed": med("subscribed", "cpu") / med("none", "cpu"),
             "cpu_ratio_unsubscribed": med("unsubscribed", "cpu") / med("none", "cpu")}
 
@@ -204,7 +212,10 @@ def main(out_dir: Path) -> dict[str, Any]:
     m, c = o["eval_wall_s"], o["eval_cpu_s"]
     print(f"6 s walk of r01, wall: no stream {m['none']:.3f} s, unsubscribed "
           f"{m['unsubscribed']:.3f} s (ratio {o['ratio_unsubscribed']:.3f}), subscriber attached "
-          f"{m['subscribed']:.3f} s (ratio {o['ratio_subscribed']:.3f}, target <= 1.03)")
+          f"{m['subscribed']:.3f} s (ratio {o['ratio_subscribed']:.3f}, target <= 1.03; "
+          f"{o['frames_per_eval']:.0f} frames); without the wall cap "
+          f"{m['subscribed_uncapped']:.3f} s (ratio {o['ratio_subscribed_uncapped']:.3f}, "
+          f"{o['frames_per_eval_uncapped']:.0f} frames)")
     print(f"  CPU of the evaluating thread: {c['none']:.3f} / {c['unsubscribed']:.3f} / "
           f"{c['subscribed']:.3f} s (ratios {o['cpu_ratio_unsubscribed']:.3f}, "
           f"{o['cpu_ratio_subscribed']:.3f}); {o['frames_per_eval']:.0f} frames, frame callback "

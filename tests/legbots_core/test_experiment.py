@@ -97,6 +97,8 @@ root = "/tmp/legbots-store"
 [streaming]
 enabled = false
 endpoint = "tcp/127.0.0.1:7450"
+rate_hz = 15
+max_wall_hz = 0
 """
 
 
@@ -175,6 +177,7 @@ def test_full_file_maps_every_section() -> None:
     assert (e.optimizer.popsize, e.optimizer.sigma0, e.optimizer.x0) == (8, 0.2, "random")
     assert (e.budget.max_evaluations, e.budget.max_wall_s) == (500, 60.0)
     assert (e.workers, e.store_root, e.streaming.enabled) == (2, "/tmp/legbots-store", False)
+    assert (e.streaming.rate_hz, e.streaming.max_wall_hz) == (15.0, 0.0)
 
 
 BAD = [  # (edit of MINIMAL, error class, key path named, text of the message)
@@ -207,6 +210,8 @@ BAD = [  # (edit of MINIMAL, error class, key path named, text of the message)
      "PROTO/HOST:PORT"),
     (("streaming", 'endpoint = "tcp/127.0.0.1:99999"'), OutOfRangeError, "streaming.endpoint",
      "[1, 65535]"),
+    (("streaming", "rate_hz = -1"), OutOfRangeError, "streaming.rate_hz", "[0, 1000]"),
+    (("streaming", 'max_wall_hz = "fast"'), WrongTypeError, "streaming.max_wall_hz", "a number"),
 ]
 
 

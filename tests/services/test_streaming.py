@@ -94,7 +94,7 @@ def test_frames_decode_to_the_simulated_poses(
         hub: st.RunStream, viewer: tuple[zenoh.Session, st.StreamSubscriber]) -> None:
     _, sub = viewer
     produced: dict[float, np.ndarray] = {}
-    with st.WorkerStream(hub.endpoint, "run-a", 0) as ws:
+    with st.WorkerStream(hub.endpoint, "run-a", 0, max_wall_hz=0) as ws:  # every 1/30 s slot
         with ws.evaluation(REQ) as fp:
             wait_for(lambda: _matched(fp))
 
@@ -111,6 +111,36 @@ def test_frames_decode_to_the_simulated_poses(
         assert e.ev == REQ["candidate_id"] and e.frame is not None
         np.testing.assert_array_equal(e.frame.poses, produced[e.frame.t_s].astype(np.float32))
     assert [e.frame.seq for e in events if e.frame] == list(range(31))
+
+
+def test_frames_are_capped_per_wall_second_but_not_at_real_time(
+        hub: st.RunStream, viewer: tuple[zenoh.Session, st.StreamSubscriber]) -> None:
+    _, sub = viewer
+    poses = np.zeros((3, 7))
+    with st.WorkerStream(hub.endpoint, "run-a", 0, max_wall_hz=20.0) as ws:
+        with ws.evaluation(REQ) as fp:
+            wait_for(lambda: _matched(fp))
+            t0 = time.monotonic()
+            for k in range(300):  # 10 simulated s as fast as possible: 300 slots of 1/30 s
+                fp.on_frame((k + 1) / 30.0, poses)
+                time.sleep(0.002)
+            wall = time.monotonic() - t0
+            fast = fp.sent
+            assert fast <= 20.0 * wall + 2 and fp.capped == 300 - fast and fast >= 5
+            for k in range(300, 330):  # then 30 per wall second for 1 s: ~20 pass the cap
+                time.sleep(1 / 30)
+                fp.on_frame((k + 1) / 30.0, poses)
+            slow = fp.sent - fast
+            assert 15 <= slow <= 22
+        sent, capped = fp.sent, fp.capped
+        with ws.evaluation(REQ) as fp:
+            fp.max_wall_hz = 60.0  # the default: real-time playback at 30 per s is never capped
+            wait_for(lambda: _matched(fp))
+            for k in range(30):
+                time.sleep(1 / 30)
+                fp.on_frame((k + 1) / 30.0, poses)
+            assert (fp.sent - sent, fp.capped - capped) == (30, 0)
+        drain(sub, lambda got: len(got) >= fast + slow + 30, "frame")
 
 
 def test_nothing_is_published_without_a_subscriber(hub: st.RunStream) -> None:
@@ -295,7 +325,8 @@ def test_evaluator_actors_stream_and_close_their_sessions(
     s, sub = viewer
     rt = actors.connect(num_cpus=1, dashboard=False)
     try:
-        pool = actors.EvaluatorPool("run-a", 1, stream_endpoint=hub.endpoint)
+        pool = actors.EvaluatorPool("run-a", 1, stream_endpoint=hub.endpoint,
+                                    stream_rates={"max_wall_hz": 0.0})  # every 1/30 s slot
         try:
             actors.wait_until_ready(pool)
             assert wait_for(lambda: st.worker_token("run-a", 0) in st.alive(s))
@@ -309,6 +340,7 @@ def test_evaluator_actors_stream_and_close_their_sessions(
     finally:
         actors.shutdown(rt)
     assert recs[REQ["candidate_id"]]["status"] == "ok"
+    # 31 slots in 1 s (the rates reach the actor: the default cap would send about 15)
     assert sum(e.kind == "frame" for e in events) >= 25 and geo is not None and gone
 
 
