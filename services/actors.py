@@ -188,6 +188,8 @@ class EvaluatorPool:
         env = {"OPENBLAS_NUM_THREADS": "1"}  # small BLAS calls: threads only contend
         if store_root is not None:
             env["LEGBOTS_STORE"] = str(store_root)
+        if os.environ.get("LEGBOTS_STORE_OPTIONS"):  # an object store's credentials/endpoint
+            env["LEGBOTS_STORE_OPTIONS"] = os.environ["LEGBOTS_STORE_OPTIONS"]
         self.runtime_env: dict[str, Any] = {"env_vars": env}
         self.actors = [self._spawn(k) for k in range(workers)]
         self.done_by = [0] * workers

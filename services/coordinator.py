@@ -24,7 +24,6 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -33,6 +32,7 @@ from legbots_core.experiment_bind import SearchSpace
 from legbots_core.strategy import Candidate, Strategy, StrategySettings
 from services.evaluation import CODE_VERSION, EvalRequest, ledger_request
 from store import ledger as ledgers
+from store.ledger import LedgerRoot
 
 
 class Pool(Protocol):
@@ -144,7 +144,7 @@ class Coordinator:
         problem: search space and request template.
         settings: strategy settings (dimension must match the problem).
         pool: evaluator pool.
-        ledger_root: the local store root holding run ledgers.
+        ledger_root: the store root holding run ledgers (a directory or a root object).
         max_wall_s: stop (resumably) after this many wall seconds.
         on_progress: called after every evaluation and every generation.
         meta: written once as the ledger's first record (type ``run``): what the run
@@ -152,7 +152,7 @@ class Coordinator:
     """
 
     def __init__(self, run_id: str, problem: Problem, settings: StrategySettings, pool: Pool,
-                 ledger_root: Path, max_wall_s: float | None = None,
+                 ledger_root: LedgerRoot, max_wall_s: float | None = None,
                  on_progress: Callable[[Progress], None] | None = None,
                  meta: Mapping[str, Any] | None = None) -> None:
         if settings.dimension != problem.dimension:

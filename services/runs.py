@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import fcntl
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from store import ledger as ledgers
+from store.ledger import LedgerRoot
 
 
 @dataclass(frozen=True)
@@ -17,7 +16,7 @@ class RunSummary:
 
     Attributes:
         run_id: the run's id.
-        status: ``finished``, ``running`` (its writer holds the lock) or ``stopped``
+        status: ``finished``, ``running`` (its writer holds the lock or lease) or ``stopped``
             (resumable: submit the same experiment again).
         evaluations: evaluations recorded.
         generations: generations told.
@@ -36,25 +35,12 @@ class RunSummary:
     history: tuple[dict[str, Any], ...] = ()
 
 
-def run_status(root: Path, run_id: str) -> str:
-    """``running`` while a writer holds the run's ledger lock, else ``idle``."""
-    return "running" if _running(root, run_id) else "idle"
+def run_status(root: LedgerRoot, run_id: str) -> str:
+    """``running`` while a writer holds the run's ledger (lock or lease), else ``idle``."""
+    return "running" if ledgers.writer_active(root, run_id) else "idle"
 
 
-def _running(root: Path, run_id: str) -> bool:
-    lock = ledgers.run_dir(root, run_id) / "lock"
-    if not lock.exists():
-        return False
-    with open(lock, "a+b") as f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return True
-        fcntl.flock(f, fcntl.LOCK_UN)
-    return False
-
-
-def summarize(root: Path, run_id: str) -> RunSummary:
+def summarize(root: LedgerRoot, run_id: str) -> RunSummary:
     """Read one run's ledger.
 
     Raises:
@@ -69,12 +55,13 @@ def summarize(root: Path, run_id: str) -> RunSummary:
     scored = [r for r in evals if isinstance(r.get("score"), int | float)
               and math.isfinite(r["score"])]
     best = min(scored, key=lambda r: r["score"]) if scored else None
-    status = "finished" if finished else "running" if _running(root, run_id) else "stopped"
+    status = ("finished" if finished else
+              "running" if ledgers.writer_active(root, run_id) else "stopped")
     return RunSummary(run_id, status, len(evals), len(gens), best, meta,
                       sum(1 for r in evals if r.get("status") != "ok"),
                       tuple(g.get("stats", {}) for g in gens))
 
 
-def all_runs(root: Path) -> list[RunSummary]:
+def all_runs(root: LedgerRoot) -> list[RunSummary]:
     """Every run under ``root``."""
     return [summarize(root, r) for r in ledgers.runs(root)]

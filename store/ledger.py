@@ -1,26 +1,38 @@
 """Run ledgers: an append-only JSON-lines record of one optimization run.
 
-Layout under a local root::
+Each record is one JSON object with ``type`` (``evaluation``, ``generation``,
+``checkpoint``, ``run``, ``problem``, ``finished`` or ``note``), a ``seq`` number
+counting from 0 and the record's fields. One writer per run; readers may read while
+the run goes on (:func:`read` with ``offset`` continues where the last read stopped).
+Every function takes the store root as a local directory (a :class:`~pathlib.Path`)
+or a root object of :mod:`store.roots`; the layout depends on the kind of root.
 
-    runs/<run id>/ledger.jsonl          one JSON object per line
+**Local roots** (including POSIX shared filesystems with working ``flock``)::
+
+    runs/<run id>/ledger.jsonl          one record per line
     runs/<run id>/lock                  held (flock) by the single writer
     runs/<run id>/blobs/<name>.bin      optimizer checkpoints (bytes)
 
-Each line is a record with ``type`` (``evaluation``, ``generation``,
-``checkpoint`` or ``note``), a ``seq`` number counting from 0 and the
-record's fields. A record is committed when its terminating newline is on
-disk: readers ignore a last line without one (a writer killed mid-line), and
-a writer reopening the ledger truncates that torn tail before appending, so
-earlier records are never touched. Readers may read while the run goes on
-(:func:`read` with ``offset`` continues where the last read stopped).
+A record is committed when its terminating newline is on disk (fsynced): readers
+ignore a last line without one (a writer killed mid-line), and a writer reopening
+the ledger truncates that torn tail before appending, so earlier records are never
+touched. The kernel releases the ``flock`` when the writer dies.
 
-One writer per run is enforced with an exclusive, non-blocking ``flock`` on
-``lock``; the kernel releases it when the writer dies.
+**Object stores** (S3 and any other fsspec URL) cannot append, so records are
+objects, each written whole by one PUT::
 
-Object stores (S3) cannot append: there the same records would go into one
-object per generation (``ledger/<generation>.jsonl``, written whole), with the
-same reader; only local roots (including POSIX shared filesystems with
-working ``flock``) are implemented here.
+    runs/<run id>/ledger/<first seq>-<last seq>.jsonl   (12-digit numbers)
+    runs/<run id>/writer.json                           the writer's lease
+    runs/<run id>/blobs/<name>.bin
+
+Each append writes a one-record object (as durable as a local line); at every
+checkpoint the writer merges the one-record objects since the last one into one
+segment, then deletes them (a reader that sees both drops the duplicate seqs).
+Readers apply the same torn-line rule to every object. The single writer is
+enforced by a lease renewed every :data:`LEASE_S` / 4 by a thread: a second writer
+is refused while the lease is fresh, unless it names a dead process on the same
+host. S3 has no lock, so two writers starting within the same instant are not
+excluded; one coordinator per run is the rule.
 """
 
 from __future__ import annotations
@@ -31,6 +43,11 @@ import json
 import math
 import os
 import re
+import secrets
+import shutil
+import socket
+import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,25 +55,65 @@ from typing import Any, BinaryIO
 
 from legbots_core.cache import CacheError
 from store import address as addr
+from store.roots import FsspecRoot, LocalRoot
 
 _RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,79}")
 _BLOB = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,79}")
+_SEGMENT = re.compile(r"([0-9]{12})-([0-9]{12})\.jsonl")
 LEDGER = "ledger.jsonl"
+LEASE_S = 60.0
+"""An object-store writer's lease lasts this long without renewal (s)."""
+
+LedgerRoot = Path | LocalRoot | FsspecRoot
+"""Where ledgers live: a local directory, or a store root."""
 
 
 class LedgerError(CacheError):
     """A ledger that cannot be opened or written (bad run id, second writer)."""
 
 
+def _check_run_id(run_id: str) -> str:
+    if not isinstance(run_id, str) or _RUN_ID.fullmatch(run_id) is None or ".." in run_id:
+        raise LedgerError(f"invalid run id {run_id!r}: use letters, digits, '_', '.', '-'")
+    return run_id
+
+
+def _local(root: LedgerRoot) -> Path | None:
+    """The local directory of ``root``, None for an object store."""
+    if isinstance(root, Path):
+        return root
+    return root.local
+
+
+def _objects(root: LedgerRoot) -> FsspecRoot:
+    assert isinstance(root, FsspecRoot)
+    return root
+
+
 def run_dir(root: Path, run_id: str) -> Path:
-    """``root/runs/<run_id>`` after validating ``run_id``.
+    """``root/runs/<run_id>`` after validating ``run_id`` (local roots).
 
     Raises:
         LedgerError: a run id that is not a plain name (letters, digits, ``_.-``).
     """
-    if not isinstance(run_id, str) or _RUN_ID.fullmatch(run_id) is None or ".." in run_id:
-        raise LedgerError(f"invalid run id {run_id!r}: use letters, digits, '_', '.', '-'")
-    return root / "runs" / run_id
+    return root / "runs" / _check_run_id(run_id)
+
+
+def run_key(run_id: str) -> str:
+    """``runs/<run_id>``, the run's prefix in a root, after validating ``run_id``.
+
+    Raises:
+        LedgerError: a run id that is not a plain name.
+    """
+    return f"runs/{_check_run_id(run_id)}"
+
+
+def describe(root: LedgerRoot, run_id: str) -> str:
+    """Where the run's ledger is, for messages."""
+    local = _local(root)
+    if local is not None:
+        return str(run_dir(local, run_id))
+    return f"{_objects(root).url}/{run_key(run_id)}"
 
 
 @dataclass(frozen=True)
@@ -65,7 +122,8 @@ class Records:
 
     Attributes:
         records: the complete records, in order.
-        offset: byte offset to continue from.
+        offset: where to continue from (a byte offset in a local ledger, the next
+            seq in an object-store one): pass it back to :func:`read`.
         torn: bytes of an incomplete last line that were ignored.
         skipped: complete lines that were not valid JSON objects (reported, not returned).
     """
@@ -76,19 +134,8 @@ class Records:
     skipped: int
 
 
-def read(root: Path, run_id: str, offset: int = 0) -> Records:
-    """The complete records of a run from byte ``offset`` on (safe during writes).
-
-    Raises:
-        LedgerError: bad run id or no such run.
-    """
-    path = run_dir(root, run_id) / LEDGER
-    try:
-        with open(path, "rb") as f:
-            f.seek(offset)
-            data = f.read()
-    except FileNotFoundError:
-        raise LedgerError(f"no ledger for run {run_id!r} in {root}") from None
+def _parse(data: bytes) -> tuple[list[dict[str, Any]], int, int, int]:
+    """(records, bytes consumed, torn bytes, skipped lines) of JSON-lines ``data``."""
     end = data.rfind(b"\n") + 1
     out: list[dict[str, Any]] = []
     skipped = 0
@@ -102,18 +149,91 @@ def read(root: Path, run_id: str, offset: int = 0) -> Records:
             out.append(rec)
         else:
             skipped += 1
-    return Records(tuple(out), offset + end, len(data) - end, skipped)
+    return out, end, len(data) - end, skipped
 
 
-def runs(root: Path) -> list[str]:
+def _segments(root: FsspecRoot, run_id: str) -> list[tuple[int, int, str]]:
+    """(first seq, last seq, key) of every record object of a run, in order."""
+    base = f"{run_key(run_id)}/ledger"
+    out = []
+    for name in root.children(base):
+        m = _SEGMENT.fullmatch(name)
+        if m is not None:
+            out.append((int(m.group(1)), int(m.group(2)), f"{base}/{name}"))
+    return sorted(out)
+
+
+def _read_objects(root: FsspecRoot, run_id: str, offset: int) -> Records:
+    segs = _segments(root, run_id)
+    if not segs and not root.exists(f"{run_key(run_id)}/writer.json"):
+        raise LedgerError(f"no ledger for run {run_id!r} in {root.url}")
+    wanted = [key for _, last, key in segs if last >= offset]
+    try:
+        files = root.read_many(wanted)
+    except FileNotFoundError:  # compacted away between listing and reading: list again
+        return _read_objects(root, run_id, offset)
+    by_seq: dict[int, dict[str, Any]] = {}
+    torn = skipped = 0
+    for key in wanted:
+        recs, _, t, k = _parse(files[key])
+        torn, skipped = torn + t, skipped + k
+        for r in recs:
+            seq = r.get("seq")
+            if isinstance(seq, int) and seq >= offset:
+                by_seq.setdefault(seq, r)
+    seqs = sorted(by_seq)
+    return Records(tuple(by_seq[q] for q in seqs), seqs[-1] + 1 if seqs else offset, torn,
+                   skipped)
+
+
+def read(root: LedgerRoot, run_id: str, offset: int = 0) -> Records:
+    """The complete records of a run from ``offset`` on (safe during writes).
+
+    Raises:
+        LedgerError: bad run id or no such run.
+    """
+    local = _local(root)
+    if local is None:
+        return _read_objects(_objects(root), run_id, offset)
+    path = run_dir(local, run_id) / LEDGER
+    try:
+        with open(path, "rb") as f:
+            f.seek(offset)
+            data = f.read()
+    except FileNotFoundError:
+        raise LedgerError(f"no ledger for run {run_id!r} in {local}") from None
+    out, end, torn, skipped = _parse(data)
+    return Records(tuple(out), offset + end, torn, skipped)
+
+
+def runs(root: LedgerRoot) -> list[str]:
     """The run ids that have a ledger under ``root``."""
-    base = root / "runs"
+    local = _local(root)
+    if local is None:
+        obj = _objects(root)
+        return [n for n in obj.children("runs") if _RUN_ID.fullmatch(n)
+                and (obj.children(f"runs/{n}/ledger") or obj.exists(f"runs/{n}/writer.json"))]
+    base = local / "runs"
     if not base.is_dir():
         return []
     return sorted(p.name for p in base.iterdir() if (p / LEDGER).is_file())
 
 
-def referenced_addresses(root: Path) -> set[str]:
+def exists(root: LedgerRoot, run_id: str) -> bool:
+    """Whether the run has a ledger."""
+    return _check_run_id(run_id) in runs(root)
+
+
+def remove(root: LedgerRoot, run_id: str) -> None:
+    """Delete a run's ledger and blobs (``submit --restart``); the caller checks it is idle."""
+    local = _local(root)
+    if local is None:
+        _objects(root).remove(run_key(run_id))
+        return
+    shutil.rmtree(run_dir(local, run_id), ignore_errors=True)
+
+
+def referenced_addresses(root: LedgerRoot) -> set[str]:
     """Every artifact address named by a record of any run (``robot_address``, ``addresses``)."""
     found: set[str] = set()
     for run_id in runs(root):
@@ -127,16 +247,57 @@ def referenced_addresses(root: Path) -> set[str]:
     return found
 
 
-class LedgerWriter:
-    """The single writer of one run's ledger (use as a context manager).
+# -- the single writer ------------------------------------------------------------------------
 
-    Args:
-        root: a local store root.
-        run_id: the run's name (letters, digits, ``_.-``).
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
-    Raises:
-        LedgerError: bad run id, or another process is writing this run.
-    """
+
+def _lease(root: FsspecRoot, run_id: str) -> dict[str, Any] | None:
+    key = f"{run_key(run_id)}/writer.json"
+    try:
+        raw = root.read_many([key])[key]
+        lease = json.loads(raw)
+    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    return lease if isinstance(lease, dict) else None
+
+
+def _lease_holder(lease: Mapping[str, Any] | None, now: float) -> str | None:
+    """Who holds a lease that is still valid (None if it expired or its process died)."""
+    if lease is None or now - float(lease.get("renewed_unix", 0.0)) > LEASE_S:
+        return None
+    host, pid = lease.get("host"), lease.get("pid")
+    if host == socket.gethostname() and isinstance(pid, int) and not _pid_alive(pid):
+        return None
+    return f"{host}, pid {pid}"
+
+
+def writer_active(root: LedgerRoot, run_id: str) -> bool:
+    """Whether a writer holds the run's ledger now (its lock, or a valid lease)."""
+    local = _local(root)
+    if local is None:
+        return _lease_holder(_lease(_objects(root), run_id), time.time()) is not None
+    lock = run_dir(local, run_id) / "lock"
+    if not lock.exists():
+        return False
+    with open(lock, "a+b") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return False
+
+
+class _FileSink:
+    """A local ledger file under an exclusive ``flock``."""
 
     def __init__(self, root: Path, run_id: str) -> None:
         self.dir = run_dir(root, run_id)
@@ -147,8 +308,7 @@ class LedgerWriter:
         except BlockingIOError:
             self._lock.close()
             raise LedgerError(f"run {run_id!r} is being written by another process") from None
-        path = self.dir / LEDGER
-        self._f: BinaryIO = open(path, "a+b")
+        self._f: BinaryIO = open(self.dir / LEDGER, "a+b")
         self._f.seek(0)
         data = self._f.read()
         end = data.rfind(b"\n") + 1
@@ -156,6 +316,126 @@ class LedgerWriter:
             self._f.truncate(end)
         self.torn_dropped = len(data) - end
         self.seq = sum(1 for _ in data[:end].splitlines())
+
+    def record(self, seq: int, line: bytes) -> None:
+        self._f.write(line)
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def blob(self, name: str, data: bytes) -> None:
+        blobs = self.dir / "blobs"
+        blobs.mkdir(exist_ok=True)
+        tmp = blobs / f".{name}.partial"
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, blobs / f"{name}.bin")
+
+    def compact(self) -> None:
+        """Nothing to do: one file."""
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+        if not self._lock.closed:
+            fcntl.flock(self._lock, fcntl.LOCK_UN)
+            self._lock.close()
+
+
+class _ObjectSink:
+    """Record objects and a renewed lease on an object store (see the module docstring)."""
+
+    def __init__(self, root: FsspecRoot, run_id: str) -> None:
+        self.root, self.run_id, self.base = root, run_id, run_key(run_id)
+        holder = _lease_holder(_lease(root, run_id), time.time())
+        if holder is not None:
+            raise LedgerError(f"run {run_id!r} is being written by another process ({holder})")
+        self._token = secrets.token_hex(8)
+        self._renew()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._keep_lease, daemon=True,
+                                        name=f"ledger-lease-{run_id}")
+        self._thread.start()
+        try:
+            got = _read_objects(root, run_id, 0)
+            self.torn_dropped = got.torn
+            self.seq = got.records[-1]["seq"] + 1 if got.records else 0
+            # one-record objects not yet merged (a crash before the checkpoint that merges
+            # them), and merged ones a crash left behind: both go into the next merge
+            singles = {first for first, last, _ in _segments(root, run_id) if first == last}
+            self._pending: list[tuple[int, bytes]] = [
+                (int(r["seq"]), _line(r)) for r in got.records if r["seq"] in singles]
+        except BaseException:
+            self.close()
+            raise
+
+    def _renew(self) -> None:
+        lease = {"token": self._token, "host": socket.gethostname(), "pid": os.getpid(),
+                 "renewed_unix": time.time()}
+        self.root.write(f"{self.base}/writer.json", json.dumps(lease).encode())
+
+    def _keep_lease(self) -> None:
+        while not self._stop.wait(LEASE_S / 4):
+            try:
+                self._renew()
+            except Exception:  # the next renewal tries again; appends keep failing loudly
+                pass
+
+    def record(self, seq: int, line: bytes) -> None:
+        self.root.write(f"{self.base}/ledger/{seq:012d}-{seq:012d}.jsonl", line)
+        self._pending.append((seq, line))
+
+    def blob(self, name: str, data: bytes) -> None:
+        self.root.write(f"{self.base}/blobs/{name}.bin", data)
+
+    def compact(self) -> None:
+        """Merge the one-record objects since the last merge into one segment."""
+        if len(self._pending) < 2:
+            return
+        self._pending.sort()
+        first, last = self._pending[0][0], self._pending[-1][0]
+        self.root.write(f"{self.base}/ledger/{first:012d}-{last:012d}.jsonl",
+                        b"".join(line for _, line in self._pending))
+        for seq, _ in self._pending:
+            self.root.remove(f"{self.base}/ledger/{seq:012d}-{seq:012d}.jsonl")
+        self._pending = []
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+        lease = _lease(self.root, self.run_id)
+        if lease is not None and lease.get("token") == self._token:
+            self.root.remove(f"{self.base}/writer.json")
+
+
+def _line(rec: Mapping[str, Any]) -> bytes:
+    return (json.dumps(rec, sort_keys=True, separators=(",", ":"), allow_nan=False)
+            + "\n").encode()
+
+
+class LedgerWriter:
+    """The single writer of one run's ledger (use as a context manager).
+
+    Args:
+        root: the store root (a local directory or an object store).
+        run_id: the run's name (letters, digits, ``_.-``).
+
+    Attributes:
+        seq: the seq of the next record.
+        torn_dropped: bytes of a torn last record found (and dropped) on opening.
+
+    Raises:
+        LedgerError: bad run id, or another process is writing this run.
+    """
+
+    def __init__(self, root: LedgerRoot, run_id: str) -> None:
+        local = _local(root)
+        self._sink: _FileSink | _ObjectSink = (
+            _FileSink(local, run_id) if local is not None else _ObjectSink(_objects(root), run_id))
+        self.seq = self._sink.seq
+        self.torn_dropped = self._sink.torn_dropped
         self.run_id = run_id
 
     def __enter__(self) -> LedgerWriter:
@@ -165,24 +445,20 @@ class LedgerWriter:
         self.close()
 
     def close(self) -> None:
-        """Flush and release the writer lock."""
-        if not self._f.closed:
-            self._f.close()
-        if not self._lock.closed:
-            fcntl.flock(self._lock, fcntl.LOCK_UN)
-            self._lock.close()
+        """Flush, merge pending record objects and release the lock or lease."""
+        try:
+            self._sink.compact()
+        finally:
+            self._sink.close()
 
     def append(self, type_: str, fields: Mapping[str, Any]) -> int:
-        """Append one record (flushed and fsynced); returns its ``seq``.
+        """Append one record (durable when this returns); returns its ``seq``.
 
         Raises:
             LedgerError: fields that are not JSON-able (NaN and infinities become null).
         """
         rec = {"type": type_, "seq": self.seq, **_jsonable(dict(fields))}
-        line = json.dumps(rec, sort_keys=True, separators=(",", ":"), allow_nan=False) + "\n"
-        self._f.write(line.encode())
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        self._sink.record(self.seq, _line(rec))
         self.seq += 1
         return int(rec["seq"])
 
@@ -210,19 +486,14 @@ class LedgerWriter:
         """
         if _BLOB.fullmatch(name) is None or ".." in name:
             raise LedgerError(f"invalid checkpoint name {name!r}")
-        blobs = self.dir / "blobs"
-        blobs.mkdir(exist_ok=True)
-        tmp = blobs / f".{name}.partial"
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, blobs / f"{name}.bin")
-        return self.append("checkpoint", {"name": name, "size": len(data),
-                                          "sha256": hashlib.sha256(data).hexdigest()})
+        self._sink.blob(name, data)
+        seq = self.append("checkpoint", {"name": name, "size": len(data),
+                                         "sha256": hashlib.sha256(data).hexdigest()})
+        self._sink.compact()
+        return seq
 
 
-def load_checkpoint(root: Path, run_id: str, name: str | None = None) -> bytes | None:
+def load_checkpoint(root: LedgerRoot, run_id: str, name: str | None = None) -> bytes | None:
     """The latest (or the named) recorded checkpoint, verified; None if there is none.
 
     Raises:
@@ -233,9 +504,15 @@ def load_checkpoint(root: Path, run_id: str, name: str | None = None) -> bytes |
     if not recs:
         return None
     rec = recs[-1]
-    path = run_dir(root, run_id) / "blobs" / f"{rec['name']}.bin"
+    if _BLOB.fullmatch(str(rec["name"])) is None or ".." in str(rec["name"]):
+        raise LedgerError(f"run {run_id!r}: bad checkpoint name {rec['name']!r} in the ledger")
+    local = _local(root)
     try:
-        data = path.read_bytes()
+        if local is None:
+            key = f"{run_key(run_id)}/blobs/{rec['name']}.bin"
+            data = _objects(root).read_many([key])[key]
+        else:
+            data = (run_dir(local, run_id) / "blobs" / f"{rec['name']}.bin").read_bytes()
     except FileNotFoundError:
         raise LedgerError(f"run {run_id!r}: checkpoint {rec['name']!r} is missing") from None
     if hashlib.sha256(data).hexdigest() != rec["sha256"]:

@@ -14,7 +14,7 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from legbots_core.cache import CacheError, CacheStats
+from legbots_core.cache import CacheStats
 from store import ledger
 from store.artifacts import Entry, Store
 from store.roots import now
@@ -65,7 +65,7 @@ def summary(store: Store) -> Summary:
                                    total.build_s + float(d["build_s"]))
             except (ValueError, KeyError, TypeError):
                 continue
-    runs = len(ledger.runs(store.root.local)) if store.root.local is not None else 0
+    runs = len(ledger.runs(store.root))
     return Summary(store.url, dict(counts), dict(sizes), len(store.root.children("quarantine")),
                    runs, total)
 
@@ -135,24 +135,15 @@ def live_set(store: Store, roots: Iterable[str]) -> set[str]:
 
 def gc(store: Store, *, older_than_s: float | None = None, max_bytes: int | None = None,
        dry_run: bool = False, tmp_max_age_s: float = TMP_MAX_AGE_S,
-       keep: Iterable[str] = (), without_ledgers: bool = False) -> GcResult:
+       keep: Iterable[str] = ()) -> GcResult:
     """Delete unreferenced artifacts by age, then by size (oldest first).
 
     With neither ``older_than_s`` nor ``max_bytes`` nothing but abandoned
     temporary builds (older than ``tmp_max_age_s``, s) is removed. ``keep``
     adds addresses to keep (with what they reference).
 
-    Raises:
-        CacheError: a deleting gc on a root without ledgers (object stores keep
-            no run ledgers here, so nothing would protect runs' robots) unless
-            ``without_ledgers`` says that is intended.
     """
-    local = store.root.local
-    if local is None and not without_ledgers and not dry_run and (
-            older_than_s is not None or max_bytes is not None):
-        raise CacheError(f"{store.url} holds no run ledgers, so gc cannot tell which robots "
-                         "runs still use; pass without_ledgers (--without-ledgers) to proceed")
-    referenced = ledger.referenced_addresses(local) if local is not None else set()
+    referenced = ledger.referenced_addresses(store.root)
     referenced |= set(keep)
     live = live_set(store, referenced)
     entries: list[Entry] = sorted(store.entries(), key=lambda e: (e.created_unix, e.address))

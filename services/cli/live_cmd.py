@@ -24,7 +24,7 @@ from services.evaluation import (
 )
 from store import ledger as ledgers
 from store.recording import write_recording
-from store.roots import LocalRoot, open_root
+from store.roots import open_root
 
 EndpointOpt = Annotated[str | None, typer.Option(
     "--connect", help="The hub's zenoh endpoint (default: $LEGBOTS_ZENOH or "
@@ -110,13 +110,6 @@ def _watch(sub: st.StreamSubscriber, deadline: float) -> None:
                 console.print(f"{'+' if ev.data['alive'] else '-'} {ev.data['key']}",
                               highlight=False)
         time.sleep(0.05)
-
-
-def _local_root(store: str | None) -> Path:
-    root = open_root(store)
-    if not isinstance(root, LocalRoot):
-        raise LegbotsError(f"{root.url}: run ledgers need a local store root (a directory)")
-    return root.local
 
 
 def pick_evaluation(records: tuple[dict[str, Any], ...], run: str, eval_id: str | None
@@ -217,7 +210,7 @@ def replay(
     if best and eval_id is not None:
         raise LegbotsError("--best and --eval exclude each other")
     st.chunk(run)
-    problem, rec = pick_evaluation(ledgers.read(_local_root(store), run).records, run, eval_id)
+    problem, rec = pick_evaluation(ledgers.read(open_root(store), run).records, run, eval_id)
     req = ledger_request(problem, rec)
     live = None if no_stream else st.RunStream(run, st.endpoint(stream))
     try:

@@ -139,10 +139,7 @@ def gc(store: StoreOpt = None,
            "--max-size", help="Then delete unreferenced artifacts, oldest first, down to MB.")
        ] = None,
        dry_run: Annotated[bool, typer.Option("--dry-run", help="Only say what would go.")
-                          ] = False,
-       without_ledgers: Annotated[bool, typer.Option(
-           "--without-ledgers", help="Allow a deleting gc on a root that holds no run ledgers "
-                                     "(an object store).")] = False) -> None:
+                          ] = False) -> None:
     """Delete what no run ledger references (directly or through a robot), by age or size."""
     if older_than_days is not None and older_than_days < 0:
         raise fail("--older-than must be non-negative")
@@ -151,7 +148,7 @@ def gc(store: StoreOpt = None,
     r = maintenance.gc(open_store(store),
                        older_than_s=None if older_than_days is None else older_than_days * 86400,
                        max_bytes=None if max_size_mb is None else int(max_size_mb * 1e6),
-                       dry_run=dry_run, without_ledgers=without_ledgers)
+                       dry_run=dry_run)
     verb = "would delete" if dry_run else "deleted"
     console.print(f"kept {len(r.kept)} referenced artifact(s); {verb} {len(r.deleted)} "
                   f"({_mb(r.freed_bytes)}); {r.tmp_removed} abandoned build(s) removed; "

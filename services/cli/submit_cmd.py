@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import os
 import shlex
-import shutil
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -23,21 +22,15 @@ from services.coordinator import Coordinator, Problem
 from services.progress import Display
 from services.runs import run_status
 from store import ledger as ledgers
-from store.roots import LocalRoot, open_root
+from store.roots import FsspecRoot, LocalRoot, open_root
 
 
-def local_root(store: str | None, exp: Experiment) -> Path:
-    """The local directory holding artifacts and run ledgers.
-
-    Raises:
-        LegbotsError: the root is a URL (ledgers need a local directory for now).
-    """
+def store_root(store: str | None, exp: Experiment) -> LocalRoot | FsspecRoot:
+    """The root holding artifacts and run ledgers (a directory is created)."""
     root = open_root(store or exp.store_root)
-    if not isinstance(root, LocalRoot):
-        raise LegbotsError(f"{root.url}: run ledgers need a local store root (a directory); "
-                           "object-store roots serve artifacts only")
-    root.local.mkdir(parents=True, exist_ok=True)
-    return root.local
+    if root.local is not None:
+        root.local.mkdir(parents=True, exist_ok=True)
+    return root
 
 
 def _workers(exp: Experiment, override: int | None) -> int:
@@ -55,14 +48,14 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
     space, _ = check_run(run, {})
     settings = strategy_settings(exp, space)
     rid = run_id(exp)
-    root = local_root(store, exp)
-    run_path = ledgers.run_dir(root, rid)
-    if restart and run_path.exists():
+    root = store_root(store, exp)
+    run_path = ledgers.describe(root, rid)
+    if restart and ledgers.exists(root, rid):
         if run_status(root, rid) == "running":
             raise LegbotsError(f"run {rid} is running (its ledger is locked): stop it before "
                                "--restart")
-        shutil.rmtree(run_path)
-    resumed = run_path.exists()
+        ledgers.remove(root, rid)
+    resumed = ledgers.exists(root, rid)
     problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
                       _simulation_table(exp), exp.seed)
     rt = actors.connect(num_cpus=None, dashboard=dashboard)
@@ -74,7 +67,8 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
             actors.shutdown(rt)
 
 
-def _run_connected(run: Run, rt: actors.Runtime, root: Path, rid: str, run_path: Path,
+def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, rid: str,
+                   run_path: str,
                    resumed: bool, problem: Problem, settings: Any, space: Any, n: int,
                    quiet: bool, stream: str | None) -> dict[str, Any]:
     exp = run.experiment
@@ -92,7 +86,7 @@ def _run_connected(run: Run, rt: actors.Runtime, root: Path, rid: str, run_path:
     if live is not None:
         console.print(f"live: legbots view --connect {live.endpoint} --run {rid}", highlight=False)
     pool = actors.EvaluatorPool(rid, n, stream_endpoint=live.endpoint if live else None,
-                                store_root=str(root),
+                                store_root=root.url,
                                 stream_rates={"rate_hz": exp.streaming.rate_hz,
                                               "max_wall_hz": exp.streaming.max_wall_hz})
     display = Display(rid, exp.budget.max_evaluations)

@@ -8,6 +8,7 @@ from collections.abc import Iterator
 import pytest
 
 from services import actors
+from tests.store.conftest import s3_endpoint  # noqa: F401  (the moto S3 server fixture)
 
 TINY = """
 [experiment]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -21,8 +22,10 @@ from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.runs import summarize
 from store import ledger as ledgers
-from store.artifacts import open_store
+from store.artifacts import Store, open_store
+from store.roots import open_root
 from tests.services.conftest import TINY
+from tests.store.conftest import BUCKET, s3_options
 
 
 def setup(text: str = TINY) -> tuple[str, Problem, Any]:
@@ -67,6 +70,33 @@ def test_a_tiny_experiment_runs_end_to_end_and_is_recorded(ray_cluster: Any,
     assert s.status == "finished" and s.best is not None
     assert s.best["score"] == pytest.approx(status.best_f)
     assert s.meta["robot"] == "r01" and s.meta["task"] == "walk" and s.meta["dimension"] == 4
+
+
+@pytest.mark.slow
+def test_a_run_on_an_s3_store_keeps_its_robots_and_its_ledger_there(
+        ray_cluster: Any, s3_endpoint: str, tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The whole run on an object store (a local moto server): workers compile through it,
+    the coordinator's ledger is record objects there, and the run reads back equal to the
+    same run on a local directory."""
+    options = json.dumps(s3_options(s3_endpoint))
+    monkeypatch.setenv("LEGBOTS_STORE_OPTIONS", options)  # what the workers get
+    url = f"s3://{BUCKET}/service-{time.time_ns()}"
+    root = open_root(url)
+    rid, problem, settings = setup()
+    pool = actors.EvaluatorPool(rid, 2, store_root=url)
+    try:
+        strategy = Coordinator(rid, problem, settings, pool, root).run()
+    finally:
+        pool.close()
+    evals = [x for x in ledgers.read(root, rid).records if x["type"] == "evaluation"]
+    assert strategy.status.finished and len(evals) == strategy.status.evaluations == 13
+    assert ledgers.runs(root) == [rid] and not ledgers.writer_active(root, rid)
+    store = Store(root)
+    assert {e["robot_address"] for e in evals} == {e.address for e in store.entries("robot")}
+    assert summarize(root, rid).status == "finished"
+    _, local = run_to_end(tmp_path, 2)
+    assert by_id(local) == by_id(evals)  # the store changes nothing about the results
 
 
 @pytest.mark.slow

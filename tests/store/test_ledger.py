@@ -1,4 +1,8 @@
-"""Run ledgers: append-only, single writer, torn last line dropped, readable while written."""
+"""Run ledgers: append-only, single writer, torn last record dropped, readable while written.
+
+Every test runs on a local root (a directory: one ``ledger.jsonl`` under ``flock``) and
+on an S3 root served by a local moto server (record objects, a lease).
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -15,10 +20,22 @@ import pytest
 
 from legbots_core.cache import CacheError
 from store import ledger
-from store.ledger import LedgerError, LedgerWriter
+from store.artifacts import Store
+from store.ledger import LedgerError, LedgerRoot, LedgerWriter
+from store.roots import open_root
 from tests.store.conftest import child_env
 
 ROBOT = "ab" * 32
+
+
+@pytest.fixture
+def root(store_url: tuple[str, dict[str, str]]) -> Iterator[tuple[LedgerRoot, dict[str, str]]]:
+    """(a fresh root, the environment a child process needs to open it)."""
+    url, env = store_url
+    if not env:
+        yield Path(url), env
+        return
+    yield open_root(url, json.loads(env["LEGBOTS_STORE_OPTIONS"])), env
 
 
 def _evaluate(w: LedgerWriter, i: int) -> int:
@@ -28,117 +45,170 @@ def _evaluate(w: LedgerWriter, i: int) -> int:
                         robot_address=ROBOT, seed=1234 + i, code_version="0.1.0+abc")
 
 
-def test_records_round_trip_in_order(tmp_path: Path) -> None:
-    with LedgerWriter(tmp_path, "run-1") as w:
+def _append_torn(r: LedgerRoot, run_id: str, seq: int, torn: bytes) -> None:
+    """What a writer killed in the middle of a record leaves."""
+    if isinstance(r, Path):
+        with open(ledger.run_dir(r, run_id) / ledger.LEDGER, "ab") as f:
+            f.write(torn)
+    else:  # an object PUT is atomic on S3; a non-atomic fsspec filesystem could tear one
+        r.write(f"runs/{run_id}/ledger/{seq:012d}-{seq:012d}.jsonl", torn)
+
+
+def test_records_round_trip_in_order(root: tuple[LedgerRoot, dict[str, str]]) -> None:
+    r, _ = root
+    with LedgerWriter(r, "run-1") as w:
         for i in range(3):
             assert _evaluate(w, i) == i
         assert w.generation(0, {"best": -0.2, "median": -0.1, "sigma": 0.3}) == 3
-    recs = ledger.read(tmp_path, "run-1").records
-    assert [r["seq"] for r in recs] == [0, 1, 2, 3]
-    assert [r["type"] for r in recs] == ["evaluation"] * 3 + ["generation"]
+        assert ledger.writer_active(r, "run-1")
+    assert not ledger.writer_active(r, "run-1")
+    recs = ledger.read(r, "run-1").records
+    assert [x["seq"] for x in recs] == [0, 1, 2, 3]
+    assert [x["type"] for x in recs] == ["evaluation"] * 3 + ["generation"]
     assert recs[1]["params"] == {"L1": 41.0} and recs[1]["robot_address"] == ROBOT
     assert recs[2]["seed"] == 1236 and recs[2]["code_version"] == "0.1.0+abc"
     assert recs[3]["stats"]["sigma"] == 0.3
-    assert ledger.runs(tmp_path) == ["run-1"]
-    assert ledger.referenced_addresses(tmp_path) == {ROBOT}
+    assert ledger.runs(r) == ["run-1"] and ledger.exists(r, "run-1")
+    assert ledger.referenced_addresses(r) == {ROBOT}
+    ledger.remove(r, "run-1")
+    assert ledger.runs(r) == [] and not ledger.exists(r, "run-1")
 
 
-def test_a_torn_last_line_is_dropped_without_harming_earlier_records(tmp_path: Path) -> None:
-    with LedgerWriter(tmp_path, "r") as w:
+def test_a_torn_last_record_is_dropped_without_harming_earlier_ones(
+        root: tuple[LedgerRoot, dict[str, str]]) -> None:
+    r, _ = root
+    with LedgerWriter(r, "r") as w:
         for i in range(5):
             _evaluate(w, i)
-    path = ledger.run_dir(tmp_path, "r") / ledger.LEDGER
-    intact = path.read_bytes()
-    with open(path, "ab") as f:  # a writer killed in the middle of a record
-        f.write(b'{"type":"evaluation","seq":5,"candidate_id":"g0-c5","par')
-    got = ledger.read(tmp_path, "r")
-    assert [r["seq"] for r in got.records] == [0, 1, 2, 3, 4]
+    intact = [x["candidate_id"] for x in ledger.read(r, "r").records]
+    _append_torn(r, "r", 5, b'{"type":"evaluation","seq":5,"candidate_id":"g0-c5","par')
+    got = ledger.read(r, "r")
+    assert [x["seq"] for x in got.records] == [0, 1, 2, 3, 4]
     assert got.torn > 0 and got.skipped == 0
-    with LedgerWriter(tmp_path, "r") as w:  # the resumed writer truncates the torn tail
-        assert w.torn_dropped == got.torn
+    with LedgerWriter(r, "r") as w:  # the resumed writer drops the torn tail and goes on
+        assert w.torn_dropped == got.torn and w.seq == 5
         assert _evaluate(w, 5) == 5
-    data = path.read_bytes()
-    assert data.startswith(intact)
-    recs = ledger.read(tmp_path, "r").records
-    assert [r["seq"] for r in recs] == [0, 1, 2, 3, 4, 5]
-    assert recs[5]["candidate_id"] == "g0-c5"
+    recs = ledger.read(r, "r").records
+    assert [x["seq"] for x in recs] == [0, 1, 2, 3, 4, 5]
+    assert [x["candidate_id"] for x in recs][:5] == intact and recs[5]["candidate_id"] == "g0-c5"
+    assert ledger.read(r, "r").torn == 0
 
 
-def test_a_writer_killed_while_appending_loses_at_most_its_last_record(tmp_path: Path) -> None:
-    script = ("import sys, time\nfrom pathlib import Path\nfrom store.ledger import LedgerWriter\n"
-              "w = LedgerWriter(Path(sys.argv[1]), 'k')\n"
-              "for i in range(10**9):\n"
-              "    w.generation(i, {'pad': 'x' * 5000})\n"
-              "    print(i, flush=True) if i == 20 else None\n")
-    p = subprocess.Popen([sys.executable, "-c", script, str(tmp_path)], stdout=subprocess.PIPE,
-                         text=True, env=child_env({}))
+KILLED = ("import json, os, sys\nfrom store.ledger import LedgerWriter\n"
+          "from store.roots import open_root\n"
+          "w = LedgerWriter(open_root(sys.argv[1]), 'k')\n"
+          "for i in range(10**9):\n"
+          "    w.generation(i, {'pad': 'x' * 5000})\n"
+          "    if i % 7 == 6:\n"
+          "        w.checkpoint('strategy', b'state %d' % i)\n"
+          "    print(i, flush=True) if i == 20 else None\n")
+
+
+@pytest.mark.slow
+def test_a_writer_killed_while_appending_loses_at_most_its_last_record(
+        root: tuple[LedgerRoot, dict[str, str]], store_url: tuple[str, dict[str, str]]) -> None:
+    r, env = root
+    p = subprocess.Popen([sys.executable, "-c", KILLED, store_url[0]], stdout=subprocess.PIPE,
+                         text=True, env=child_env(env))
     try:
         assert p.stdout is not None and p.stdout.readline().strip() == "20"
-        # readable while the run goes on
-        mid = ledger.read(tmp_path, "k")
+        mid = ledger.read(r, "k")  # readable while the run goes on
         assert len(mid.records) >= 21
         os.kill(p.pid, signal.SIGKILL)
         p.wait(timeout=10)
     finally:
         if p.poll() is None:
             p.kill()
-    after = ledger.read(tmp_path, "k")
-    seqs = [r["seq"] for r in after.records]
+    after = ledger.read(r, "k")
+    seqs = [x["seq"] for x in after.records]
     assert seqs == list(range(len(seqs))) and len(seqs) >= len(mid.records)
     assert after.skipped == 0
-    with LedgerWriter(tmp_path, "k") as w:  # the kernel released the dead writer's lock
+    # the kernel released the dead writer's lock; its lease names a dead process
+    with LedgerWriter(r, "k") as w:
         assert w.seq == len(seqs)
+        w.checkpoint("strategy", b"resumed")
+    assert [x["seq"] for x in ledger.read(r, "k").records] == list(range(len(seqs) + 1))
+    assert ledger.load_checkpoint(r, "k") == b"resumed"
 
 
-def test_reading_continues_from_an_offset(tmp_path: Path) -> None:
-    with LedgerWriter(tmp_path, "live") as w:
+def test_reading_continues_from_an_offset(root: tuple[LedgerRoot, dict[str, str]]) -> None:
+    r, _ = root
+    with LedgerWriter(r, "live") as w:
         _evaluate(w, 0)
-        first = ledger.read(tmp_path, "live")
+        first = ledger.read(r, "live")
         _evaluate(w, 1)
         _evaluate(w, 2)
-        more = ledger.read(tmp_path, "live", first.offset)
-    assert [r["seq"] for r in first.records] == [0]
-    assert [r["seq"] for r in more.records] == [1, 2]
+        more = ledger.read(r, "live", first.offset)
+        w.checkpoint("strategy", b"s")  # merges the record objects of an object store
+        _evaluate(w, 4)
+        rest = ledger.read(r, "live", more.offset)
+    assert [x["seq"] for x in first.records] == [0]
+    assert [x["seq"] for x in more.records] == [1, 2]
+    assert [x["seq"] for x in rest.records] == [3, 4]
+    assert [x["seq"] for x in ledger.read(r, "live").records] == [0, 1, 2, 3, 4]
 
 
-def test_there_is_a_single_writer_per_run(tmp_path: Path) -> None:
-    with LedgerWriter(tmp_path, "solo"), pytest.raises(LedgerError, match="another process"):
-        LedgerWriter(tmp_path, "solo")
-    with LedgerWriter(tmp_path, "solo") as w:  # released on close
+def test_there_is_a_single_writer_per_run(root: tuple[LedgerRoot, dict[str, str]]) -> None:
+    r, _ = root
+    with LedgerWriter(r, "solo"), pytest.raises(LedgerError, match="another process"):
+        LedgerWriter(r, "solo")
+    with LedgerWriter(r, "solo") as w:  # released on close
         assert w.seq == 0
 
 
-def test_checkpoints_are_blobs_verified_on_load(tmp_path: Path) -> None:
-    with LedgerWriter(tmp_path, "cp") as w:
-        assert ledger.load_checkpoint(tmp_path, "cp") is None
+def test_checkpoints_are_blobs_verified_on_load(root: tuple[LedgerRoot, dict[str, str]]) -> None:
+    r, _ = root
+    with LedgerWriter(r, "cp") as w:
+        assert ledger.load_checkpoint(r, "cp") is None
         w.checkpoint("gen-000001", b"\x00state-1")
         w.checkpoint("gen-000002", b"\x00state-2" * 100)
-    assert ledger.load_checkpoint(tmp_path, "cp") == b"\x00state-2" * 100
-    assert ledger.load_checkpoint(tmp_path, "cp", "gen-000001") == b"\x00state-1"
-    rec = ledger.read(tmp_path, "cp").records[-1]
+    assert ledger.load_checkpoint(r, "cp") == b"\x00state-2" * 100
+    assert ledger.load_checkpoint(r, "cp", "gen-000001") == b"\x00state-1"
+    rec = ledger.read(r, "cp").records[-1]
     assert rec["sha256"] == hashlib.sha256(b"\x00state-2" * 100).hexdigest()
-    blob = ledger.run_dir(tmp_path, "cp") / "blobs" / "gen-000002.bin"
-    blob.write_bytes(b"tampered")
+    if isinstance(r, Path):
+        (ledger.run_dir(r, "cp") / "blobs" / "gen-000002.bin").write_bytes(b"tampered")
+    else:
+        r.write("runs/cp/blobs/gen-000002.bin", b"tampered")
     with pytest.raises(LedgerError, match="corrupt"):
-        ledger.load_checkpoint(tmp_path, "cp")
-    with LedgerWriter(tmp_path, "cp") as w, pytest.raises(LedgerError, match="invalid"):
+        ledger.load_checkpoint(r, "cp")
+    with LedgerWriter(r, "cp") as w, pytest.raises(LedgerError, match="invalid"):
         w.checkpoint("../escape", b"")
 
 
-def test_non_finite_and_numpy_values_are_recorded_as_json(tmp_path: Path) -> None:
-    with LedgerWriter(tmp_path, "nan") as w:
+def test_object_store_records_are_merged_at_checkpoints(s3_store: Store) -> None:
+    r = s3_store.root
+    with LedgerWriter(r, "m") as w:
+        for i in range(4):
+            _evaluate(w, i)
+        assert len(r.children("runs/m/ledger")) == 4  # one object per record
+        w.checkpoint("strategy", b"s")
+        assert r.children("runs/m/ledger") == ["000000000000-000000000004.jsonl"]
+        _evaluate(w, 5)
+    # a lone record since the last merge stays one object
+    assert r.children("runs/m/ledger") == ["000000000000-000000000004.jsonl",
+                                           "000000000005-000000000005.jsonl"]
+    assert r.children("runs/m") == ["blobs", "ledger"]  # the lease is gone with the writer
+    assert [x["seq"] for x in ledger.read(r, "m").records] == list(range(6))
+
+
+def test_non_finite_and_numpy_values_are_recorded_as_json(
+        root: tuple[LedgerRoot, dict[str, str]]) -> None:
+    r, _ = root
+    with LedgerWriter(r, "nan") as w:
         w.generation(1, {"best": float("nan"), "x": np.float32(0.5), "v": np.arange(2),
                          "t": (1, 2)})
-    line = (ledger.run_dir(tmp_path, "nan") / ledger.LEDGER).read_text()
-    assert json.loads(line)["stats"] == {"best": None, "x": 0.5, "v": [0, 1], "t": [1, 2]}
+    (rec,) = ledger.read(r, "nan").records
+    assert rec["stats"] == {"best": None, "x": 0.5, "v": [0, 1], "t": [1, 2]}
 
 
 @pytest.mark.parametrize("bad", ["../x", "..", "", "a/b", ".hidden", "x" * 81, "a\nb"])
 def test_run_ids_cannot_escape_the_root(tmp_path: Path, bad: str) -> None:
-    with pytest.raises(LedgerError, match="invalid run id"):
-        LedgerWriter(tmp_path, bad)
-    with pytest.raises(LedgerError, match="invalid run id"):
-        ledger.read(tmp_path, bad)
+    for r in (tmp_path, open_root(f"memory://ledger-{os.getpid()}")):
+        with pytest.raises(LedgerError, match="invalid run id"):
+            LedgerWriter(r, bad)
+        with pytest.raises(LedgerError, match="invalid run id"):
+            ledger.read(r, bad)
 
 
 def test_a_bad_robot_address_is_refused(tmp_path: Path) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from components import REGISTRY
-from legbots_core.cache import CacheError, RobotRecord
+from legbots_core.cache import RobotRecord
 from legbots_core.solid import CompileSettings
 from store import address as addr
 from store import maintenance
@@ -30,14 +30,14 @@ def _fill(store: Store) -> tuple[str, list[str], list[str]]:
     for h in (40, 41):
         get_or_build_part(store, ARM, {"Height": h}, "u", S)
         loose.append(addr.part_address(ARM, {"Height": h}, "u", S))
-    assert store.root.local is not None
-    with LedgerWriter(store.root.local, "run-a") as w:
+    with LedgerWriter(store.root, "run-a") as w:  # the ledger lives in the same root
         w.evaluation(candidate_id="c0", params={}, scores={"d": 1.0}, status="ok",
                      timings_s={}, robot_address=robot, seed=1, code_version="t")
     return robot, kept, loose
 
 
-def test_gc_by_age_keeps_referenced_robots_and_their_parts(local_store: Store) -> None:
+def test_gc_by_age_keeps_referenced_robots_and_their_parts(store: Store) -> None:
+    local_store = store  # local and S3 roots: the ledger is read from the root either way
     robot, kept, loose = _fill(local_store)
     dry = maintenance.gc(local_store, older_than_s=-1.0, dry_run=True)
     assert sorted(dry.deleted) == sorted(loose)
@@ -82,15 +82,3 @@ def test_summary_counts_kinds_and_sums_flushed_counters(local_store: Store) -> N
     assert s.bytes["part"] > 0 and s.runs == 1 and s.quarantined == 0
     assert (s.stats.misses, s.stats.hits) == (4, 0)
     assert s.stats.bytes_written == pytest.approx(local_store.stats().bytes_written)
-
-
-def test_a_deleting_gc_on_a_root_without_ledgers_must_be_asked_for(s3_store: Store) -> None:
-    store = s3_store
-    get_or_build_part(store, ARM, None, "u", S)
-    with pytest.raises(CacheError, match="no run ledgers"):
-        maintenance.gc(store, older_than_s=-1.0)
-    assert maintenance.gc(store, older_than_s=-1.0, dry_run=True).deleted != ()
-    keep = addr.part_address(ARM, None, "u", S)
-    assert maintenance.gc(store, older_than_s=-1.0, without_ledgers=True, keep=[keep]).deleted == ()
-    assert len(maintenance.gc(store, older_than_s=-1.0, without_ledgers=True).deleted) == 1
-    assert list(store.entries()) == []
