@@ -147,7 +147,7 @@ def bounded(value: float, bound: float) -> float:
     if value <= knee:
         return value
     over = value - knee
-    return knee + knee * over / (over + knee)
+    return knee + knee * (over / (over + knee))  # the ratio first: no overflow near 1e308
 
 
 def crawl_factor(impulse_ns: float) -> float:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from legbots_core.errors import LegbotsError
@@ -84,6 +84,7 @@ def test_walking_backwards_is_never_rewarded() -> None:
 @settings(max_examples=200, deadline=None)
 @given(x1=st.floats(-1e4, 1e4), x2=st.floats(-1e4, 1e4), c=st.floats(0.0, 30.0),
        e=st.floats(1e-3, 100.0), energy=st.booleans())
+@example(x1=0.0, x2=2.2250738585072014e-308, c=0.0, e=1.0, energy=False)  # 1/x near 1e308
 def test_walk_score_decreases_with_distance(x1: float, x2: float, c: float, e: float,
                                             energy: bool) -> None:
     lo, hi = sorted((x1, x2))
