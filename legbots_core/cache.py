@@ -97,6 +97,11 @@ class CompileCache(Protocol):
         """The content address of one compiled solid (no build, no I/O)."""
         ...
 
+    def solid_address(self, component: Component, values: Mapping[str, float] | None,
+                      solid: Solid, settings: CompileSettings) -> str:
+        """The content address :meth:`solid` stores ``solid`` under (no I/O)."""
+        ...
+
     def solid(self, component: Component, values: Mapping[str, float] | None, solid: Solid,
               settings: CompileSettings) -> CompiledSolid:
         """``solid`` (of ``component`` built at ``values``) compiled: hit -> load, miss -> build."""
@@ -124,6 +129,15 @@ class NoCache:
 
     def part_address(self, component: Component, values: Mapping[str, float] | None,
                      solid_name: str, settings: CompileSettings) -> str:
+        """Always raises: addresses are computed by the store.
+
+        Raises:
+            CacheError: always.
+        """
+        raise CacheError("no store configured: part addresses are unavailable")
+
+    def solid_address(self, component: Component, values: Mapping[str, float] | None,
+                      solid: Solid, settings: CompileSettings) -> str:
         """Always raises: addresses are computed by the store.
 
         Raises:

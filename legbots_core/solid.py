@@ -8,11 +8,15 @@ properties, and the tree (with details removed) gives the collision shapes.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
 
 from legbots_core.component import Build, Component, Model, Part, Solid
 from legbots_core.errors import ComponentError, GeometryError
-from legbots_core.geometry import collision, massprops, mesh, voxel
+from legbots_core.geometry import collision, csg, massprops, mesh, voxel
+from legbots_core.geometry import transforms as tf
 from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MassProperties
 from legbots_core.geometry.mesh import Mesh, MeshSettings
@@ -45,6 +49,11 @@ class CompileSettings:
 
 DEFAULT_SETTINGS = CompileSettings()
 
+Matrix = NDArray[np.float64]
+PLACED_MODEL = "model"
+"""The name a placed model is compiled under in its own frame (so that every placement of
+one model, in any component, shares one compiled solid and one store address)."""
+
 
 @dataclass(frozen=True, eq=False)
 class CompiledSolid:
@@ -54,7 +63,8 @@ class CompiledSolid:
         name: the solid's name in its component.
         kind: ``"part"`` (printed) or ``"model"`` (bought).
         mesh: watertight mesh, mm, component frame.
-        grid: inside voxels.
+        grid: inside voxels, on the lattice of the frame the solid was voxelized in
+            (the component frame; a placed model's own frame, see :func:`split_placement`).
         mass: voxel mass properties (SI), component frame.
         collisions: retracted pure shapes, component frame.
     """
@@ -67,12 +77,45 @@ class CompiledSolid:
     collisions: tuple[CollisionShape, ...]
 
 
+def split_placement(solid: Solid) -> tuple[Solid, Matrix | None]:
+    """A bought model as (the model in its own frame, its placement), else (solid, None).
+
+    A model (an XL-320 body, its horns) is the same item wherever a component puts
+    it: when its tree is a rigid transform of a subtree, the subtree is compiled once
+    (in its own frame, under the neutral name :data:`PLACED_MODEL`, without its
+    anchors, which differ by name only) and the result moved (:func:`place_compiled`).
+    Printed parts are compiled where they are.
+    """
+    if not isinstance(solid, Model):
+        return solid, None
+    placement = np.eye(4)
+    shape = solid.shape
+    while isinstance(shape, csg.Transform) and tf.is_rigid(shape.m):
+        placement = placement @ shape.m
+        shape = shape.child
+    if shape is solid.shape:
+        return solid, None
+    return (replace(solid, name=PLACED_MODEL, shape=csg.without_markers(shape), follows=None),
+            placement)
+
+
+def place_compiled(c: CompiledSolid, placement: Matrix, name: str) -> CompiledSolid:
+    """``c`` moved by the rigid ``placement`` (mm) and named ``name`` (its grid stays put)."""
+    m_si = placement.copy()
+    m_si[:3, 3] *= massprops.MM
+    return CompiledSolid(name, c.kind, c.mesh.transformed(placement), c.grid,
+                         c.mass.transformed(m_si), tuple(s.moved(placement) for s in c.collisions))
+
+
 def compile_solid(solid: Solid, settings: CompileSettings = DEFAULT_SETTINGS) -> CompiledSolid:
-    """Mesh, voxelize and weigh one solid.
+    """Mesh, voxelize and weigh one solid (a placed model in its own frame, then moved).
 
     Raises:
         GeometryError: empty or invalid geometry, nothing inside the voxel grid.
     """
+    canonical, placement = split_placement(solid)
+    if placement is not None:
+        return place_compiled(compile_solid(canonical, settings), placement, solid.name)
     m = mesh.evaluate(solid.shape, settings.mesh)
     grid = voxel.voxelize(m, settings.voxel_pitch_mm)
     # Mass properties integrate the same rays exactly along Z over the voxel columns

@@ -16,7 +16,6 @@ keeps its address and one moved by 0.6 mm changes it.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import math
@@ -25,8 +24,9 @@ from collections.abc import Mapping
 from typing import Any
 
 from legbots_core.cache import CacheError
-from legbots_core.component import Component, Solid
-from legbots_core.solid import CompileSettings
+from legbots_core.component import Component, Model, Solid
+from legbots_core.geometry import csg
+from legbots_core.solid import CompileSettings, split_placement
 
 FORMAT_VERSION = 2
 """Bumped whenever the payload layout or the meaning of an input changes."""
@@ -129,27 +129,6 @@ def part_address(component: Component, values: Mapping[str, float] | None, solid
     return digest(part_key(component, values, solid_name, settings))
 
 
-SHAPE_DECIMALS = 9
-"""Floats of a CSG tree are rounded to 1e-9 mm in :func:`solid_key`, so that
-last-bit differences of trigonometry between machines do not split addresses."""
-
-
-def _tree(value: Any) -> Any:
-    """A CSG tree (or a solid) as nested JSON data: class name and fields."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        out = {"type": type(value).__name__}
-        for f in dataclasses.fields(value):
-            out[f.name] = _tree(getattr(value, f.name))
-        return out
-    if isinstance(value, frozenset | set):
-        return sorted(_tree(v) for v in value)
-    if isinstance(value, list | tuple):
-        return [_tree(v) for v in value]
-    if isinstance(value, float):
-        return round(value, SHAPE_DECIMALS) + 0.0  # + 0.0 turns -0.0 into 0.0
-    return value
-
-
 def solid_key(solid: Solid, settings: CompileSettings) -> dict[str, Any]:
     """Everything that determines one compiled solid, read from the solid itself.
 
@@ -158,11 +137,26 @@ def solid_key(solid: Solid, settings: CompileSettings) -> dict[str, Any]:
     solid's whole CSG tree, name, density or mass and the settings. A change
     anywhere in the code that builds the tree (also in modules the component
     imports) changes the tree and so the address; the price is building the
-    tree before every lookup.
+    tree before every lookup. Floats are rounded to ``csg.SHAPE_DECIMALS``.
     """
     key: dict[str, Any] = canonical({"kind": "part", "format": FORMAT_VERSION,
-                                     "tree": _tree(solid), "settings": settings_key(settings)})
+                                     "tree": csg.as_data(solid),
+                                     "settings": settings_key(settings)})
     return key
+
+
+def solid_address(component: Component, values: Mapping[str, float] | None, solid: Solid,
+                  settings: CompileSettings) -> str:
+    """Where the store keeps ``solid`` (of ``component`` built at ``values``) compiled.
+
+    A printed part: :func:`part_address` (its component's name, source and rounded
+    parameters). A bought model: the content of the model in its own frame
+    (:func:`solid_key` of :func:`legbots_core.solid.split_placement`'s model), so that
+    every placement of one XL-320, in any component, is one artifact.
+    """
+    if isinstance(solid, Model):
+        return digest(solid_key(split_placement(solid)[0], settings))
+    return part_address(component, values, solid.name, settings)
 
 
 def robot_key(key: Mapping[str, Any]) -> dict[str, Any]:

@@ -10,7 +10,7 @@ from legbots_core.component import Component, Solid
 from legbots_core.solid import CompiledSolid, CompileSettings, compile_solid
 from store import address as addr
 from store.artifacts import Payload, Store
-from store.parts import part_from, part_payload, robot_from, robot_payload
+from store.parts import get_or_build_solid, part_from, part_payload, robot_from, robot_payload
 
 
 class StoreCache:
@@ -28,15 +28,16 @@ class StoreCache:
         """See :func:`store.address.part_address`."""
         return addr.part_address(component, values, solid_name, settings)
 
+    def solid_address(self, component: Component, values: Mapping[str, float] | None,
+                      solid: Solid, settings: CompileSettings) -> str:
+        """See :func:`store.address.solid_address`."""
+        return addr.solid_address(component, values, solid, settings)
+
     def solid(self, component: Component, values: Mapping[str, float] | None, solid: Solid,
               settings: CompileSettings) -> CompiledSolid:
-        """``solid`` compiled: hit -> load, miss -> ``compile_solid`` and put."""
-        key = addr.part_key(component, values, solid.name, settings)
-
-        def build() -> Payload:
-            return part_payload(compile_solid(solid, settings))
-
-        return part_from(self.store.get_or_build(addr.digest(key), "part", key, build))
+        """``solid`` compiled: hit -> load, miss -> compile and put (see
+        :func:`store.parts.get_or_build_solid`)."""
+        return get_or_build_solid(self.store, component, values, solid, settings)
 
     def compile_solid(self, solid: Solid, settings: CompileSettings) -> CompiledSolid:
         """``compile_solid`` through the store, addressed by the solid's content.

@@ -25,13 +25,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from legbots_core.cache import CacheError, RobotRecord
-from legbots_core.component import Component
+from legbots_core.component import Component, Model, Solid
 from legbots_core.errors import ComponentError
 from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MassProperties
 from legbots_core.geometry.mesh import Mesh
 from legbots_core.geometry.voxel import VoxelGrid
-from legbots_core.solid import CompiledSolid, CompileSettings, compile_solid
+from legbots_core.solid import (
+    CompiledSolid,
+    CompileSettings,
+    compile_solid,
+    place_compiled,
+    split_placement,
+)
 from store import address as addr
 from store.artifacts import Artifact, Payload, Store
 
@@ -80,20 +86,42 @@ def get_or_build_part(store: Store, component: Component, values: Mapping[str, f
                       solid_name: str, settings: CompileSettings) -> CompiledSolid:
     """One compiled solid through the store: hit -> load, miss -> build, compile, put.
 
+    A printed part is looked up before its component is built; a bought model is
+    addressed by its content (see :func:`store.address.solid_address`).
+
     Raises:
         ComponentError: bad parameters, an unknown solid name or bad geometry.
     """
     key = addr.part_key(component, values, solid_name, settings)
+    art = store.get(addr.digest(key))
+    if art is not None:
+        store.count(hits=1)
+        return part_from(art)
+    for s in component.build(values).solids:
+        if s.name == solid_name:
+            return get_or_build_solid(store, component, values, s, settings)
+    names = ", ".join(s.name for s in component.build(values).solids)
+    raise ComponentError(component.name, f"no solid {solid_name!r} (solids: {names})")
 
-    def build() -> Payload:
-        b = component.build(values)
-        for s in b.solids:
-            if s.name == solid_name:
-                return part_payload(compile_solid(s, settings))
-        names = ", ".join(s.name for s in b.solids)
-        raise ComponentError(component.name, f"no solid {solid_name!r} (solids: {names})")
 
-    return part_from(store.get_or_build(addr.digest(key), "part", key, build))
+def get_or_build_solid(store: Store, component: Component, values: Mapping[str, float] | None,
+                       solid: Solid, settings: CompileSettings) -> CompiledSolid:
+    """``solid`` of ``component`` built at ``values``, through the store.
+
+    A printed part is stored under :func:`store.address.part_key`. A bought model is
+    compiled in its own frame under its content's address and moved into place
+    (:func:`legbots_core.solid.split_placement`): one artifact for every XL-320.
+    """
+    if isinstance(solid, Model):
+        canonical, placement = split_placement(solid)
+        key = addr.solid_key(canonical, settings)
+    else:
+        canonical, placement = solid, None
+        key = addr.part_key(component, values, solid.name, settings)
+    art = store.get_or_build(addr.digest(key), "part", key,
+                             lambda: part_payload(compile_solid(canonical, settings)))
+    out = part_from(art)
+    return out if placement is None else place_compiled(out, placement, solid.name)
 
 
 def robot_payload(record: RobotRecord) -> Payload:

@@ -15,9 +15,12 @@ helpers (``translate``, ``rotate``, ``+``, ``-``, ``&``) build new trees.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -201,6 +204,24 @@ def is_marker(node: Node) -> bool:
     return isinstance(node, Anchor | Tip)
 
 
+def without_markers(node: Node) -> Node:
+    """``node`` with its anchors and tips left out (they carry no material): the tree a
+    solid's geometry depends on, whatever its markers are called."""
+    if isinstance(node, Transform):
+        return Transform(node.matrix, without_markers(node.child))
+    if isinstance(node, Tagged):
+        return Tagged(without_markers(node.child), node.tags)
+    if isinstance(node, Union):
+        return Union(tuple(without_markers(c) for c in node.children if not is_marker(c)))
+    if isinstance(node, Intersection):
+        return Intersection(tuple(without_markers(c) for c in node.children
+                                  if not is_marker(c)))
+    if isinstance(node, Difference):
+        return Difference(without_markers(node.base),
+                          tuple(without_markers(c) for c in node.cuts if not is_marker(c)))
+    return node
+
+
 @dataclass(frozen=True)
 class MarkerFrame:
     """A marker found in a tree, with its accumulated pose.
@@ -269,3 +290,31 @@ def markers(node: Node) -> list[MarkerFrame]:
 def has_material(node: Node) -> bool:
     """True when the tree holds at least one primitive (markers alone are empty)."""
     return any(isinstance(n, Box | Cylinder | Sphere) for n, _, _ in walk(node))
+
+
+SHAPE_DECIMALS = 9
+"""Floats of a tree are rounded to 1e-9 mm in :func:`as_data`, so that last-bit
+differences of trigonometry between machines do not split content digests."""
+
+
+def as_data(value: Any) -> Any:
+    """A CSG tree (or a solid holding one) as nested JSON data: class names and fields,
+    sets sorted, floats rounded to :data:`SHAPE_DECIMALS` (deterministic in any process)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out = {"type": type(value).__name__}
+        for f in dataclasses.fields(value):
+            out[f.name] = as_data(getattr(value, f.name))
+        return out
+    if isinstance(value, frozenset | set):
+        return sorted(as_data(v) for v in value)
+    if isinstance(value, list | tuple):
+        return [as_data(v) for v in value]
+    if isinstance(value, float):
+        return round(value, SHAPE_DECIMALS) + 0.0  # + 0.0 turns -0.0 into 0.0
+    return value
+
+
+def content_digest(value: Any) -> str:
+    """sha256 of :func:`as_data` as sorted, compact JSON."""
+    text = json.dumps(as_data(value), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()

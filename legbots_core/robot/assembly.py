@@ -12,7 +12,8 @@ parent component), so the child component sits at A_c⁻¹ in its link. A solid
 with ``follows=<anchor>`` (servo horns) belongs to the link on the other side
 of the joint at that anchor. Solids are compiled through ``compile_fn`` (a
 store-backed cache's ``solid`` method, or plain compilation) and memoized
-within the robot: a four-leg robot compiles each distinct part once.
+within the robot: a four-leg robot compiles each distinct part once, and every
+servo (a bought model, compiled in its own frame) once in all.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from legbots_core.component import Build, Component, Registry, Solid
+from legbots_core.component import Build, Component, Model, Registry, Solid
 from legbots_core.errors import ComponentError, GeometryError
 from legbots_core.geometry import csg, massprops
 from legbots_core.geometry import transforms as tf
@@ -33,7 +34,13 @@ from legbots_core.geometry.mesh import Mesh
 from legbots_core.robot.check import anchors_by_name, check_robot, node_values
 from legbots_core.robot.model import CompiledRobot, Joint, Leg, Link, Tip, Visual, matrix, pose16
 from legbots_core.robot.spec import RobotFileError, RobotSpec
-from legbots_core.solid import DEFAULT_SETTINGS, CompiledSolid, CompileSettings, compile_solid
+from legbots_core.solid import (
+    DEFAULT_SETTINGS,
+    CompiledSolid,
+    CompileSettings,
+    compile_solid,
+    split_placement,
+)
 
 CompileFn = Callable[[Component, Mapping[str, float], Solid, CompileSettings], CompiledSolid]
 """Compiles one solid of ``component`` built at (quantized) values: the signature of
@@ -131,9 +138,14 @@ def assembled_csg(spec: RobotSpec, registry: Registry,
                        for n in spec.nodes))
 
 
-def mesh_key(component: str, params: Mapping[str, float], solid: str) -> str:
-    text = repr((component, sorted(params.items()), solid))
-    return f"{component}-{solid}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
+def mesh_key(component: str, params: Mapping[str, float], solid: Solid) -> str:
+    """The key of a compiled solid's mesh in :attr:`CompiledRobot.meshes`: a printed
+    part's component, name and parameters; a bought model's content (in its own frame,
+    so that every servo of a robot shares one mesh)."""
+    if isinstance(solid, Model):
+        return f"model-{csg.content_digest(solid)[:16]}"
+    text = repr((component, sorted(params.items()), solid.name))
+    return f"{component}-{solid.name}-{hashlib.sha256(text.encode()).hexdigest()[:10]}"
 
 
 def _owner(spec: RobotSpec, node_id: str, anchor: str) -> str:
@@ -173,10 +185,12 @@ def compile_robot(spec: RobotSpec, registry: Registry,
     for node in spec.nodes:
         b = pl.builds[node.id]
         for solid in b.solids:
-            key = mesh_key(b.component, b.params, solid.name)
+            # a bought model compiles once in its own frame; its placement joins the pose
+            canonical, placement = split_placement(solid)
+            key = mesh_key(b.component, b.params, canonical)
             if key not in compiled:
                 try:
-                    compiled[key] = compile_fn(registry[node.component], b.params, solid,
+                    compiled[key] = compile_fn(registry[node.component], b.params, canonical,
                                                settings)
                 except GeometryError as e:
                     raise RobotFileError(spec.source, node.key,
@@ -186,6 +200,8 @@ def compile_robot(spec: RobotSpec, registry: Registry,
             cs = compiled[key]
             owner = node.id if solid.follows is None else _owner(spec, node.id, solid.follows)
             pose = tf.invert_rigid(pl.link_world[owner]) @ pl.component_world(node.id)
+            if placement is not None:
+                pose = pose @ placement
             sku = getattr(solid, "sku", "")
             vis = Visual(key, pose16(pose), cs.kind, f"{b.component}/{solid.name}", sku,
                          cs.mass.mass_kg)

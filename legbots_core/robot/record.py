@@ -229,8 +229,8 @@ def compile_cached(spec: RobotSpec, registry: Registry, cache: CompileCache,
                   st: CompileSettings) -> CompiledSolid:
             out = cache.solid(component, params, s, st)
             try:
-                addresses[mesh_key(component.name, params, s.name)] = cache.part_address(
-                    component, params, s.name, st)
+                addresses[mesh_key(component.name, params, s)] = cache.solid_address(
+                    component, params, s, st)
             except CacheError:  # a cache without addresses (NoCache): no references
                 pass
             return out

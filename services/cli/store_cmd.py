@@ -184,6 +184,6 @@ def compile_(name: Annotated[str, typer.Argument(
         before_hits = st.stats().hits
         cache.solid(comp, values, s, settings)
         hit = "hit" if st.stats().hits > before_hits else "built"
-        console.print(f"{cache.part_address(comp, values, s.name, settings)}  "
+        console.print(f"{cache.solid_address(comp, values, s, settings)}  "
                       f"{escape(s.name)}  {hit}", highlight=False)
     st.flush_stats()

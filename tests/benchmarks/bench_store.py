@@ -60,7 +60,7 @@ def solid_rows() -> list[dict[str, Any]]:
             cache.solid(comp, None, solid, SETTINGS)
             warm_t = timeit(lambda s=solid, c=cache, k=comp: c.solid(k, None, s, SETTINGS),
                             repeat=REPEAT * 3)
-            a = addr.part_address(comp, None, solid.name, SETTINGS)
+            a = addr.solid_address(comp, None, solid, SETTINGS)
             size = next(e.size for e in st.entries() if e.address == a)
             disk = st.root.size("objects")
             for p in dirs:

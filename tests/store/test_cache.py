@@ -39,18 +39,16 @@ def test_changing_one_parameter_rebuilds_only_that_components_parts(local_store:
     assert a2 != a1
     changed = set(rec2.parts) - set(rec1.parts)
     kept = set(rec2.parts) & set(rec1.parts)
-    # L2 sizes the bottom legs only: their component's solids (the leg and the servo and
-    # horns it carries: a part is addressed by its component's parameters) are rebuilt
-    leg_solids = len(REGISTRY["bottom_leg_angle"].build().solids)
-    assert len(changed) == leg_solids == 3 and len(kept) == n - leg_solids
-    assert {local_store.get(a).key["component"] for a in changed} == {  # type: ignore[union-attr]
-        "bottom_leg_angle"}
-    assert (cache.stats().misses, cache.stats().hits) == (n + 1 + leg_solids + 1,
-                                                          1 + n - leg_solids)
+    # L2 sizes the bottom legs only: their printed leg is rebuilt; the servo and horns the
+    # leg component carries are the same bought model, kept (compiled in its own frame)
+    assert len(changed) == 1 and len(kept) == n - 1
+    (leg,) = changed
+    assert local_store.get(leg).key["component"] == "bottom_leg_angle"  # type: ignore[union-attr]
+    assert (cache.stats().misses, cache.stats().hits) == (n + 1 + 1 + 1, 1 + n - 1)
     before = {a: solid_digest(s) for a, s in zip(rec1.parts, first, strict=True)}
     after = {a: solid_digest(s) for a, s in zip(rec2.parts, moved, strict=True)}
     assert all(before[a] == after[a] for a in kept)
-    assert len(list(local_store.entries("part"))) == n + leg_solids
+    assert len(list(local_store.entries("part"))) == n + 1
     assert len(list(local_store.entries("robot"))) == 2
 
 

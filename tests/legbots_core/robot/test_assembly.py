@@ -116,8 +116,15 @@ def test_identical_solids_are_compiled_once(toy_spec):
                           compile_fn=counting)
     distinct = {v.mesh for link in robot.links for v in link.visuals}
     assert len(calls) == len(distinct) == len(robot.meshes)
-    # body: plate + 4 servos + 4 horn sets; arm_u: 1 part; toy_foot: bar, servo, horns
-    assert len(calls) == 9 + 1 + 3
+    # the body's plate, arm_u's U, toy_foot's bar, and one servo and one horn set for the
+    # 4 + 4 servos of the body and the feet: bought models compile once in their own frame
+    assert sorted(calls) == ["arm_u/u", "toy_body/model", "toy_body/model", "toy_body/plate",
+                             "toy_foot/bar"]
+    servos = {v.mesh for link in robot.links for v in link.visuals
+              if v.kind == "model" and not v.name.endswith("_horns")}
+    placed = [v for link in robot.links for v in link.visuals if v.mesh in servos]
+    assert len(servos) == 1 and len(placed) == 8
+    assert len({v.pose_mm for v in placed}) == 8  # one mesh, eight placements
 
 
 def test_collision_shapes_are_in_the_link_frame(toy_robot):
