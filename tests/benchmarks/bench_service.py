@@ -6,6 +6,14 @@ the same requests (parallel efficiency = serial time / (workers × pool time),
 target ≥ 0.95 at 2 workers), and the coordinator's own cost per evaluation
 (ask, decode, memo lookup, tell, ledger, checkpoint) with a pool that answers
 at once, as a fraction of one evaluation (target ≤ 1 %).
+
+The requests differ in length (a gait that falls steps faster or slower), so
+part of the lost efficiency is the schedule, not the service: the pool hands
+requests out in order to whichever actor is free, and with the serial
+durations that schedule alone has a makespan (``schedule_bound_s``); its
+efficiency is the best any pool could reach on these requests, and
+``pool_vs_schedule`` = schedule bound / pool time is what the service itself
+achieves against it.
 """
 
 from __future__ import annotations
@@ -57,6 +65,15 @@ def requests(problem: Problem, n: int) -> list[dict[str, Any]]:
     return out
 
 
+def schedule_makespan(durations: list[float], workers: int) -> float:
+    """Makespan of handing ``durations`` out in order to whichever of ``workers`` is free."""
+    free = [0.0] * workers
+    for d in durations:
+        k = free.index(min(free))
+        free[k] += d
+    return max(free)
+
+
 class InstantPool:
     """Answers every request at once with a precomputed record (coordinator cost only)."""
 
@@ -89,7 +106,11 @@ def main(out_dir: Path) -> dict[str, Any]:
         ctx = WorkerContext(str(Path(tmp) / "store"))
         evaluate_request(EvalRequest.from_dict(reqs[0]), ctx)  # compile once (warm, as actors)
         t = time.perf_counter()
-        serial = [evaluate_request(EvalRequest.from_dict(r), ctx) for r in reqs]
+        serial, durations = [], []
+        for r in reqs:
+            t1 = time.perf_counter()
+            serial.append(evaluate_request(EvalRequest.from_dict(r), ctx))
+            durations.append(time.perf_counter() - t1)
         t_serial = time.perf_counter() - t
         rows = [{"workers": 0, "label": "serial in-process", "wall_s": t_serial,
                  "evals_per_s": N / t_serial, "efficiency": 1.0}]
@@ -106,9 +127,13 @@ def main(out_dir: Path) -> dict[str, Any]:
                 pool.close()
                 same = all(got[r["candidate_id"]]["score"] == s["score"]
                            for r, s in zip(reqs, serial, strict=True))
+                bound = schedule_makespan(durations, workers)
                 rows.append({"workers": workers, "label": f"{workers} actor(s)", "wall_s": wall,
                              "evals_per_s": N / wall,
-                             "efficiency": t_serial / (workers * wall), "same_scores": same})
+                             "efficiency": t_serial / (workers * wall), "same_scores": same,
+                             "schedule_bound_s": bound,
+                             "schedule_efficiency": t_serial / (workers * bound),
+                             "pool_vs_schedule": bound / wall})
         finally:
             actors.shutdown(rt)
         eval_s = t_serial / N
@@ -119,13 +144,19 @@ def main(out_dir: Path) -> dict[str, Any]:
         st = coord.run()
         t_coord = time.perf_counter() - t
         per_eval = t_coord / st.status.evaluations
-    print(f"{'':22} {'wall s':>8} {'evals/s':>8} {'efficiency':>10}")
+    print(f"{'':22} {'wall s':>8} {'evals/s':>8} {'efficiency':>10} {'schedule s':>10} "
+          f"{'sched. eff.':>11} {'pool/sched.':>11}")
     for r in rows:
-        print(f"{r['label']:22} {r['wall_s']:8.2f} {r['evals_per_s']:8.2f} {r['efficiency']:10.3f}")
+        extra = (f" {r['schedule_bound_s']:10.2f} {r['schedule_efficiency']:11.3f} "
+                 f"{r['pool_vs_schedule']:11.3f}" if r["workers"] else "")
+        print(f"{r['label']:22} {r['wall_s']:8.2f} {r['evals_per_s']:8.2f} "
+              f"{r['efficiency']:10.3f}{extra}")
+    print("request durations (serial, s): " + " ".join(f"{d:.2f}" for d in durations))
     print(f"one evaluation (r01, 6 s, backlash): {eval_s:.3f} s; coordinator overhead "
           f"{per_eval * 1e3:.2f} ms per evaluation = {per_eval / eval_s:.2%} of an evaluation "
           f"({st.status.evaluations} evaluations)")
-    figures = {"rows": rows, "evaluation_s": eval_s, "coordinator_ms_per_eval": per_eval * 1e3,
+    figures = {"rows": rows, "durations_s": durations, "evaluation_s": eval_s,
+               "coordinator_ms_per_eval": per_eval * 1e3,
                "coordinator_fraction": per_eval / eval_s, "requests": N}
     write(out_dir, "service", figures)
     return figures
