@@ -163,15 +163,17 @@ def _segments(root: FsspecRoot, run_id: str) -> list[tuple[int, int, str]]:
     return sorted(out)
 
 
-def _read_objects(root: FsspecRoot, run_id: str, offset: int) -> Records:
+def _read_objects(root: FsspecRoot, run_id: str, offset: int, attempts: int = 5) -> Records:
     segs = _segments(root, run_id)
     if not segs and not root.exists(f"{run_key(run_id)}/writer.json"):
         raise LedgerError(f"no ledger for run {run_id!r} in {root.url}")
     wanted = [key for _, last, key in segs if last >= offset]
     try:
         files = root.read_many(wanted)
-    except FileNotFoundError:  # compacted away between listing and reading: list again
-        return _read_objects(root, run_id, offset)
+    except FileNotFoundError as e:  # merged away between listing and reading: list again
+        if attempts <= 1:
+            raise LedgerError(f"run {run_id!r}: ledger objects keep vanishing ({e})") from e
+        return _read_objects(root, run_id, offset, attempts - 1)
     by_seq: dict[int, dict[str, Any]] = {}
     torn = skipped = 0
     for key in wanted:
