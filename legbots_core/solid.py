@@ -7,8 +7,10 @@ properties, and the tree (with details removed) gives the collision shapes.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +50,31 @@ class CompileSettings:
 
 
 DEFAULT_SETTINGS = CompileSettings()
+
+_CORE = Path(__file__).resolve().parent
+_DIGESTS: dict[tuple[str, ...], str] = {}
+COMPILE_SOURCES = ("geometry", "solid.py", "component.py")
+"""The core modules that turn a solid into a compiled solid (meshing, voxels, mass)."""
+
+
+def core_digest(*names: str) -> str:
+    """sha256 of the core's modules or packages ``names`` (paths and contents)."""
+    got = _DIGESTS.get(names)
+    if got is None:
+        h = hashlib.sha256()
+        for name in names:
+            p = _CORE / name
+            for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
+                h.update(str(f.relative_to(_CORE)).encode())
+                h.update(f.read_bytes())
+        got = _DIGESTS[names] = h.hexdigest()
+    return got
+
+
+def compile_digest() -> str:
+    """The digest of :data:`COMPILE_SOURCES`: part addresses change when the compiler does."""
+    return core_digest(*COMPILE_SOURCES)
+
 
 Matrix = NDArray[np.float64]
 PLACED_MODEL = "model"

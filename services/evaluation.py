@@ -182,9 +182,17 @@ class WorkerContext:
     def compiled(self, address: str) -> CompiledRobot | None:
         """The robot whose record is at ``address``: from memory if compiled here, else
         from the store (meshes load from its parts); None if neither has it."""
+        return self.held(address) or self.stored(address)
+
+    def held(self, address: str) -> CompiledRobot | None:
+        """The robot of ``address`` if this context compiled it and still keeps it."""
         for a, robot in self._robots.values():
             if a == address:
                 return robot
+        return None
+
+    def stored(self, address: str) -> CompiledRobot | None:
+        """The robot of ``address`` rebuilt from its record in the store, or None."""
         if not is_address(address):
             return None
         rec = get_robot(self.cache.store, address)

@@ -145,7 +145,8 @@ def encode_geometry(robot: CompiledRobot) -> bytes:
     """``LBGM``, version (u32), JSON length (u32), JSON (links, mesh table), mesh blobs.
 
     Args:
-        robot: the compiled robot (meshes in their component frames, mm).
+        robot: the compiled robot (meshes in their solids' frames, mm; each visual's
+            pose takes its mesh into its link).
     """
     blobs: list[bytes] = []
     table = []

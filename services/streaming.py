@@ -380,7 +380,7 @@ class WorkerStream:
     def __init__(self, ep: str, run: str, index: int, rate_hz: float = DEFAULT_RATE_HZ,
                  max_wall_hz: float = DEFAULT_MAX_WALL_HZ) -> None:
         self.session = open_client(ep)
-        self.context = _StreamingContext(self)
+        self.context = _StreamingContext(self, from_store=index == 0)
         try:
             self._token = self.session.liveliness().declare_token(worker_token(run, index))
             self.geometry = GeometryServer(self.session, self.context.compiled)
@@ -413,11 +413,17 @@ class WorkerStream:
 
 
 class _StreamingContext(WorkerContext):
-    """A worker context that tells the frame publisher which robot it compiled."""
+    """A worker context that tells the frame publisher which robot it compiled.
 
-    def __init__(self, stream: WorkerStream) -> None:
+    Its geometry server answers with the robots it holds; one worker per run (``from_store``)
+    also answers from the store, so that a late viewer can draw any robot without every
+    worker reading and encoding it.
+    """
+
+    def __init__(self, stream: WorkerStream, from_store: bool) -> None:
         super().__init__()
         self._stream = stream
+        self._from_store = from_store
         self._lock = threading.Lock()  # the geometry queryable reads from zenoh's threads
 
     def robot(self, name: str, values: Mapping[str, float]) -> tuple[CompiledRobot, str, bool]:
@@ -427,9 +433,13 @@ class _StreamingContext(WorkerContext):
         return robot, key, hit
 
     def compiled(self, address: str) -> CompiledRobot | None:
-        """The robot of ``address`` if this worker holds it or its store has it."""
+        """The robot of ``address`` if this worker holds it (or, ``from_store``, its store
+        has it: read outside the lock, the store is thread-safe)."""
         with self._lock:
-            return super().compiled(address)
+            held = self.held(address)
+        if held is not None or not self._from_store:
+            return held
+        return self.stored(address)
 
 
 # --- subscribers --------------------------------------------------------------------------

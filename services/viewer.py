@@ -91,6 +91,8 @@ class Replay:
         address: its robot's address (the geometry's key).
         times: (n,) simulated times of the frames, s.
         poses: (n, links, 7) link poses (x, y, z m, qx, qy, qz, qw).
+        geometry: its robot's geometry.
+        started: monotonic time its loop started.
     """
 
     run: str
@@ -100,12 +102,14 @@ class Replay:
     address: str
     times: np.ndarray
     poses: np.ndarray
+    geometry: st.Geometry
+    started: float
 
-    def at(self, wall_s: float) -> tuple[float, np.ndarray]:
-        """The (sim time, poses) shown ``wall_s`` seconds after the loop started."""
-        period = float(self.times[-1]) + 0.5  # half a second of rest between laps
-        t = wall_s % period
-        k = min(int(np.searchsorted(self.times, t)), len(self.times) - 1)
+    def at(self, now: float) -> tuple[float, np.ndarray]:
+        """The (sim time, poses) shown at monotonic time ``now``: the last frame at or
+        before the loop's time (half a second of rest between laps)."""
+        t = (now - self.started) % (float(self.times[-1]) + 0.5)
+        k = max(int(np.searchsorted(self.times, t, side="right")) - 1, 0)
         return float(self.times[k]), self.poses[k]
 
 
@@ -123,7 +127,7 @@ class Compiler:
             robot, _, _ = self.ctx.robot(req["robot"], req["robot_values"])
         return st.decode_geometry(st.encode_geometry(robot))
 
-    def replay(self, run: str, progress: dict[str, Any]) -> tuple[Replay, st.Geometry]:
+    def replay(self, run: str, progress: dict[str, Any]) -> Replay:
         """Re-simulate the best evaluation named by ``progress``."""
         req = EvalRequest.from_dict(progress["best_request"])
         times: list[float] = []
@@ -141,7 +145,7 @@ class Compiler:
         if not times:
             raise st.StreamError(f"the replay of {req.candidate_id} produced no frame")
         return Replay(run, req.candidate_id, float(res.score), progress.get("best_score"),
-                      address, np.asarray(times), np.stack(poses)), geo
+                      address, np.asarray(times), np.stack(poses), geo, time.monotonic())
 
 
 def _quat_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
@@ -179,9 +183,8 @@ class Viewer:
         self.frames_drawn = 0
         self.compiler = Compiler()
         self.best: Replay | None = None
-        self.best_started = 0.0  # wall time the best's loop started
         self.replaying: str | None = None  # the candidate being re-simulated
-        self.replay_failed: set[str] = set()
+        self.replay_failed: set[tuple[str, str]] = set()  # (run, candidate)
         sc, gui = self.server.scene, self.server.gui
         sc.set_up_direction("+z")
         sc.add_grid("/ground", width=4.0, height=4.0, cell_size=0.1, section_size=0.5)
@@ -209,7 +212,8 @@ class Viewer:
         except Exception as e:  # shown as missing, tried again a few seconds later
             log.warning("no geometry for robot %s: %s", key, e)
             self.failed[key] = time.monotonic()
-            self.geometries.pop(key, None)
+            if self.geometries.get(key) is None:  # still ours to clear (not filled meanwhile)
+                self.geometries.pop(key, None)
 
     def _draw(self, key: str, geo: st.Geometry) -> None:
         for h in self.meshes + self.links:
@@ -237,7 +241,7 @@ class Viewer:
         run = runs[-1]
         p = self.state.progress[run]
         cand = str(p.get("best_candidate", ""))
-        if cand in self.replay_failed or (self.best is not None
+        if (run, cand) in self.replay_failed or (self.best is not None
                                           and (self.best.run, self.best.candidate) == (run, cand)):
             return
         self.replaying = cand
@@ -246,18 +250,15 @@ class Viewer:
     def _replay(self, run: str, progress: dict[str, Any]) -> None:
         cand = str(progress.get("best_candidate", ""))
         try:
-            replay, geo = self.compiler.replay(run, progress)
-            self.geometries[replay.address] = geo
-            self.best, self.best_started = replay, time.monotonic()
+            self.best = self.compiler.replay(run, progress)  # one assignment: atomic
         except Exception as e:  # shown as the newest live evaluation instead
             log.warning("cannot replay the best evaluation %s: %s", cand, e)
-            self.replay_failed.add(cand)
+            self.replay_failed.add((run, cand))
         finally:
             self.replaying = None
 
-    def _pose(self, key: str, poses: np.ndarray, t_s: float) -> None:
-        """Draw the robot of ``key`` (geometry known) at ``poses``."""
-        geo = self.geometries.get(key)
+    def _pose(self, key: str, geo: st.Geometry | None, poses: np.ndarray, t_s: float) -> None:
+        """Draw the robot of ``key`` with ``geo`` (None: not known yet) at ``poses``."""
         if geo is None:
             return
         if self.robot_address != key:
@@ -280,13 +281,14 @@ class Viewer:
         if tuple(self.pick.options) != options:
             self.pick.options = options
             self.pick.value = picked if picked in options else FOLLOW_BEST
-        self._want_best()
+        if picked == FOLLOW_BEST:  # re-simulate only for a user who follows the best
+            self._want_best()
         best = self.best if picked == FOLLOW_BEST else None
         if best is not None:
             self.shown = f"best {best.candidate}"
             self._progress()
-            t_s, poses = best.at(now - self.best_started)
-            self._pose(best.address, poses, t_s)
+            t_s, poses = best.at(now)
+            self._pose(best.address, best.geometry, poses, t_s)
             return
         live = self.shown if self.shown in self.state.last_frame else None
         self.shown = (self.state.newest(live, now)
@@ -302,7 +304,7 @@ class Viewer:
             self.geometries[key] = None
             threading.Thread(target=self._fetch, args=(session, key, meta), daemon=True).start()
         _, frame = self.state.last_frame[self.shown]
-        self._pose(key, frame.poses, frame.t_s)
+        self._pose(key, self.geometries.get(key), frame.poses, frame.t_s)
 
     def _progress(self) -> None:
         runs = [r for r in self.state.progress if self.run in ("*", r)]

@@ -10,7 +10,9 @@ A part's inputs are the kind, the format version, the component's name and
 source digest, the solid's name, the component's parameters **quantized** by
 :meth:`~legbots_core.component.Component.resolve` (whole mm, whole degrees
 unless a parameter declares a finer quantum) and the compile settings (voxel
-pitch, retraction, circle segments). A parameter moved by 0.4 mm therefore
+pitch, retraction, circle segments) with a digest of the core's compiler sources
+(meshing, voxels, mass properties). A bought model's address is its content in its own
+frame instead (:func:`solid_address`). A parameter moved by 0.4 mm therefore
 keeps its address and one moved by 0.6 mm changes it.
 """
 
@@ -26,7 +28,7 @@ from typing import Any
 from legbots_core.cache import CacheError
 from legbots_core.component import Component, Model, Solid
 from legbots_core.geometry import csg
-from legbots_core.solid import CompileSettings, split_placement
+from legbots_core.solid import CompileSettings, compile_digest, split_placement
 
 FORMAT_VERSION = 2
 """Bumped whenever the payload layout or the meaning of an input changes."""
@@ -98,10 +100,10 @@ def validate(address: str) -> str:
 
 
 def settings_key(settings: CompileSettings) -> dict[str, Any]:
-    """The compile settings that enter an address."""
+    """The compile settings that enter an address, and the compiler's source digest."""
     return {"voxel_pitch_mm": settings.voxel_pitch_mm, "retraction_mm": settings.retraction_mm,
             "circular_segments": settings.mesh.circular_segments,
-            "column_samples": settings.column_samples}
+            "column_samples": settings.column_samples, "compiler": compile_digest()}
 
 
 def part_key(component: Component, values: Mapping[str, float] | None, solid_name: str,

@@ -11,19 +11,22 @@ or a root object of :mod:`store.roots`; the layout depends on the kind of root.
 
     runs/<run id>/ledger.jsonl          one record per line
     runs/<run id>/lock                  held (flock) by the single writer
-    runs/<run id>/blobs/<name>.bin      optimizer checkpoints (bytes)
+    runs/<run id>/blobs/<name>-<sha>.bin  optimizer checkpoints, named by their content
 
 A record is committed when its terminating newline is on disk (fsynced): readers
 ignore a last line without one (a writer killed mid-line), and a writer reopening
 the ledger truncates that torn tail before appending, so earlier records are never
-touched. The kernel releases the ``flock`` when the writer dies.
+touched. The kernel releases the ``flock`` when the writer dies. A checkpoint blob is
+named by the first 16 hex digits of its sha256 and written before its record: a crash
+in between leaves the previous checkpoint whole; the previous blob is deleted once the
+new record is durable.
 
 **Object stores** (S3 and any other fsspec URL) cannot append, so records are
 objects, each written whole by one PUT::
 
     runs/<run id>/ledger/<first seq>-<last seq>.jsonl   (12-digit numbers)
     runs/<run id>/writer.json                           the writer's lease
-    runs/<run id>/blobs/<name>.bin
+    runs/<run id>/blobs/<name>-<sha>.bin
 
 Each append writes a one-record object (as durable as a local line); at every
 checkpoint the writer merges the one-record objects since the last one into one
@@ -31,8 +34,10 @@ segment, then deletes them (a reader that sees both drops the duplicate seqs).
 Readers apply the same torn-line rule to every object. The single writer is
 enforced by a lease renewed every :data:`LEASE_S` / 4 by a thread: a second writer
 is refused while the lease is fresh, unless it names a dead process on the same
-host. S3 has no lock, so two writers starting within the same instant are not
-excluded; one coordinator per run is the rule.
+host. A writer that finds its lease taken (it was paused beyond the lease, and another
+writer started) raises on its next write instead of overwriting the other's records.
+S3 has no lock, so two writers starting within the same instant are not excluded;
+one coordinator per run is the rule.
 """
 
 from __future__ import annotations
@@ -334,6 +339,9 @@ class _FileSink:
             os.fsync(f.fileno())
         os.replace(tmp, blobs / f"{name}.bin")
 
+    def drop_blob(self, name: str) -> None:
+        (self.dir / "blobs" / f"{name}.bin").unlink(missing_ok=True)
+
     def compact(self) -> None:
         """Nothing to do: one file."""
 
@@ -354,6 +362,8 @@ class _ObjectSink:
         if holder is not None:
             raise LedgerError(f"run {run_id!r} is being written by another process ({holder})")
         self._token = secrets.token_hex(8)
+        self._lost = False
+        self._renewed_at = -math.inf
         self._renew()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._keep_lease, daemon=True,
@@ -373,28 +383,55 @@ class _ObjectSink:
             raise
 
     def _renew(self) -> None:
+        """Renew the lease, unless another writer took it (then this writer is done)."""
+        if self._renewed_at > -math.inf:
+            lease = _lease(self.root, self.run_id)
+            if lease is None or lease.get("token") != self._token:
+                self._lost = True  # expired while we were paused, and taken (or removed)
+                return
+        now = time.time()
         lease = {"token": self._token, "host": socket.gethostname(), "pid": os.getpid(),
-                 "renewed_unix": time.time()}
+                 "renewed_unix": now}
         self.root.write(f"{self.base}/writer.json", json.dumps(lease).encode())
+        self._renewed_at = now
 
     def _keep_lease(self) -> None:
-        while not self._stop.wait(LEASE_S / 4):
+        while not self._stop.wait(LEASE_S / 4) and not self._lost:
             try:
                 self._renew()
-            except Exception:  # the next renewal tries again; appends keep failing loudly
+            except Exception:  # the next renewal tries again; writes check the lease age
                 pass
 
+    def _guard(self) -> None:
+        """Refuse to write without a lease this writer knows it still holds.
+
+        Raises:
+            LedgerError: the lease was lost (another writer took it after this one was
+                paused beyond :data:`LEASE_S`), or cannot be renewed in time.
+        """
+        if not self._lost and time.time() - self._renewed_at > LEASE_S / 2:
+            self._renew()
+        if self._lost:
+            raise LedgerError(f"run {self.run_id!r}: this writer lost its lease to another "
+                              "process; it stops writing")
+
     def record(self, seq: int, line: bytes) -> None:
+        self._guard()
         self.root.write(f"{self.base}/ledger/{seq:012d}-{seq:012d}.jsonl", line)
         self._pending.append((seq, line))
 
     def blob(self, name: str, data: bytes) -> None:
+        self._guard()
         self.root.write(f"{self.base}/blobs/{name}.bin", data)
+
+    def drop_blob(self, name: str) -> None:
+        self.root.remove(f"{self.base}/blobs/{name}.bin")
 
     def compact(self) -> None:
         """Merge the one-record objects since the last merge into one segment."""
-        if len(self._pending) < 2:
+        if len(self._pending) < 2 or self._lost:
             return
+        self._guard()
         self._pending.sort()
         first, last = self._pending[0][0], self._pending[-1][0]
         self.root.write(f"{self.base}/ledger/{first:012d}-{last:012d}.jsonl",
@@ -408,8 +445,15 @@ class _ObjectSink:
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)
         lease = _lease(self.root, self.run_id)
-        if lease is not None and lease.get("token") == self._token:
+        if not self._lost and lease is not None and lease.get("token") == self._token:
             self.root.remove(f"{self.base}/writer.json")
+
+
+def _blob_file(name: str, sha256: str) -> str:
+    """The file (without ``.bin``) of checkpoint ``name`` with content ``sha256``."""
+    if not re.fullmatch(r"[0-9a-f]{64}", sha256):
+        raise LedgerError(f"bad checkpoint digest {sha256!r} in the ledger")
+    return f"{name}-{sha256[:16]}"
 
 
 def _line(rec: Mapping[str, Any]) -> bytes:
@@ -439,6 +483,11 @@ class LedgerWriter:
         self.seq = self._sink.seq
         self.torn_dropped = self._sink.torn_dropped
         self.run_id = run_id
+        self._blobs: dict[str, str] = {}  # checkpoint name -> sha256 of its latest blob
+        if self.seq:
+            for rec in read(root, run_id).records:
+                if rec.get("type") == "checkpoint":
+                    self._blobs[str(rec["name"])] = str(rec["sha256"])
 
     def __enter__(self) -> LedgerWriter:
         return self
@@ -488,9 +537,16 @@ class LedgerWriter:
         """
         if _BLOB.fullmatch(name) is None or ".." in name:
             raise LedgerError(f"invalid checkpoint name {name!r}")
-        self._sink.blob(name, data)
-        seq = self.append("checkpoint", {"name": name, "size": len(data),
-                                         "sha256": hashlib.sha256(data).hexdigest()})
+        sha = hashlib.sha256(data).hexdigest()
+        # The blob is named by its content, so a crash between writing it and recording it
+        # leaves the previous checkpoint (and its blob) intact; the previous blob goes once
+        # the new record is durable.
+        self._sink.blob(_blob_file(name, sha), data)
+        seq = self.append("checkpoint", {"name": name, "size": len(data), "sha256": sha})
+        previous = self._blobs.get(name)
+        if previous is not None and previous != sha:
+            self._sink.drop_blob(_blob_file(name, previous))
+        self._blobs[name] = sha
         self._sink.compact()
         return seq
 
@@ -509,14 +565,19 @@ def load_checkpoint(root: LedgerRoot, run_id: str, name: str | None = None) -> b
     if _BLOB.fullmatch(str(rec["name"])) is None or ".." in str(rec["name"]):
         raise LedgerError(f"run {run_id!r}: bad checkpoint name {rec['name']!r} in the ledger")
     local = _local(root)
-    try:
-        if local is None:
-            key = f"{run_key(run_id)}/blobs/{rec['name']}.bin"
-            data = _objects(root).read_many([key])[key]
-        else:
-            data = (run_dir(local, run_id) / "blobs" / f"{rec['name']}.bin").read_bytes()
-    except FileNotFoundError:
-        raise LedgerError(f"run {run_id!r}: checkpoint {rec['name']!r} is missing") from None
+    data = None
+    for file in (_blob_file(str(rec["name"]), str(rec["sha256"])), str(rec["name"])):
+        try:  # content-named, else the name alone (ledgers written before)
+            if local is None:
+                key = f"{run_key(run_id)}/blobs/{file}.bin"
+                data = _objects(root).read_many([key])[key]
+            else:
+                data = (run_dir(local, run_id) / "blobs" / f"{file}.bin").read_bytes()
+            break
+        except FileNotFoundError:
+            continue
+    if data is None:
+        raise LedgerError(f"run {run_id!r}: checkpoint {rec['name']!r} is missing")
     if hashlib.sha256(data).hexdigest() != rec["sha256"]:
         raise LedgerError(f"run {run_id!r}: checkpoint {rec['name']!r} is corrupt")
     return data

@@ -160,6 +160,16 @@ def gc(store: Store, *, older_than_s: float | None = None, max_bytes: int | None
             if e.address not in live and e.address not in gone:
                 doomed.append(e)
                 total -= e.size
+    # a part that a surviving robot references survives with it (a young robot record no
+    # ledger names yet may reuse an old part)
+    while True:
+        gone = {e.address for e in doomed}
+        used = {r for e in entries if e.address not in gone for r in e.refs}
+        kept = [e for e in doomed if e.address not in used]
+        if len(kept) == len(doomed):
+            break
+        doomed = kept
+    total = sum(e.size for e in entries) - sum(e.size for e in doomed)
     tmp_removed = 0
     if store.root.local is not None:
         for name in store.root.children("tmp"):

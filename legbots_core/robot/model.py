@@ -44,8 +44,10 @@ class Visual:
     """One compiled solid placed in a link.
 
     Attributes:
-        mesh: key of the mesh in :attr:`CompiledRobot.meshes` (component frame, mm).
-        pose_mm: component frame -> link frame.
+        mesh: key of the mesh in :attr:`CompiledRobot.meshes` (mm, in its solid's frame:
+            the component frame for a printed part, the model's own frame for a bought
+            model).
+        pose_mm: mesh frame -> link frame.
         kind: ``"part"`` (printed) or ``"model"`` (bought).
         name: ``component/solid``.
         sku: what to buy, for models.
@@ -155,7 +157,8 @@ class CompiledRobot:
         joints: joint k's child is link k + 1.
         tips: every foot tip.
         legs: ordered counter-clockwise around +Z from +X (front-left first).
-        meshes: mesh key -> mesh in its component frame (mm), shared by links.
+        meshes: mesh key -> mesh in its solid's frame (mm), shared by links (one mesh
+            for every servo).
     """
 
     name: str

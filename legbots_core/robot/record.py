@@ -15,14 +15,12 @@ simulation never reads) load lazily from their part records on first use.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 from collections.abc import Callable, Iterator, Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from legbots_core.cache import CacheError, CompileCache, RobotRecord
+from legbots_core.cache import CacheError, CompileCache, NoCache, RobotRecord
 from legbots_core.component import Component, Registry, Solid
 from legbots_core.errors import ComponentError
 from legbots_core.geometry.collision import CollisionShape
@@ -33,27 +31,20 @@ from legbots_core.robot.check import node_values
 from legbots_core.robot.model import CompiledRobot, Joint, Leg, Link, Tip, Visual
 from legbots_core.robot.spec import RobotFileError, RobotSpec
 from legbots_core.robot.urdf import to_urdf
-from legbots_core.solid import DEFAULT_SETTINGS, CompiledSolid, CompileSettings
+from legbots_core.solid import (
+    COMPILE_SOURCES,
+    DEFAULT_SETTINGS,
+    CompiledSolid,
+    CompileSettings,
+    core_digest,
+)
 
 RECORD_VERSION = 1
 """Bumped when the layout of :func:`to_record`'s metadata changes."""
 
-_CORE = Path(__file__).resolve().parent.parent
-_COMPILER_SOURCES = ("robot", "geometry", "solid.py", "component.py", "cache.py")
-_digest: list[str] = []
-
-
 def compiler_digest() -> str:
     """sha256 of the core modules that turn compiled parts into a compiled robot."""
-    if not _digest:
-        h = hashlib.sha256()
-        for name in _COMPILER_SOURCES:
-            p = _CORE / name
-            for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
-                h.update(str(f.relative_to(_CORE)).encode())
-                h.update(f.read_bytes())
-        _digest.append(h.hexdigest())
-    return _digest[0]
+    return core_digest("robot", *COMPILE_SOURCES, "cache.py")
 
 
 def robot_inputs(spec: RobotSpec, registry: Registry, values: Mapping[str, float] | None = None,
@@ -228,11 +219,9 @@ def compile_cached(spec: RobotSpec, registry: Registry, cache: CompileCache,
         def solid(component: Component, params: Mapping[str, float], s: Solid,
                   st: CompileSettings) -> CompiledSolid:
             out = cache.solid(component, params, s, st)
-            try:
+            if not isinstance(cache, NoCache):  # the only cache without addresses
                 addresses[mesh_key(component.name, params, s)] = cache.solid_address(
                     component, params, s, st)
-            except CacheError:  # a cache without addresses (NoCache): no references
-                pass
             return out
 
         return compile_robot(spec, registry, values, settings, solid), addresses
@@ -240,9 +229,9 @@ def compile_cached(spec: RobotSpec, registry: Registry, cache: CompileCache,
     def build() -> RobotRecord:
         robot, addresses = compile_parts()
         built.append(robot)
-        if len(addresses) < len(robot.meshes):
-            return RobotRecord({"record": None})  # never stored: NoCache only
-        return to_record(robot, addresses)
+        if isinstance(cache, NoCache):
+            return RobotRecord({"record": None})  # NoCache stores nothing
+        return to_record(robot, addresses)  # CacheError if a part has no address
 
     address, record = cache.robot(key, build)
     if built:

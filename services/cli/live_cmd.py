@@ -135,14 +135,15 @@ def pick_evaluation(records: tuple[dict[str, Any], ...], run: str, eval_id: str 
 
 
 def replay_evaluation(run: str, req: EvalRequest, stream: st.RunStream | None,
-                      realtime: bool, wait_s: float, record: Path | None) -> dict[str, Any]:
+                      realtime: bool, wait_s: float, record: Path | None,
+                      store: str | None = None) -> dict[str, Any]:
     """Re-simulate ``req``, publishing its frames under ``run`` (paced to the wall clock).
 
     Returns:
         score, status, terms (and the recording's path).
     """
     single_blas_thread()
-    robot, key, _ = WorkerContext().robot(req.robot, req.robot_values)
+    robot, key, _ = WorkerContext(store).robot(req.robot, req.robot_values)
     # every frame: one evaluation asked for (and at real time 30 per s, under any cap)
     fp = st.FramePublisher(stream.session, run, max_wall_hz=0.0) if stream else None
     geo = st.GeometryServer(stream.session, {key: robot}.get) if stream else None
@@ -218,7 +219,8 @@ def replay(
             console.print(f"replaying {req.candidate_id} of {run} on {live.endpoint} "
                           f"({live.role}); watch with legbots view --connect {live.endpoint}",
                           highlight=False)
-        out = replay_evaluation(run, req, live, realtime and live is not None, wait, record)
+        out = replay_evaluation(run, req, live, realtime and live is not None, wait, record,
+                                store)
     finally:
         if live is not None:
             live.close()

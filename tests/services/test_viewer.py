@@ -92,5 +92,5 @@ def test_a_best_that_cannot_be_replayed_is_skipped_not_fatal(
     bad = EvalRequest("r000.default.g0000.c003", "no-such-robot", {}, {}, "walk", 1.0)
     p = Progress(evaluations=1, best_score=1.0, best_candidate=bad.candidate_id,
                  best_request=bad.as_dict())
-    _drive(v, hub, p, lambda: bad.candidate_id in v.replay_failed, timeout_s=30.0)
-    assert bad.candidate_id in v.replay_failed and v.best is None
+    _drive(v, hub, p, lambda: ("run-v", bad.candidate_id) in v.replay_failed, timeout_s=30.0)
+    assert ("run-v", bad.candidate_id) in v.replay_failed and v.best is None

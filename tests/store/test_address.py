@@ -13,7 +13,7 @@ from components import REGISTRY
 from legbots_core.cache import CacheError
 from legbots_core.errors import ComponentError
 from legbots_core.geometry.mesh import MeshSettings
-from legbots_core.solid import CompileSettings
+from legbots_core.solid import CompileSettings, compile_digest
 from store import address as addr
 from store.artifacts import Store, object_prefix
 from tests.store.conftest import child_env
@@ -29,7 +29,7 @@ def test_address_is_sha256_of_the_canonical_key() -> None:
     assert key["source"] == ARM.source_digest()
     assert key["params"] == {"Height": 40, "Radius": 8, "Thickness": 2.2, "Angle": 0}
     assert key["settings"] == {"voxel_pitch_mm": 1, "retraction_mm": 0.2, "circular_segments": 64,
-                               "column_samples": 8}
+                               "column_samples": 8, "compiler": compile_digest()}
 
 
 def test_address_is_equal_in_two_separate_processes() -> None:

@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -166,14 +167,51 @@ def test_checkpoints_are_blobs_verified_on_load(root: tuple[LedgerRoot, dict[str
     assert ledger.load_checkpoint(r, "cp", "gen-000001") == b"\x00state-1"
     rec = ledger.read(r, "cp").records[-1]
     assert rec["sha256"] == hashlib.sha256(b"\x00state-2" * 100).hexdigest()
+    blob = f"gen-000002-{rec['sha256'][:16]}.bin"  # named by its content
     if isinstance(r, Path):
-        (ledger.run_dir(r, "cp") / "blobs" / "gen-000002.bin").write_bytes(b"tampered")
+        (ledger.run_dir(r, "cp") / "blobs" / blob).write_bytes(b"tampered")
     else:
-        r.write("runs/cp/blobs/gen-000002.bin", b"tampered")
+        r.write(f"runs/cp/blobs/{blob}", b"tampered")
     with pytest.raises(LedgerError, match="corrupt"):
         ledger.load_checkpoint(r, "cp")
     with LedgerWriter(r, "cp") as w, pytest.raises(LedgerError, match="invalid"):
         w.checkpoint("../escape", b"")
+
+
+def test_a_crash_between_a_checkpoint_blob_and_its_record_keeps_the_previous_one(
+        root: tuple[LedgerRoot, dict[str, str]]) -> None:
+    r, _ = root
+    with LedgerWriter(r, "c") as w:
+        w.checkpoint("strategy", b"generation 1")
+        w.checkpoint("strategy", b"generation 2")
+        w._sink.blob("strategy-" + hashlib.sha256(b"3").hexdigest()[:16], b"3")  # then: crash
+    assert ledger.load_checkpoint(r, "c") == b"generation 2"
+    names = (sorted(p.name for p in (ledger.run_dir(r, "c") / "blobs").iterdir())
+             if isinstance(r, Path) else r.children("runs/c/blobs"))
+    sha2 = hashlib.sha256(b"generation 2").hexdigest()[:16]
+    assert f"strategy-{sha2}.bin" in names and len(names) == 2  # generation 1's blob is gone
+
+
+def test_a_writer_that_lost_its_lease_stops_instead_of_overwriting(
+        s3_store: Store, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = s3_store.root
+    monkeypatch.setattr(ledger, "LEASE_S", 0.6)
+    a = LedgerWriter(r, "paused")
+    _evaluate(a, 0)
+    a._sink._stop.set()  # A is paused: no renewal...
+    a._sink._thread.join()
+    time.sleep(0.8)  # ...beyond its lease
+    assert not ledger.writer_active(r, "paused")
+    with LedgerWriter(r, "paused") as b:  # the run is resubmitted
+        assert b.seq == 1
+        _evaluate(b, 1)
+        with pytest.raises(LedgerError, match="lost its lease"):
+            _evaluate(a, 1)  # A wakes up: it must not write seq 1 over B's
+        _evaluate(b, 2)
+    a.close()
+    recs = ledger.read(r, "paused").records
+    assert [x["seq"] for x in recs] == [0, 1, 2]
+    assert [x["candidate_id"] for x in recs] == ["g0-c0", "g0-c1", "g0-c2"]
 
 
 def test_object_store_records_are_merged_at_checkpoints(s3_store: Store) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -82,3 +84,15 @@ def test_summary_counts_kinds_and_sums_flushed_counters(local_store: Store) -> N
     assert s.bytes["part"] > 0 and s.runs == 1 and s.quarantined == 0
     assert (s.stats.misses, s.stats.hits) == (4, 0)
     assert s.stats.bytes_written == pytest.approx(local_store.stats().bytes_written)
+
+
+def test_gc_keeps_an_old_part_that_a_young_unlogged_robot_uses(local_store: Store) -> None:
+    get_or_build_part(local_store, ARM, {"Height": 30}, "u", S)
+    old = addr.part_address(ARM, {"Height": 30}, "u", S)
+    time.sleep(0.4)
+    robot = put_robot(local_store, {"robot": "young", "parts": [old]},
+                      RobotRecord({"n": 1}, {}, "<robot/>", (old,)))  # no ledger names it
+    r = maintenance.gc(local_store, older_than_s=0.2)
+    assert r.deleted == () and local_store.verify(old) is None
+    assert maintenance.verify_all(local_store) == []
+    assert robot in {e.address for e in local_store.entries("robot")}
