@@ -211,14 +211,14 @@ def without_markers(node: Node) -> Node:
         return Transform(node.matrix, without_markers(node.child))
     if isinstance(node, Tagged):
         return Tagged(without_markers(node.child), node.tags)
-    if isinstance(node, Union):
-        return Union(tuple(without_markers(c) for c in node.children if not is_marker(c)))
+    if isinstance(node, Union):  # markers, bare or placed, carry no material
+        return Union(tuple(without_markers(c) for c in node.children if has_material(c)))
     if isinstance(node, Intersection):
         return Intersection(tuple(without_markers(c) for c in node.children
-                                  if not is_marker(c)))
+                                  if has_material(c)))
     if isinstance(node, Difference):
         return Difference(without_markers(node.base),
-                          tuple(without_markers(c) for c in node.cuts if not is_marker(c)))
+                          tuple(without_markers(c) for c in node.cuts if has_material(c)))
     return node
 
 

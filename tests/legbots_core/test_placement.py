@@ -82,3 +82,15 @@ def _compile_in_place(solid):  # type: ignore[no-untyped-def]
     mp = c.mass
     return replace(c, mass=type(mp).make(solid.mass_kg, mp.com, mp.inertia * scale,
                                          mp.volume_m3))
+
+
+def test_markers_bare_or_placed_do_not_split_a_models_address() -> None:
+    box = csg.Box((2.0, 3.0, 4.0))
+    a = csg.union(box, csg.Anchor("one", "male"))
+    b = csg.union(box, csg.Anchor("two", "female").translate((5.0, 0.0, 0.0)),
+                  csg.Tip().rotate((0.0, 90.0, 0.0)))
+    assert csg.without_markers(a) == csg.without_markers(b) == csg.Union((box,))
+    assert csg.content_digest(csg.without_markers(a)) == csg.content_digest(
+        csg.without_markers(b))
+    cut = csg.Difference(box, (csg.Cylinder(0.5, 9.0), csg.Tip()))
+    assert csg.without_markers(cut) == csg.Difference(box, (csg.Cylinder(0.5, 9.0),))
