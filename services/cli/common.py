@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import ParamSpec, TypeVar
+from typing import Annotated, ParamSpec, TypeVar
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 
 from legbots_core.errors import LegbotsError
+from store.roots import ENV_ROOT, default_root
 
 P = ParamSpec("P")
 R = TypeVar("R")
@@ -19,6 +20,12 @@ console = Console()
 err_console = Console(stderr=True)
 
 USER_ERROR = 2
+
+
+StoreOpt = Annotated[str | None, typer.Option(
+    "--store", help=f"Store root: a path or an fsspec URL (default: ${ENV_ROOT}, else "
+                    f"{default_root()}).", show_default=False)]
+"""The ``--store`` option of every command that uses the store."""
 
 
 def fail(message: str) -> typer.Exit:

@@ -16,7 +16,7 @@ from legbots_core.robot import compile_cached
 from legbots_core.scores import Status
 from legbots_core.sim.episode import SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings
-from services.cli.common import console, parse_assignments, user_errors
+from services.cli.common import StoreOpt, console, parse_assignments, user_errors
 from store.artifacts import open_store
 from store.cache import StoreCache
 from store.recording import write_recording
@@ -81,9 +81,7 @@ def evaluate(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
     record: Annotated[Path | None, typer.Option(
         "--record", help="Keep the trajectory in a zarr group (DIR.zarr).")] = None,
-    store: Annotated[str | None, typer.Option(
-        "--store", help="Store root compiled robots go through (default: $LEGBOTS_STORE or "
-                        "~/.cache/legbots/store).")] = None,
+    store: StoreOpt = None,
 ) -> None:
     """Simulate one robot with one gait and print the score terms and a verdict."""
     the_task = task(task_name, duration)

@@ -14,7 +14,7 @@ import typer
 from legbots_core.errors import LegbotsError
 from legbots_core.sim.episode import simulate, task
 from services import streaming as st
-from services.cli.common import console, user_errors
+from services.cli.common import StoreOpt, console, user_errors
 from services.evaluation import (
     EvalRequest,
     WorkerContext,
@@ -29,8 +29,6 @@ from store.roots import open_root
 EndpointOpt = Annotated[str | None, typer.Option(
     "--connect", help="The hub's zenoh endpoint (default: $LEGBOTS_ZENOH or "
     "tcp/127.0.0.1:7447).")]
-StoreOpt = Annotated[str | None, typer.Option(
-    "--store", help="Store root (default: $LEGBOTS_STORE or ~/.cache/legbots/store).")]
 
 
 @user_errors

@@ -10,12 +10,10 @@ import typer
 from rich.table import Column, Table
 
 from legbots_core.errors import LegbotsError
-from services.cli.common import console, user_errors
+from services.cli.common import StoreOpt, console, user_errors
 from services.runs import RunSummary, all_runs, summarize
 from store.roots import open_root
 
-StoreOpt = Annotated[str | None, typer.Option(
-    "--store", help="Store root (default: $LEGBOTS_STORE or ~/.cache/legbots/store).")]
 RunArg = Annotated[str, typer.Argument(help="Run id (see `legbots runs`).")]
 
 

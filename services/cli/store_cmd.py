@@ -12,19 +12,15 @@ from components import REGISTRY, corpus
 from legbots_core.component import lookup
 from legbots_core.robot import compile_cached
 from legbots_core.solid import CompileSettings
-from services.cli.common import console, fail, parse_assignments, user_errors
+from services.cli.common import StoreOpt, console, fail, parse_assignments, user_errors
 from store import address as addr
 from store import maintenance
 from store.artifacts import Store, open_store
 from store.cache import StoreCache
-from store.roots import ENV_ROOT, default_root
 
 app = typer.Typer(help="Inspect and maintain the content-addressed artifact store.",
                   no_args_is_help=True)
 
-StoreOpt = Annotated[str | None, typer.Option(
-    "--store", help=f"Store root: a path or an fsspec URL (default: ${ENV_ROOT}, else "
-                    f"{default_root()}).", show_default=False)]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable output.")]
 
 

@@ -16,7 +16,7 @@ from legbots_core.experiment_bind import strategy_settings
 from legbots_core.experiment_campaign import Run, load_runs
 from legbots_core.experiment_model import Experiment, run_id, simulation_dict, to_dict
 from services import actors, streaming
-from services.cli.common import console, user_errors
+from services.cli.common import StoreOpt, console, user_errors
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.progress import Display
@@ -140,9 +140,7 @@ def submit(
         "--restart", help="Start afresh instead of resuming.")] = False,
     workers: Annotated[int | None, typer.Option(
         "--workers", help="Evaluator actors (default: the experiment's).")] = None,
-    store: Annotated[str | None, typer.Option(
-        "--store", help="Store root (default: $LEGBOTS_STORE or ~/.cache/legbots/store).")
-    ] = None,
+    store: StoreOpt = None,
     no_dashboard: Annotated[bool, typer.Option(
         "--no-dashboard", help="Do not start the Ray dashboard.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No live display.")] = False,
