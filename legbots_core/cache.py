@@ -92,11 +92,6 @@ class RobotRecord:
 class CompileCache(Protocol):
     """What the core needs from a compile cache."""
 
-    def part_address(self, component: Component, values: Mapping[str, float] | None,
-                     solid_name: str, settings: CompileSettings) -> str:
-        """The content address of one compiled solid (no build, no I/O)."""
-        ...
-
     def solid_address(self, component: Component, values: Mapping[str, float] | None,
                       solid: Solid, settings: CompileSettings) -> str:
         """The content address :meth:`solid` stores ``solid`` under (no I/O)."""
@@ -126,15 +121,6 @@ class NoCache:
 
     def __init__(self) -> None:
         self._misses = 0
-
-    def part_address(self, component: Component, values: Mapping[str, float] | None,
-                     solid_name: str, settings: CompileSettings) -> str:
-        """Always raises: addresses are computed by the store.
-
-        Raises:
-            CacheError: always.
-        """
-        raise CacheError("no store configured: part addresses are unavailable")
 
     def solid_address(self, component: Component, values: Mapping[str, float] | None,
                       solid: Solid, settings: CompileSettings) -> str:

@@ -147,18 +147,27 @@ def solid_key(solid: Solid, settings: CompileSettings) -> dict[str, Any]:
     return key
 
 
-def solid_address(component: Component, values: Mapping[str, float] | None, solid: Solid,
-                  settings: CompileSettings) -> str:
-    """Where the store keeps ``solid`` (of ``component`` built at ``values``) compiled.
+def solid_store_key(component: Component | None, values: Mapping[str, float] | None,
+                    solid: Solid, settings: CompileSettings) -> dict[str, Any]:
+    """The key the store keeps ``solid`` (of ``component`` built at ``values``) under.
 
-    A printed part: :func:`part_address` (its component's name, source and rounded
-    parameters). A bought model: the content of the model in its own frame
-    (:func:`solid_key` of :func:`legbots_core.solid.split_placement`'s model), so that
-    every placement of one XL-320, in any component, is one artifact.
+    A printed part: :func:`part_key` (its component's name, source and rounded
+    parameters), or its content (:func:`solid_key`) when no component is given. A
+    bought model: the content of the model in its own frame (:func:`solid_key` of
+    :func:`legbots_core.solid.split_placement`'s model), so that every placement of
+    one XL-320, in any component, is one artifact.
     """
     if isinstance(solid, Model):
-        return digest(solid_key(split_placement(solid)[0], settings))
-    return part_address(component, values, solid.name, settings)
+        return solid_key(split_placement(solid)[0], settings)
+    if component is None:
+        return solid_key(solid, settings)
+    return part_key(component, values, solid.name, settings)
+
+
+def solid_address(component: Component | None, values: Mapping[str, float] | None,
+                  solid: Solid, settings: CompileSettings) -> str:
+    """The address of :func:`solid_store_key`."""
+    return digest(solid_store_key(component, values, solid, settings))
 
 
 def robot_key(key: Mapping[str, Any]) -> dict[str, Any]:

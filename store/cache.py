@@ -7,10 +7,10 @@ from typing import Any
 
 from legbots_core.cache import CacheStats, RobotRecord
 from legbots_core.component import Component, Solid
-from legbots_core.solid import CompiledSolid, CompileSettings, compile_solid
+from legbots_core.solid import CompiledSolid, CompileSettings
 from store import address as addr
-from store.artifacts import Payload, Store
-from store.parts import get_or_build_solid, part_from, part_payload, robot_from, robot_payload
+from store.artifacts import Store
+from store.parts import get_or_build_solid, part_from, robot_from, robot_payload
 
 
 class StoreCache:
@@ -22,11 +22,6 @@ class StoreCache:
 
     def __init__(self, store: Store) -> None:
         self.store = store
-
-    def part_address(self, component: Component, values: Mapping[str, float] | None,
-                     solid_name: str, settings: CompileSettings) -> str:
-        """See :func:`store.address.part_address`."""
-        return addr.part_address(component, values, solid_name, settings)
 
     def solid_address(self, component: Component, values: Mapping[str, float] | None,
                       solid: Solid, settings: CompileSettings) -> str:
@@ -45,12 +40,7 @@ class StoreCache:
         Has the signature of :func:`legbots_core.solid.compile_solid`, for hooks
         that pass a solid without its component (see :func:`store.address.solid_key`).
         """
-        key = addr.solid_key(solid, settings)
-
-        def build() -> Payload:
-            return part_payload(compile_solid(solid, settings))
-
-        return part_from(self.store.get_or_build(addr.digest(key), "part", key, build))
+        return get_or_build_solid(self.store, None, None, solid, settings)
 
     def part(self, address: str) -> CompiledSolid | None:
         """The part at ``address`` (verified); None if absent or corrupt (quarantined).

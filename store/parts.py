@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from legbots_core.cache import CacheError, RobotRecord
-from legbots_core.component import Component, Model, Solid
+from legbots_core.component import Component, Solid
 from legbots_core.errors import ComponentError
 from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MassProperties
@@ -84,40 +84,31 @@ def part_from(art: Artifact) -> CompiledSolid:
 
 def get_or_build_part(store: Store, component: Component, values: Mapping[str, float] | None,
                       solid_name: str, settings: CompileSettings) -> CompiledSolid:
-    """One compiled solid through the store: hit -> load, miss -> build, compile, put.
-
-    A printed part is looked up before its component is built; a bought model is
-    addressed by its content (see :func:`store.address.solid_address`).
+    """The solid ``solid_name`` of ``component`` at ``values``, through the store
+    (see :func:`get_or_build_solid`).
 
     Raises:
         ComponentError: bad parameters, an unknown solid name or bad geometry.
     """
-    key = addr.part_key(component, values, solid_name, settings)
-    art = store.get(addr.digest(key))
-    if art is not None:
-        store.count(hits=1)
-        return part_from(art)
-    for s in component.build(values).solids:
+    solids = component.build(values).solids
+    for s in solids:
         if s.name == solid_name:
             return get_or_build_solid(store, component, values, s, settings)
-    names = ", ".join(s.name for s in component.build(values).solids)
+    names = ", ".join(s.name for s in solids)
     raise ComponentError(component.name, f"no solid {solid_name!r} (solids: {names})")
 
 
-def get_or_build_solid(store: Store, component: Component, values: Mapping[str, float] | None,
-                       solid: Solid, settings: CompileSettings) -> CompiledSolid:
-    """``solid`` of ``component`` built at ``values``, through the store.
+def get_or_build_solid(store: Store, component: Component | None,
+                       values: Mapping[str, float] | None, solid: Solid,
+                       settings: CompileSettings) -> CompiledSolid:
+    """``solid`` of ``component`` built at ``values``, through the store: hit -> load,
+    miss -> compile and put, under :func:`store.address.solid_store_key`.
 
-    A printed part is stored under :func:`store.address.part_key`. A bought model is
-    compiled in its own frame under its content's address and moved into place
+    A bought model is compiled in its own frame and moved into place
     (:func:`legbots_core.solid.split_placement`): one artifact for every XL-320.
     """
-    if isinstance(solid, Model):
-        canonical, placement = split_placement(solid)
-        key = addr.solid_key(canonical, settings)
-    else:
-        canonical, placement = solid, None
-        key = addr.part_key(component, values, solid.name, settings)
+    key = addr.solid_store_key(component, values, solid, settings)
+    canonical, placement = split_placement(solid)  # (solid, None) for a printed part
     art = store.get_or_build(addr.digest(key), "part", key,
                              lambda: part_payload(compile_solid(canonical, settings)))
     out = part_from(art)
