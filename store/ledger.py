@@ -169,6 +169,12 @@ def _segments(root: FsspecRoot, run_id: str) -> list[tuple[int, int, str]]:
 
 
 def _read_objects(root: FsspecRoot, run_id: str, offset: int, attempts: int = 5) -> Records:
+    return _read_listed(root, run_id, offset, attempts)[0]
+
+
+def _read_listed(root: FsspecRoot, run_id: str, offset: int, attempts: int = 5
+                 ) -> tuple[Records, list[tuple[int, int, str]]]:
+    """The records from ``offset`` on and the record objects they were read from."""
     segs = _segments(root, run_id)
     if not segs and not root.exists(f"{run_key(run_id)}/writer.json"):
         raise LedgerError(f"no ledger for run {run_id!r} in {root.url}")
@@ -178,7 +184,7 @@ def _read_objects(root: FsspecRoot, run_id: str, offset: int, attempts: int = 5)
     except FileNotFoundError as e:  # merged away between listing and reading: list again
         if attempts <= 1:
             raise LedgerError(f"run {run_id!r}: ledger objects keep vanishing ({e})") from e
-        return _read_objects(root, run_id, offset, attempts - 1)
+        return _read_listed(root, run_id, offset, attempts - 1)
     by_seq: dict[int, dict[str, Any]] = {}
     torn = skipped = 0
     for key in wanted:
@@ -190,7 +196,7 @@ def _read_objects(root: FsspecRoot, run_id: str, offset: int, attempts: int = 5)
                 by_seq.setdefault(seq, r)
     seqs = sorted(by_seq)
     return Records(tuple(by_seq[q] for q in seqs), seqs[-1] + 1 if seqs else offset, torn,
-                   skipped)
+                   skipped), segs
 
 
 def read(root: LedgerRoot, run_id: str, offset: int = 0) -> Records:
@@ -323,6 +329,7 @@ class _FileSink:
             self._f.truncate(end)
         self.torn_dropped = len(data) - end
         self.seq = sum(1 for _ in data[:end].splitlines())
+        self.records = _parse(data[:end])[0]  # what the ledger held when the writer opened
 
     def record(self, seq: int, line: bytes) -> None:
         self._f.write(line)
@@ -370,12 +377,13 @@ class _ObjectSink:
                                         name=f"ledger-lease-{run_id}")
         self._thread.start()
         try:
-            got = _read_objects(root, run_id, 0)
+            got, segs = _read_listed(root, run_id, 0)
             self.torn_dropped = got.torn
+            self.records = list(got.records)  # what the ledger held when the writer opened
             self.seq = got.records[-1]["seq"] + 1 if got.records else 0
             # one-record objects not yet merged (a crash before the checkpoint that merges
             # them), and merged ones a crash left behind: both go into the next merge
-            singles = {first for first, last, _ in _segments(root, run_id) if first == last}
+            singles = {first for first, last, _ in segs if first == last}
             self._pending: list[tuple[int, bytes]] = [
                 (int(r["seq"]), _line(r)) for r in got.records if r["seq"] in singles]
         except BaseException:
@@ -483,11 +491,8 @@ class LedgerWriter:
         self.seq = self._sink.seq
         self.torn_dropped = self._sink.torn_dropped
         self.run_id = run_id
-        self._blobs: dict[str, str] = {}  # checkpoint name -> sha256 of its latest blob
-        if self.seq:
-            for rec in read(root, run_id).records:
-                if rec.get("type") == "checkpoint":
-                    self._blobs[str(rec["name"])] = str(rec["sha256"])
+        self._blobs = {str(r["name"]): str(r["sha256"])  # checkpoint -> its latest blob's sha
+                       for r in self._sink.records if r.get("type") == "checkpoint"}
 
     def __enter__(self) -> LedgerWriter:
         return self
