@@ -7,7 +7,6 @@ properties, and the tree (with details removed) gives the collision shapes.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -22,6 +21,7 @@ from legbots_core.geometry import transforms as tf
 from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MassProperties
 from legbots_core.geometry.mesh import Mesh, MeshSettings
+from legbots_core.sources import tree_digest
 
 
 @dataclass(frozen=True)
@@ -61,13 +61,7 @@ def core_digest(*names: str) -> str:
     """sha256 of the core's modules or packages ``names`` (paths and contents)."""
     got = _DIGESTS.get(names)
     if got is None:
-        h = hashlib.sha256()
-        for name in names:
-            p = _CORE / name
-            for f in sorted(p.rglob("*.py")) if p.is_dir() else [p]:
-                h.update(str(f.relative_to(_CORE)).encode())
-                h.update(f.read_bytes())
-        got = _DIGESTS[names] = h.hexdigest()
+        got = _DIGESTS[names] = tree_digest(_CORE, names)
     return got
 
 

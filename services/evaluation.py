@@ -35,6 +35,7 @@ from legbots_core.scores import PENALTIES, Status
 from legbots_core.servo import ServoParams
 from legbots_core.sim.episode import FrameCallback, SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings
+from legbots_core.sources import tree_digest
 from store.address import is_address
 from store.artifacts import open_store
 from store.cache import StoreCache
@@ -63,18 +64,8 @@ single_blas_thread()  # every process that evaluates: the CLI, the coordinator, 
 PACKAGES = ("legbots_core", "components", "store", "services")
 
 
-def _code_digest() -> str:
-    root = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for pkg in PACKAGES:
-        for p in sorted((root / pkg).rglob("*")):
-            if p.suffix in (".py", ".toml") and "__pycache__" not in p.parts:
-                h.update(str(p.relative_to(root)).encode())
-                h.update(p.read_bytes())
-    return h.hexdigest()[:12]
-
-
-CODE_VERSION = f"{__version__}+{_code_digest()}"
+_REPO = Path(__file__).resolve().parent.parent
+CODE_VERSION = f"{__version__}+{tree_digest(_REPO, PACKAGES, ('.py', '.toml'))[:12]}"
 """The package version and a digest of the sources that ran the evaluation."""
 
 
