@@ -37,9 +37,8 @@ def test_a_placed_model_splits_into_the_model_and_its_pose() -> None:
 def test_printed_parts_are_not_split() -> None:
     u = REGISTRY["arm_u"].build().parts[0]
     assert split_placement(u) == (u, None)
-    moved_u = csg.Transform(csg.Box((1.0, 1.0, 1.0)).translate((1.0, 0, 0)).matrix,
-                            csg.Box((2.0, 2.0, 2.0)))
-    assert split_placement(replace(u, shape=moved_u))[1] is None  # parts compile in place
+    moved = csg.Box((2.0, 2.0, 2.0)).translate((1.0, 0.0, 0.0))  # a rigid transform on top
+    assert split_placement(replace(u, shape=moved))[1] is None  # parts compile in place
 
 
 @pytest.mark.parametrize("which", [0, 1])

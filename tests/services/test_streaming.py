@@ -127,11 +127,12 @@ def test_frames_are_capped_per_wall_second_but_not_at_real_time(
             wall = time.monotonic() - t0
             fast = fp.sent
             assert fast <= 20.0 * wall + 2 and fp.capped == 300 - fast and fast >= 5
+            t1 = time.monotonic()
             for k in range(300, 330):  # then 30 per wall second for 1 s: ~20 pass the cap
                 time.sleep(1 / 30)
                 fp.on_frame((k + 1) / 30.0, poses)
-            slow = fp.sent - fast
-            assert 15 <= slow <= 22
+            slow, wall = fp.sent - fast, time.monotonic() - t1  # sleeps overrun under load
+            assert min(30.0, 20.0 * wall) - 5 <= slow <= 20.0 * wall + 2
         sent, capped = fp.sent, fp.capped
         with ws.evaluation(REQ) as fp:
             fp.max_wall_hz = 60.0  # the default: real-time playback at 30 per s is never capped
