@@ -5,15 +5,30 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: venv test demo bench lint clean
+LOCK   := constraints.txt
+
+.PHONY: venv test demo bench lint clean lock
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+# Installs exactly the versions in $(LOCK), the set CI passed with.
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -c $(LOCK) pip
+	$(BIN)/python -m pip install --quiet -c $(LOCK) -e '.[dev]'
 	touch $(STAMP)
+
+# Re-resolves pyproject.toml's ranges in a throw-away venv and writes the result to
+# $(LOCK). Run it on purpose (a new dependency, an upgrade), then run make test.
+lock:
+	rm -rf .lock-venv
+	$(PYTHON) -m venv .lock-venv
+	.lock-venv/bin/python -m pip install --quiet --upgrade pip
+	.lock-venv/bin/python -m pip install --quiet -e '.[dev]'
+	{ echo "# The exact dependency set CI passed with; make installs from it (pip -c)."; \
+	  echo "# Regenerate deliberately with 'make lock' (pyproject.toml's ranges resolved afresh, then pip freeze)."; \
+	  .lock-venv/bin/python -m pip freeze --all --exclude-editable | grep -iv '^legbots'; } > $(LOCK)
+	rm -rf .lock-venv
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -30,4 +45,4 @@ bench: $(STAMP)
 	$(BIN)/python -m tests.benchmarks --out bench-results
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache .hypothesis bench-results
+	rm -rf $(VENV) .lock-venv .pytest_cache .mypy_cache .ruff_cache .hypothesis bench-results

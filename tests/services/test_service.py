@@ -194,6 +194,8 @@ def test_evaluation_metrics_reach_rays_metrics_endpoint(ray_cluster: Any,
     token_file = Path.home() / ".ray" / "auth_token"
     headers = {"Authorization": f"Bearer {token_file.read_text().strip()}"} \
         if token_file.exists() else {}
+    rid = setup()[0]
+    counter = "ray_legbots_evaluations_total{"
     deadline, text = time.monotonic() + 60, ""
     while time.monotonic() < deadline:
         req = urllib.request.Request(f"http://127.0.0.1:{port}/metrics", headers=headers)
@@ -201,16 +203,18 @@ def test_evaluation_metrics_reach_rays_metrics_endpoint(ray_cluster: Any,
             text = urllib.request.urlopen(req, timeout=5).read().decode()
         except OSError:
             text = ""
-        if "legbots_evaluations" in text and "legbots_best_score" in text:
+        if counter in text and "ray_legbots_best_score{" in text:
             break
         time.sleep(2)
-    rid = setup()[0]
-    lines = [ln for ln in text.splitlines()
-             if ln.split("{")[0] in ("ray_legbots_evaluations_total", "legbots_evaluations_total",
-                                      "ray_legbots_evaluations", "legbots_evaluations")
-             and f'run="{rid}"' in ln]
-    assert lines, "the evaluation counter of this run is exported"
-    assert sum(float(ln.rsplit(" ", 1)[1]) for ln in lines) >= 13
+    exported = {ln.split("{")[0].split(" ")[0] for ln in text.splitlines()
+                if ln.startswith("ray_legbots_")}
+    # The names the README lists, exactly as Ray's Prometheus endpoint exports them.
+    assert {"ray_legbots_evaluations_total", "ray_legbots_evaluation_seconds_count",
+            "ray_legbots_robot_cache_hits_total", "ray_legbots_robot_cache_misses_total",
+            "ray_legbots_best_score", "ray_legbots_coordinator_evaluations_total"} <= exported, \
+        sorted(exported)
+    lines = [ln for ln in text.splitlines() if ln.startswith(counter) and f'run="{rid}"' in ln]
+    assert sum(float(ln.rsplit(" ", 1)[1]) for ln in lines) >= 13, lines
 
 
 def test_the_run_summary_names_the_best(tmp_path: Path) -> None:
