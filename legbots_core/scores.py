@@ -30,10 +30,15 @@ each stage stays inside its 10⁶-wide band, so reaching one more waypoint alway
 pays, however much the robot crawled (C = 45 N·s, a body lying on the ground for
 15 s, already gives 15·C⁴ ≈ 6·10⁷).
 
-Failures (STYLE rule 5): a run that is not ``ok`` gets an explicit penalty from
-:data:`PENALTIES`, above every ok score (all are below :data:`OK_SCORE_BOUND`).
-Candidates outside the parameter box are the optimizer's business:
-:func:`out_of_range_score` gives FACTS's 1e10 + violation, above every penalty.
+Failures (STYLE rule 5): an evaluation that is not ``ok`` scores from the one
+penalty table, :data:`PENALTIES` and :func:`penalty`, above every ok score (all are
+below :data:`OK_SCORE_BOUND`). Failures still rank, so that a generation of them is
+not flat: an ``unstable`` run scores in [3·10⁹, 4·10⁹), the earlier it blew up the
+higher; an ``infeasible`` candidate (its starting posture intersects itself, nothing
+simulated) in [4·10⁹, 5·10⁹), the deeper the overlap the higher; ``timeout`` and
+``failed`` (no figure to grade them by) score 5·10⁹ and 6·10⁹. Candidates outside the
+parameter box score FACTS's 10¹⁰ + violation (:func:`out_of_range_score`), above
+every penalty.
 """
 
 from __future__ import annotations
@@ -67,16 +72,55 @@ class Status(enum.StrEnum):
 
     OK = "ok"
     UNSTABLE = "unstable"  # NaN, bodies flying off, contacts exploding: stopped early
+    INFEASIBLE = "infeasible"  # the starting posture intersects itself: not simulated
     TIMEOUT = "timeout"  # wall-clock budget exceeded
     FAILED = "failed"  # the evaluation raised (compilation, engine error)
 
 
 PENALTIES: Mapping[Status, float] = {
     Status.UNSTABLE: 3e9,
-    Status.TIMEOUT: 4e9,
-    Status.FAILED: 5e9,
+    Status.INFEASIBLE: 4e9,
+    Status.TIMEOUT: 5e9,
+    Status.FAILED: 6e9,
 }
-"""Score of a non-ok evaluation: above every ok score, below out-of-range candidates."""
+"""The lowest score of each non-ok status (the base of its band); see :func:`penalty`."""
+
+PENALTY_BAND = 1e9
+"""Width of a graded penalty's band: every unstable score lies below every infeasible one."""
+
+
+def penalty(status: Status, *, completed: float | None = None,
+            depth_mm: float | None = None) -> float:
+    """The score of a non-ok evaluation: the one penalty table.
+
+    Args:
+        status: any status but ok.
+        completed: unstable only: the fraction of the episode simulated before it
+            blew up, in [0, 1]; the score is base + band·(1 − completed) (later is
+            better, and a run that blew up at once scores the top of the band).
+        depth_mm: infeasible only: the deepest interpenetration of the starting
+            posture, mm ≥ 0; the score is base + bounded(depth) (shallower is better).
+
+    Raises:
+        ValueError: ok, a graded status without its figure, or a figure out of range.
+    """
+    if status is Status.OK:
+        raise ValueError("an ok evaluation has a score, not a penalty")
+    base = PENALTIES[status]
+    if status is Status.UNSTABLE:
+        if completed is None or not 0.0 <= completed <= 1.0:
+            raise ValueError(f"an unstable penalty needs completed in [0, 1], got {completed!r}")
+        return _in_band(base, PENALTY_BAND * (1.0 - completed))
+    if status is Status.INFEASIBLE:
+        if depth_mm is None or not depth_mm >= 0.0:
+            raise ValueError(f"an infeasible penalty needs depth_mm >= 0, got {depth_mm!r}")
+        return _in_band(base, bounded(depth_mm, PENALTY_BAND))
+    return base
+
+
+def _in_band(base: float, offset: float) -> float:
+    """base + offset, kept strictly below the next band (the sum rounds at 4·10⁹)."""
+    return min(base + offset, math.nextafter(base + PENALTY_BAND, 0.0))
 
 
 class ScoreError(LegbotsError):
@@ -156,11 +200,11 @@ def crawl_factor(impulse_ns: float) -> float:
     return 1.0 + c2 * c2
 
 
-def penalized(status: Status, terms: Mapping[str, float] | None = None) -> ScoreResult:
-    """The result of a non-ok evaluation: its explicit penalty as the score."""
-    if status is Status.OK:
-        raise ValueError("an ok evaluation has a score, not a penalty")
-    return ScoreResult(PENALTIES[status], status, dict(terms or {}))
+def penalized(status: Status, terms: Mapping[str, float] | None = None, *,
+              completed: float | None = None, depth_mm: float | None = None) -> ScoreResult:
+    """The result of a non-ok evaluation: its :func:`penalty` as the score."""
+    return ScoreResult(penalty(status, completed=completed, depth_mm=depth_mm), status,
+                       dict(terms or {}))
 
 
 def out_of_range_score(violation: float) -> float:

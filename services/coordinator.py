@@ -29,6 +29,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from legbots_core.experiment_bind import SearchSpace
+from legbots_core.scores import Status, penalty
 from legbots_core.strategy import Candidate, Strategy, StrategySettings
 from services.evaluation import CODE_VERSION, EvalRequest, ledger_request
 from store import ledger as ledgers
@@ -133,7 +134,7 @@ class Progress:
 
 def _penalized_value(rec: Mapping[str, Any]) -> float:
     v = float(rec["score"])
-    return v if math.isfinite(v) else 5e9
+    return v if math.isfinite(v) else penalty(Status.FAILED)
 
 
 class Coordinator:

@@ -9,8 +9,8 @@ of non-foot links) are sampled at 50 Hz and scored by a pure score function
 (legbots_core.scores).
 
 A simulation that explodes (NaN, bodies flying off, exploding contact forces)
-stops early with status ``unstable`` and the explicit penalty of the scores
-module; it never raises. Everything is deterministic given its inputs: a
+stops early with status ``unstable`` and the scores module's penalty, graded by
+how early it blew up; it never raises. Everything is deterministic given its inputs: a
 fresh PyBullet world per evaluation (ECOSYSTEM §6: fresh worlds are
 bit-deterministic), a seeded generator for the stochastic IK.
 """
@@ -311,7 +311,8 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
         traj = Trajectory.from_arrays(ts, np.array(xy), energy, impulse)
         res: ScoreResult = get_score(the_task.score)(traj)
     else:
-        res = penalized(status, {"unstable_at_s": step * dt})
+        res = penalized(status, {"unstable_at_s": step * dt},
+                        completed=min(1.0, step * dt / the_task.duration_s))
     terms = {**res.terms, **terms_extra}
     recording = None
     if record:

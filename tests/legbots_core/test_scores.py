@@ -25,6 +25,7 @@ from legbots_core.scores import (
     next_waypoint,
     out_of_range_score,
     penalized,
+    penalty,
     reach_samples,
     walk_score,
 )
@@ -211,17 +212,48 @@ def test_closer_to_the_current_waypoint_is_better() -> None:
 # --- statuses and the registry ------------------------------------------------------------
 
 def test_penalties_exceed_every_ok_score_and_stay_below_out_of_range() -> None:
-    assert set(PENALTIES) == {Status.UNSTABLE, Status.TIMEOUT, Status.FAILED}
-    assert min(PENALTIES.values()) > OK_SCORE_BOUND
-    assert out_of_range_score(0.0) > max(PENALTIES.values())
-    r = penalized(Status.UNSTABLE, {"t_stop_s": 1.2})
-    assert r.score == PENALTIES[Status.UNSTABLE] and r.terms == {"t_stop_s": 1.2}
+    assert set(PENALTIES) == {Status.UNSTABLE, Status.INFEASIBLE, Status.TIMEOUT, Status.FAILED}
+    worst_unstable = penalty(Status.UNSTABLE, completed=0.0)
+    worst_infeasible = penalty(Status.INFEASIBLE, depth_mm=math.inf)
+    assert penalty(Status.UNSTABLE, completed=1.0) > OK_SCORE_BOUND
+    assert worst_unstable < penalty(Status.INFEASIBLE, depth_mm=0.0)
+    assert worst_infeasible < penalty(Status.TIMEOUT) < penalty(Status.FAILED)
+    assert out_of_range_score(0.0) > penalty(Status.FAILED)
+    r = penalized(Status.UNSTABLE, {"t_stop_s": 1.2}, completed=0.2)
+    assert r.score == penalty(Status.UNSTABLE, completed=0.2) and r.terms == {"t_stop_s": 1.2}
     with pytest.raises(ValueError):
         penalized(Status.OK)
 
 
+@given(st.floats(0.0, 1.0), st.floats(0.0, 1.0))
+def test_an_unstable_run_that_lasted_longer_ranks_better(a: float, b: float) -> None:
+    pa, pb = (penalty(Status.UNSTABLE, completed=c) for c in (a, b))
+    assert PENALTIES[Status.UNSTABLE] <= min(pa, pb) and max(pa, pb) < PENALTIES[Status.INFEASIBLE]
+    if a < b:  # resolution at 3e9 is 5e-7: differences below it may tie
+        assert pa >= pb
+    assert penalty(Status.UNSTABLE, completed=0.1) > penalty(Status.UNSTABLE, completed=0.9)
+
+
+@given(st.floats(0.0, 1e12), st.floats(0.0, 1e12))
+def test_a_deeper_self_intersection_ranks_worse(a: float, b: float) -> None:
+    pa, pb = (penalty(Status.INFEASIBLE, depth_mm=d) for d in (a, b))
+    assert PENALTIES[Status.INFEASIBLE] <= min(pa, pb) and max(pa, pb) < PENALTIES[Status.TIMEOUT]
+    if a < b:
+        assert pa <= pb
+    assert penalty(Status.INFEASIBLE, depth_mm=13.7) == PENALTIES[Status.INFEASIBLE] + 13.7
+
+
+@pytest.mark.parametrize(("status", "figures"), [
+    (Status.UNSTABLE, {}), (Status.UNSTABLE, {"completed": 1.5}),
+    (Status.UNSTABLE, {"completed": math.nan}), (Status.INFEASIBLE, {}),
+    (Status.INFEASIBLE, {"depth_mm": -1.0}), (Status.INFEASIBLE, {"depth_mm": math.nan})])
+def test_a_graded_penalty_needs_its_figure(status: Status, figures: dict[str, float]) -> None:
+    with pytest.raises(ValueError):
+        penalty(status, **figures)
+
+
 def test_status_values_are_their_names() -> None:
-    assert [s.value for s in Status] == ["ok", "unstable", "timeout", "failed"]
+    assert [s.value for s in Status] == ["ok", "unstable", "infeasible", "timeout", "failed"]
     assert Status("unstable") is Status.UNSTABLE
 
 

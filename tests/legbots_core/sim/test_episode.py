@@ -46,12 +46,13 @@ def test_an_evaluation_is_bit_identical_in_another_process(robot: CompiledRobot)
 ])
 def test_an_unstable_simulation_is_a_status_not_an_exception(robot: CompiledRobot,
                                                              limits: dict, code: float) -> None:
-    """The detector stops the run early with status unstable and the explicit penalty."""
+    """The detector stops the run early with status unstable and a penalty graded by how
+    early it blew up (the fraction of the 2 s episode that was simulated)."""
     res = simulate(robot, TOY_GAIT, task("walk", 2.0),
                    SimSettings(physics=PhysicsSettings(backlash=False), **limits))
     assert res.status is Status.UNSTABLE
-    assert res.score == PENALTIES[Status.UNSTABLE]
     assert res.terms["sim_time_s"] < 2.0
+    assert res.score == PENALTIES[Status.UNSTABLE] + 1e9 * (1 - res.terms["sim_time_s"] / 2.0)
     assert res.terms["unstable_code"] == code
 
 
