@@ -39,6 +39,9 @@ class CacheStats:
         hits: lookups served from the store.
         misses: lookups that had to build.
         corrupt: artifacts found corrupt or partial (quarantined, then rebuilt).
+        incomplete: robot records found referencing parts that are not in the store
+            (counted as misses too: the robot is compiled again, which rebuilds
+            only the missing parts).
         bytes_read: payload bytes read from the store.
         bytes_written: payload bytes written to the store.
         build_s: wall time spent building on misses, s.
@@ -47,6 +50,7 @@ class CacheStats:
     hits: int = 0
     misses: int = 0
     corrupt: int = 0
+    incomplete: int = 0
     bytes_read: int = 0
     bytes_written: int = 0
     build_s: float = 0.0
@@ -60,8 +64,9 @@ class CacheStats:
     def as_dict(self) -> dict[str, float]:
         """JSON-native view (for metrics and ledgers)."""
         return {"hits": self.hits, "misses": self.misses, "corrupt": self.corrupt,
-                "bytes_read": self.bytes_read, "bytes_written": self.bytes_written,
-                "build_s": self.build_s, "hit_rate": self.hit_rate}
+                "incomplete": self.incomplete, "bytes_read": self.bytes_read,
+                "bytes_written": self.bytes_written, "build_s": self.build_s,
+                "hit_rate": self.hit_rate}
 
 
 @dataclass(frozen=True, eq=False)
@@ -108,7 +113,12 @@ class CompileCache(Protocol):
 
     def robot(self, key: Mapping[str, Any],
               build: Callable[[], RobotRecord]) -> tuple[str, RobotRecord]:
-        """The robot identified by the JSON-native ``key``: (address, record)."""
+        """The robot identified by the JSON-native ``key``: (address, record).
+
+        A hit must be complete: a stored record some of whose parts are not in
+        the store (quarantined, deleted) is a miss, so ``build()`` runs and its
+        :meth:`solid` calls rebuild the missing parts.
+        """
         ...
 
     def stats(self) -> CacheStats:

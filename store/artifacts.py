@@ -73,13 +73,23 @@ class Artifact:
 
 @dataclass(frozen=True)
 class Entry:
-    """One artifact in a listing (manifest only, payload not read)."""
+    """One artifact in a listing (manifest only, payload not read).
+
+    Attributes:
+        address: 64 lowercase hex.
+        kind: ``part`` or ``robot``.
+        size: payload bytes.
+        created_unix: when it was published, s since the epoch.
+        refs: addresses of the artifacts it references.
+        key: the canonical inputs the address was computed from.
+    """
 
     address: str
     kind: str
     size: int
     created_unix: float
     refs: tuple[str, ...]
+    key: Mapping[str, Any]
 
 
 def object_prefix(address: str) -> str:
@@ -227,7 +237,7 @@ class Store:
                 m = got[0]
                 if kind is None or m["kind"] == kind:
                     yield Entry(name, m["kind"], int(m["size"]), float(m["created_unix"]),
-                                tuple(m["refs"]))
+                                tuple(m["refs"]), m["key"])
 
     def addresses(self) -> list[str]:
         """Every address with an object directory (valid or not)."""
@@ -267,11 +277,20 @@ class Store:
 
     def get_or_build(self, address: str, kind: str, key: Mapping[str, Any],
                      build: Callable[[], Payload]) -> Artifact:
-        """Hit -> the stored artifact; miss (or corrupt) -> ``build()``, put, return it."""
+        """Hit -> the stored artifact; miss (or corrupt) -> :meth:`build_and_put`."""
         art = self.get(address)
         if art is not None:
             self.count(hits=1)
             return art
+        return self.build_and_put(address, kind, key, build)
+
+    def build_and_put(self, address: str, kind: str, key: Mapping[str, Any],
+                      build: Callable[[], Payload]) -> Artifact:
+        """A miss: ``build()``, put (a no-op if the artifact exists), return the stored one.
+
+        Raises:
+            CacheError: the published artifact cannot be read back.
+        """
         t0 = time.perf_counter()
         attrs, arrays, refs = build()
         self.count(misses=1, build_s=time.perf_counter() - t0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -11,6 +12,8 @@ from legbots_core.solid import CompiledSolid, CompileSettings
 from store import address as addr
 from store.artifacts import Store
 from store.parts import get_or_build_solid, part_from, robot_from, robot_payload
+
+log = logging.getLogger("legbots.store")
 
 
 class StoreCache:
@@ -53,10 +56,28 @@ class StoreCache:
 
     def robot(self, key: Mapping[str, Any],
               build: Callable[[], RobotRecord]) -> tuple[str, RobotRecord]:
-        """The robot of ``key``: hit -> load, miss -> ``build()`` and put."""
+        """The robot of ``key``: hit -> load, miss -> ``build()`` and put.
+
+        A hit checks that every part the record references is published (one
+        manifest existence check each, no payload read; a part that exists but
+        is corrupt is found, quarantined and rebuilt when its mesh is loaded).
+        A record with missing parts (quarantined by ``store verify --repair`` or
+        on a read, deleted by hand) counts as incomplete and as a miss:
+        ``build()`` compiles the robot again through :meth:`solid`, which
+        rebuilds the missing parts and loads the others.
+        """
         k = addr.robot_key(key)
         a = addr.digest(k)
-        art = self.store.get_or_build(a, "robot", k, lambda: robot_payload(build()))
+        art = self.store.get(a)
+        if art is not None:
+            missing = [r for r in art.refs if not self.store.contains(r)]
+            if not missing:
+                self.store.count(hits=1)
+                return a, robot_from(art)
+            self.store.count(incomplete=1)
+            log.warning("robot %s references %d missing part(s) (%s): compiling it again",
+                        a[:12], len(missing), ", ".join(m[:12] for m in missing))
+        art = self.store.build_and_put(a, "robot", k, lambda: robot_payload(build()))
         return a, robot_from(art)
 
     def stats(self) -> CacheStats:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from collections import Counter
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 from legbots_core.cache import CacheStats
 from store import ledger
@@ -58,16 +58,19 @@ def summary(store: Store) -> Summary:
         for data in raw.values():
             try:
                 d = json.loads(data)
-                total = CacheStats(total.hits + int(d["hits"]), total.misses + int(d["misses"]),
-                                   total.corrupt + int(d["corrupt"]),
-                                   total.bytes_read + int(d["bytes_read"]),
-                                   total.bytes_written + int(d["bytes_written"]),
-                                   total.build_s + float(d["build_s"]))
-            except (ValueError, KeyError, TypeError):
+                # a counter added later is absent from older files: 0 there
+                total = replace(total, **{
+                    f.name: getattr(total, f.name) + (float if f.name == "build_s" else int)(
+                        d.get(f.name, 0)) for f in fields(CacheStats)})
+            except (ValueError, KeyError, TypeError, AttributeError):
                 continue
     runs = len(ledger.runs(store.root))
     return Summary(store.url, dict(counts), dict(sizes), len(store.root.children("quarantine")),
                    runs, total)
+
+
+SHORT = 12
+"""Hex digits of an address in verification messages (``store ls`` lists them whole)."""
 
 
 @dataclass(frozen=True)

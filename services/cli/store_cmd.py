@@ -168,9 +168,11 @@ def compile_(name: Annotated[str, typer.Argument(
         before = st.stats()
         address, robot = compile_cached(corpus.load(name), REGISTRY, cache, values, settings)
         after = st.stats()
-        state = "hit" if after.misses == before.misses else (
-            f"built ({after.misses - before.misses - 1} part(s) built, "
-            f"{after.hits - before.hits} reused)")
+        built, reused = after.misses - before.misses - 1, after.hits - before.hits
+        state = ("hit" if after.misses == before.misses
+                 else f"rebuilt {built} missing part(s) ({reused} reused)"
+                 if after.incomplete > before.incomplete
+                 else f"built ({built} part(s) built, {reused} reused)")
         console.print(f"{address}  robot {escape(robot.name)}  {state}", highlight=False)
         st.flush_stats()
         return
