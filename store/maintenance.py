@@ -75,31 +75,74 @@ SHORT = 12
 
 @dataclass(frozen=True)
 class Problem:
-    """One artifact that failed verification."""
+    """One artifact that failed verification.
+
+    Attributes:
+        address: the artifact at fault: the bad one, or the one whose reference is broken.
+        reason: one line naming it and what is wrong, with kinds and short addresses
+            (``robot 41253041aae7 (r01) references corrupt part 00cc9009fb78 (arm_u u)``).
+        repaired: whether ``repair`` moved it into ``quarantine/`` (the next compile
+            rebuilds it).
+        ref: the referenced address that is missing or bad, for a broken reference.
+    """
 
     address: str
     reason: str
     repaired: bool = False
+    ref: str | None = None
+
+
+def _label(address: str, entry: Entry | None, kind: str = "artifact") -> str:
+    """``robot 41253041aae7 (r01)``: kind, short address and, from its inputs, a name."""
+    if entry is None:
+        return f"{kind} {address[:SHORT]}"
+    k = entry.key
+    name = k.get("key", {}).get("robot") if entry.kind == "robot" else (
+        " ".join(str(k[f]) for f in ("component", "solid") if f in k)
+        or k.get("tree", {}).get("name"))
+    return f"{entry.kind} {address[:SHORT]}" + (f" ({name})" if name else "")
+
+
+REF_KIND = {"robot": "part"}
+"""What an artifact of each kind references (names a reference whose manifest is gone)."""
 
 
 def verify_all(store: Store, repair: bool = False) -> list[Problem]:
-    """Verify every artifact; with ``repair``, quarantine the bad ones.
+    """Verify every artifact and every reference; with ``repair``, quarantine the bad ones.
 
-    Also reports artifacts referencing addresses that are not in the store.
-    Repair only moves bad artifacts aside: the next compile rebuilds them.
+    An artifact is bad if its manifest or payload fails verification, or if it
+    references an artifact that is absent or bad (transitively: a robot record
+    whose part is corrupt is reported, one line per broken reference). Repair
+    quarantines both, so that the store holds no record whose parts are gone:
+    robot records are cheap to rebuild, and the next compile of the robot is a
+    miss that rebuilds the missing parts and loads the intact ones (content
+    addressing). Nothing is rebuilt here (the store knows no components).
     """
-    problems: list[Problem] = []
+    entries = {e.address: e for e in store.entries()}
     present = set(store.addresses())
+    problems: list[Problem] = []
+    bad: dict[str, str] = {}  # address -> "corrupt" | "incomplete"
     for a in sorted(present):
         reason = store.verify(a)
-        if reason is not None:
+        if reason is None:
+            continue
+        bad[a] = "corrupt"
+        what = reason.removeprefix(f"{a}: ")
+        problems.append(Problem(a, f"{_label(a, entries.get(a))}: {what}",
+                                store.quarantine(a) if repair else False))
+    changed = True
+    while changed:  # a broken reference makes the referencing artifact bad in turn
+        changed = False
+        for a, e in entries.items():
+            broken = [r for r in e.refs if r in bad or r not in present]
+            if a in bad or not broken:
+                continue
+            bad[a], changed = "incomplete", True
             moved = store.quarantine(a) if repair else False
-            problems.append(Problem(a, reason, moved))
-    for e in store.entries():
-        missing = [r for r in e.refs if r not in present]
-        if missing:
-            problems.append(Problem(e.address, f"references missing artifact(s) "
-                                    f"{', '.join(m[:12] for m in missing)}"))
+            for r in broken:
+                state = bad.get(r, "missing")
+                ref = _label(r, entries.get(r), REF_KIND.get(e.kind, "artifact"))
+                problems.append(Problem(a, f"{_label(a, e)} references {state} {ref}", moved, r))
     return problems
 
 

@@ -111,17 +111,20 @@ def show(address: Annotated[str, typer.Argument(help="64 lowercase hex digits.")
 @user_errors
 def verify(store: StoreOpt = None,
            repair: Annotated[bool, typer.Option(
-               "--repair", help="Quarantine bad artifacts (the next compile rebuilds them).")
+               "--repair", help="Quarantine bad artifacts and the records that reference them "
+                                "(the next compile rebuilds them).")
            ] = False) -> None:
-    """Check every artifact's digests; exit 1 if any is bad."""
+    """Check every artifact's digests and references; exit 1 if a problem is left unrepaired."""
     st = open_store(store)
-    problems = maintenance.verify_all(st, repair=repair)
     n = len(st.addresses())
+    problems = maintenance.verify_all(st, repair=repair)
     for p in problems:
         tag = " (quarantined)" if p.repaired else ""
         console.print(f"[red]bad[/] {escape(p.reason)}{tag}", highlight=False)
-    console.print(f"{n} artifact(s) checked, {len(problems)} problem(s)")
-    if problems:
+    left = sum(not p.repaired for p in problems)
+    fixed = f", {len(problems) - left} repaired" if repair and problems else ""
+    console.print(f"{n} artifact(s) checked, {len(problems)} problem(s){fixed}")
+    if left:
         raise typer.Exit(1)
 
 

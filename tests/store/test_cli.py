@@ -84,7 +84,7 @@ def test_verify_finds_a_flipped_byte_and_repair_quarantines_it(root: Path) -> No
     code, out = _run("verify", "--store", str(root))
     assert code == 1 and "payload digest mismatch" in out and "1 problem(s)" in out
     code, out = _run("verify", "--repair", "--store", str(root))
-    assert code == 1 and "(quarantined)" in out
+    assert code == 0 and "(quarantined)" in out and "1 problem(s), 1 repaired" in out
     assert st.addresses() == [] and len(st.root.children("quarantine")) == 1
     assert _run("verify", "--store", str(root))[0] == 0
     code, out = _run("compile", "arm_u", "--store", str(root))  # rebuilt on demand

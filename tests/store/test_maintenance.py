@@ -15,6 +15,7 @@ from store import maintenance
 from store.artifacts import Store
 from store.ledger import LedgerWriter
 from store.parts import get_or_build_part, put_robot
+from tests.store.test_artifacts import flip_byte, payload_keys
 
 S = CompileSettings()
 ARM = REGISTRY["arm_u"]
@@ -69,11 +70,38 @@ def test_gc_by_size_deletes_unreferenced_oldest_first(local_store: Store) -> Non
     assert r0.deleted == (loose[1],)  # referenced artifacts are never deleted
 
 
-def test_verify_reports_dangling_references(local_store: Store) -> None:
-    _robot, kept, _loose = _fill(local_store)
+def test_verify_names_the_robot_that_references_a_missing_part(local_store: Store) -> None:
+    robot, kept, _loose = _fill(local_store)
     local_store.delete(kept[0])
     [p] = maintenance.verify_all(local_store)
-    assert "references missing" in p.reason
+    assert (p.address, p.ref, p.repaired) == (robot, kept[0], False)
+    assert p.reason == f"robot {robot[:12]} (r) references missing part {kept[0][:12]}"
+
+
+def _corrupt(store: Store, address: str) -> None:
+    flip_byte(store, next(k for k in payload_keys(store, address) if "/vertices/c/" in k), at=40)
+
+
+def test_verify_reports_a_corrupt_part_and_each_robot_that_references_it(store: Store) -> None:
+    robot, kept, _loose = _fill(store)
+    _corrupt(store, kept[1])
+    bad_part, bad_ref = maintenance.verify_all(store)
+    assert bad_part.address == kept[1] and bad_part.reason == (
+        f"part {kept[1][:12]} (arm_u u): payload digest mismatch")
+    assert bad_ref.reason == (f"robot {robot[:12]} (r) references corrupt part "
+                              f"{kept[1][:12]} (arm_u u)")
+    assert not (bad_part.repaired or bad_ref.repaired)
+    assert len(list(store.entries())) == 5  # without repair nothing moves
+
+
+def test_repair_quarantines_a_corrupt_part_and_the_robots_that_reference_it(store: Store) -> None:
+    robot, kept, loose = _fill(store)
+    _corrupt(store, kept[1])
+    problems = maintenance.verify_all(store, repair=True)
+    assert [(p.address, p.repaired) for p in problems] == [(kept[1], True), (robot, True)]
+    assert maintenance.verify_all(store) == []  # no record is left pointing at nothing
+    assert sorted(e.address for e in store.entries()) == sorted([kept[0], *loose])
+    assert len(store.root.children("quarantine")) == 2
 
 
 def test_summary_counts_kinds_and_sums_flushed_counters(local_store: Store) -> None:
