@@ -91,6 +91,45 @@ def test_verify_finds_a_flipped_byte_and_repair_quarantines_it(root: Path) -> No
     assert "built" in out and st.verify(a) is None
 
 
+def test_compile_after_repair_rebuilds_the_quarantined_part_of_a_robot(root: Path) -> None:
+    code, out = _run("compile", "r01", "--pitch", "2", "--store", str(root))
+    assert code == 0 and "built" in out
+    st = open_store(root)
+    [rec] = list(st.entries("robot"))
+    robot, part = rec.address, rec.refs[0]
+    m = json.loads((root / object_prefix(part) / MANIFEST).read_text())
+    chunk = root / object_prefix(part) / m["payload"] / next(
+        k for k in sorted(m["files"]) if k.startswith("vertices/c/"))
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    chunk.write_bytes(bytes(data))
+    code, out = _run("verify", "--store", str(root))
+    assert code == 1
+    assert f"robot {robot[:12]} (r01) references corrupt part {part[:12]}" in out
+    code, out = _run("verify", "--repair", "--store", str(root))
+    assert code == 0 and "2 problem(s), 2 repaired" in out
+    assert _run("verify", "--store", str(root))[0] == 0
+    code, out = _run("compile", "r01", "--pitch", "2", "--store", str(root))
+    assert code == 0 and f"{robot} robot r01 built (1 part(s) built," in out
+    assert st.verify(part) is None and st.verify(robot) is None
+    assert _run("compile", "r01", "--pitch", "2", "--store", str(root)) == (
+        0, f"{robot} robot r01 hit")
+
+
+def test_compile_of_a_robot_whose_part_is_gone_says_it_rebuilt_it(root: Path) -> None:
+    assert _run("compile", "r01", "--pitch", "2", "--store", str(root))[0] == 0
+    st = open_store(root)
+    [rec] = list(st.entries("robot"))
+    st.quarantine(rec.refs[0])  # as a read that found it corrupt does
+    code, out = _run("verify", "--store", str(root))
+    assert code == 1 and (f"robot {rec.address[:12]} (r01) references missing part "
+                          f"{rec.refs[0][:12]}") in out
+    code, out = _run("compile", "r01", "--pitch", "2", "--store", str(root))
+    assert code == 0 and "rebuilt 1 missing part(s)" in out
+    assert st.verify(rec.refs[0]) is None
+    assert _run("verify", "--store", str(root))[0] == 0
+
+
 def test_gc_dry_run_and_age(root: Path) -> None:
     assert _run("compile", "xl320", "--store", str(root))[0] == 0
     code, out = _run("gc", "--store", str(root), "--older-than", "0", "--dry-run")

@@ -17,11 +17,12 @@ from legbots_core.robot import compile_cached, compile_robot, robot_inputs
 from legbots_core.robot.urdf import to_urdf
 from legbots_core.sim.episode import simulate, task
 from store import address as addr
+from store import maintenance
 from store.artifacts import Store
 from store.cache import StoreCache
 from tests.store._child import COARSE, ROBOT
 from tests.store.conftest import child_env
-from tests.store.test_artifacts import payload_keys
+from tests.store.test_artifacts import flip_byte, payload_keys
 
 SPEC = corpus.load(ROBOT)
 
@@ -114,15 +115,75 @@ def test_a_corrupt_robot_record_is_quarantined_and_rebuilt(store: Store, plain) 
     assert len(store.root.children("quarantine")) == 1
 
 
-def test_a_robot_whose_part_is_gone_rebuilds_it_when_the_mesh_is_used(store: Store, plain) -> None:  # type: ignore[no-untyped-def]
+def _walk(robot):  # type: ignore[no-untyped-def]
+    res = simulate(robot, {}, task("walk", 0.1), seed=3)
+    return res.status, {k: float(v).hex() for k, v in res.terms.items()}
+
+
+def _corrupt_part(store: Store, address: str) -> None:
+    """Flip a byte in the middle of the part's first vertex chunk on the root."""
+    flip_byte(store, next(k for k in payload_keys(store, address) if "/vertices/c/" in k), at=40)
+
+
+def test_after_repair_quarantines_a_used_part_the_next_compile_rebuilds_only_it(
+        store: Store, plain) -> None:  # type: ignore[no-untyped-def]
+    address, first = compile_cached(SPEC, REGISTRY, StoreCache(store), None, COARSE)
+    before = _walk(first)
+    rec = store.get(address)
+    assert rec is not None
+    part = rec.refs[0]
+    _corrupt_part(store, part)
+    problems = maintenance.verify_all(store, repair=True)
+    assert [(p.address, p.repaired) for p in problems] == [(part, True), (address, True)]
+    assert problems[1].reason.startswith(f"robot {address[:12]} ({ROBOT}) references corrupt "
+                                         f"part {part[:12]}")
+    assert maintenance.verify_all(store) == []
+    st0 = store.stats()
+    again, robot = compile_cached(SPEC, REGISTRY, StoreCache(store), None, COARSE)
+    st = store.stats()
+    assert again == address
+    assert st.misses - st0.misses == 2  # the robot record and the one part, nothing else
+    assert st.hits - st0.hits > 0  # the intact parts are loaded
+    assert store.verify(part) is None and store.verify(address) is None
+    assert maintenance.verify_all(store) == []
+    _same_robot(robot, plain)
+    assert _walk(robot) == before  # bit-identical to the walk before the corruption
+
+
+def test_a_hit_whose_part_is_gone_rebuilds_the_part_before_any_mesh_is_used(
+        store: Store, plain) -> None:  # type: ignore[no-untyped-def]
     address, _ = compile_cached(SPEC, REGISTRY, StoreCache(store), None, COARSE)
     rec = store.get(address)
     assert rec is not None
     key, gone = next(iter(rec.attrs["meta"]["meshes"].items()))
-    store.delete(gone)
-    _, loaded = compile_cached(SPEC, REGISTRY, StoreCache(store), None, COARSE)
+    assert store.quarantine(gone)  # as a read that found it corrupt would have
+    st0 = store.stats()
+    again, loaded = compile_cached(SPEC, REGISTRY, StoreCache(store), None, COARSE)
+    st = store.stats()
+    assert again == address
+    assert store.verify(gone) is None  # built again and published by the compile itself
+    assert (st.incomplete - st0.incomplete, st.misses - st0.misses) == (1, 2)
+    assert maintenance.verify_all(store) == []
     assert np.array_equal(loaded.meshes[key].vertices, plain.meshes[key].vertices)
-    assert store.verify(gone) is None  # built again and published
+    st1 = store.stats()
+    compile_cached(SPEC, REGISTRY, StoreCache(store), None, COARSE)
+    assert (store.stats().hits - st1.hits, store.stats().misses - st1.misses) == (1, 0)
+
+
+def test_a_corrupt_part_found_when_its_mesh_loads_is_quarantined_and_rebuilt(
+        store: Store, plain) -> None:  # type: ignore[no-untyped-def]
+    address, _ = compile_cached(SPEC, REGISTRY, StoreCache(store), None, COARSE)
+    rec = store.get(address)
+    assert rec is not None
+    key, part = next(iter(rec.attrs["meta"]["meshes"].items()))
+    _corrupt_part(store, part)
+    st0 = store.stats()
+    _, loaded = compile_cached(SPEC, REGISTRY, StoreCache(store), None, COARSE)
+    assert store.stats().hits - st0.hits == 1  # published parts: a hit, no payload read
+    assert np.array_equal(loaded.meshes[key].vertices, plain.meshes[key].vertices)
+    assert store.stats().corrupt - st0.corrupt == 1
+    assert store.verify(part) is None and maintenance.verify_all(store) == []
+    assert len(store.root.children("quarantine")) == 1
 
 
 def test_without_a_store_the_robot_compiles_and_has_no_address(plain) -> None:  # type: ignore[no-untyped-def]
