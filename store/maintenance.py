@@ -1,5 +1,9 @@
 """Store maintenance: summary, verification with repair, garbage collection.
 
+``verify_all`` checks every artifact and every reference; its repair
+quarantines bad artifacts and the records that reference them (so no record
+is left pointing at nothing) and leaves the rebuild to the next compile.
+
 ``gc`` keeps every artifact that a run ledger references (the robots named by
 evaluation records) and, transitively, every artifact those reference (their
 parts: the Merkle edges). Of the rest it deletes those older than a given age

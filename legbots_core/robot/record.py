@@ -9,7 +9,11 @@ source digest and quantized parameters, the compile settings and a digest of
 the compiler's own sources. Whatever changes a compiled robot changes its key.
 
 On a hit the robot is rebuilt from the record alone; meshes (which the
-simulation never reads) load lazily from their part records on first use.
+simulation never reads) load lazily from their part records on first use. A
+record whose parts are not all in the store is not a hit (see
+:meth:`~legbots_core.cache.CompileCache.robot`): the robot is compiled again,
+which rebuilds the missing parts; a part found corrupt when its mesh loads
+has the same effect (:class:`LazyMeshes`).
 """
 
 from __future__ import annotations
@@ -203,9 +207,10 @@ def compile_cached(spec: RobotSpec, registry: Registry, cache: CompileCache,
     """``compile_robot`` through ``cache``: (the robot record's address, the robot).
 
     A hit reads one robot record (no CSG build, no part read until a mesh is
-    used; the file is checked against the registry only on a miss); a miss
-    compiles through ``cache.solid`` (so only parts whose inputs changed are
-    built) and publishes the robot record.
+    used; the file is checked against the registry only on a miss); a miss, or
+    a record some of whose parts are gone, compiles through ``cache.solid`` (so
+    only parts whose inputs changed or that are missing are built) and
+    publishes the robot record.
 
     Raises:
         RobotFileError: invalid file, parameter values or geometry.
