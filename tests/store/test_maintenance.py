@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -124,3 +125,13 @@ def test_gc_keeps_an_old_part_that_a_young_unlogged_robot_uses(local_store: Stor
     assert r.deleted == () and local_store.verify(old) is None
     assert maintenance.verify_all(local_store) == []
     assert robot in {e.address for e in local_store.entries("robot")}
+
+
+def test_summary_counts_a_stats_file_written_before_a_counter_existed(local_store: Store) -> None:
+    old = {"hits": 2, "misses": 1, "corrupt": 0, "bytes_read": 10, "bytes_written": 20,
+           "build_s": 0.5, "hit_rate": 2 / 3}  # no "incomplete"
+    local_store.root.write("stats/old.json", json.dumps(old).encode())
+    local_store.count(incomplete=1, misses=1)
+    local_store.flush_stats()
+    st = maintenance.summary(local_store).stats
+    assert (st.hits, st.misses, st.incomplete, st.build_s) == (2, 2, 1, 0.5)
