@@ -111,17 +111,20 @@ def show(address: Annotated[str, typer.Argument(help="64 lowercase hex digits.")
 @user_errors
 def verify(store: StoreOpt = None,
            repair: Annotated[bool, typer.Option(
-               "--repair", help="Quarantine bad artifacts (the next compile rebuilds them).")
+               "--repair", help="Quarantine bad artifacts and the records that reference them "
+                                "(the next compile rebuilds them).")
            ] = False) -> None:
-    """Check every artifact's digests; exit 1 if any is bad."""
+    """Check every artifact's digests and references; exit 1 if a problem is left unrepaired."""
     st = open_store(store)
-    problems = maintenance.verify_all(st, repair=repair)
     n = len(st.addresses())
+    problems = maintenance.verify_all(st, repair=repair)
     for p in problems:
         tag = " (quarantined)" if p.repaired else ""
         console.print(f"[red]bad[/] {escape(p.reason)}{tag}", highlight=False)
-    console.print(f"{n} artifact(s) checked, {len(problems)} problem(s)")
-    if problems:
+    left = sum(not p.repaired for p in problems)
+    fixed = f", {len(problems) - left} repaired" if repair and problems else ""
+    console.print(f"{n} artifact(s) checked, {len(problems)} problem(s){fixed}")
+    if left:
         raise typer.Exit(1)
 
 
@@ -168,9 +171,11 @@ def compile_(name: Annotated[str, typer.Argument(
         before = st.stats()
         address, robot = compile_cached(corpus.load(name), REGISTRY, cache, values, settings)
         after = st.stats()
-        state = "hit" if after.misses == before.misses else (
-            f"built ({after.misses - before.misses - 1} part(s) built, "
-            f"{after.hits - before.hits} reused)")
+        built, reused = after.misses - before.misses - 1, after.hits - before.hits
+        state = ("hit" if after.misses == before.misses
+                 else f"rebuilt {built} missing part(s) ({reused} reused)"
+                 if after.incomplete > before.incomplete
+                 else f"built ({built} part(s) built, {reused} reused)")
         console.print(f"{address}  robot {escape(robot.name)}  {state}", highlight=False)
         st.flush_stats()
         return
