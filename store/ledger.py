@@ -1,9 +1,22 @@
 """Run ledgers: an append-only JSON-lines record of one optimization run.
 
 Each record is one JSON object with ``type`` (``evaluation``, ``generation``,
-``checkpoint``, ``run``, ``problem``, ``finished`` or ``note``), a ``seq`` number
-counting from 0 and the record's fields. One writer per run; readers may read while
-the run goes on (:func:`read` with ``offset`` continues where the last read stopped).
+``checkpoint``, ``run``, ``problem``, ``finished``, ``note`` or any other a caller
+appends), a ``seq`` number counting from 0, the record's fields, and the two fields of
+its digest chain (:mod:`store.ledger_chain`): ``prev``, the ``digest`` of the record
+before it, and ``digest``, the sha256 of its canonical JSON without ``digest``. The
+writer seals every record it appends, so the chain is no concern of its callers.
+One writer per run; readers may read while the run goes on (:func:`read` with
+``offset`` continues where the last read stopped, without verifying); :func:`verify`
+walks the chain and names the first record that does not hold.
+
+A writer opening a ledger whose chain does not hold (a record edited, a line of
+garbage, a record missing) refuses with :class:`LedgerCorrupt`, naming the file (or
+object) and line, unless asked to repair: then the whole ledger is first copied aside
+(``ledger.jsonl.corrupt-<n>``, or ``ledger.corrupt-<n>/`` on an object store) and cut
+back to the records before the fault, which the writer continues from. A torn last
+line is not a fault (see below). Ledgers written before the chain have no digests and
+are refused the same way (their first record is the fault).
 Every function takes the store root as a local directory (a :class:`~pathlib.Path`)
 or a root object of :mod:`store.roots`; the layout depends on the kind of root.
 
@@ -19,7 +32,8 @@ the ledger truncates that torn tail before appending, so earlier records are nev
 touched. The kernel releases the ``flock`` when the writer dies. A checkpoint blob is
 named by the first 16 hex digits of its sha256 and written before its record: a crash
 in between leaves the previous checkpoint whole; the previous blob is deleted once the
-new record is durable.
+new record is durable. The checkpoint record carries the blob's sha256 (and so does the
+chain), so a tampered blob is refused on load (:class:`CheckpointError`).
 
 **Object stores** (S3 and any other fsspec URL) cannot append, so records are
 objects, each written whole by one PUT::
@@ -60,6 +74,15 @@ from typing import Any, BinaryIO
 
 from legbots_core.cache import CacheError
 from store import address as addr
+from store.ledger_chain import (
+    SEALS,
+    Fault,
+    Verified,
+    canonical,
+    seal,
+    verify_file,
+    verify_objects,
+)
 from store.roots import FsspecRoot, LocalRoot
 
 _RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,79}")
@@ -75,6 +98,22 @@ LedgerRoot = Path | LocalRoot | FsspecRoot
 
 class LedgerError(CacheError):
     """A ledger that cannot be opened or written (bad run id, second writer)."""
+
+
+class LedgerCorrupt(LedgerError):
+    """A ledger whose digest chain does not hold (one line: where, which record, what).
+
+    Attributes:
+        fault: the first record that does not verify.
+    """
+
+    def __init__(self, run_id: str, fault: Fault) -> None:
+        super().__init__(f"run {run_id!r}: ledger {fault}")
+        self.fault = fault
+
+
+class CheckpointError(LedgerError):
+    """A recorded checkpoint whose blob is missing or differs from its sha256."""
 
 
 def _check_run_id(run_id: str) -> str:
@@ -219,6 +258,47 @@ def read(root: LedgerRoot, run_id: str, offset: int = 0) -> Records:
     return Records(tuple(out), offset + end, torn, skipped)
 
 
+def _object_files(root: FsspecRoot, run_id: str, attempts: int = 5
+                  ) -> tuple[list[tuple[int, int, str]], dict[str, bytes]]:
+    """Every record object of a run (first, last, key) and its bytes."""
+    segs = _segments(root, run_id)
+    if not segs and not root.exists(f"{run_key(run_id)}/writer.json"):
+        raise LedgerError(f"no ledger for run {run_id!r} in {root.url}")
+    try:
+        return segs, root.read_many([key for _, _, key in segs])
+    except FileNotFoundError as e:  # merged away between listing and reading: list again
+        if attempts <= 1:
+            raise LedgerError(f"run {run_id!r}: ledger objects keep vanishing ({e})") from e
+        return _object_files(root, run_id, attempts - 1)
+
+
+def _verify_objects(root: FsspecRoot, segs: list[tuple[int, int, str]],
+                    files: Mapping[str, bytes]) -> Verified:
+    return verify_objects([(first, key, files[key]) for first, _, key in segs],
+                          lambda key, n: f"{root.url}/{key} line {n}")
+
+
+def verify(root: LedgerRoot, run_id: str) -> Verified:
+    """Read a whole ledger and check its chain (see :mod:`store.ledger_chain`).
+
+    Returns:
+        the records that verify, the first fault (None if the chain holds), torn bytes.
+
+    Raises:
+        LedgerError: bad run id or no such run.
+    """
+    local = _local(root)
+    if local is None:
+        obj = _objects(root)
+        return _verify_objects(obj, *_object_files(obj, run_id))
+    path = run_dir(local, run_id) / LEDGER
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise LedgerError(f"no ledger for run {run_id!r} in {local}") from None
+    return verify_file(data, lambda n: f"{path} line {n}")
+
+
 def runs(root: LedgerRoot) -> list[str]:
     """The run ids that have a ledger under ``root``."""
     local = _local(root)
@@ -312,7 +392,7 @@ def writer_active(root: LedgerRoot, run_id: str) -> bool:
 class _FileSink:
     """A local ledger file under an exclusive ``flock``."""
 
-    def __init__(self, root: Path, run_id: str) -> None:
+    def __init__(self, root: Path, run_id: str, repair: bool) -> None:
         self.dir = run_dir(root, run_id)
         self.dir.mkdir(parents=True, exist_ok=True)
         self._lock = open(self.dir / "lock", "a+b")  # held for the writer's life
@@ -324,12 +404,34 @@ class _FileSink:
         self._f: BinaryIO = open(self.dir / LEDGER, "a+b")
         self._f.seek(0)
         data = self._f.read()
-        end = data.rfind(b"\n") + 1
-        if end < len(data):  # a torn last line from a crash: drop it, keep the rest
-            self._f.truncate(end)
-        self.torn_dropped = len(data) - end
-        self.seq = sum(1 for _ in data[:end].splitlines())
-        self.records = _parse(data[:end])[0]  # what the ledger held when the writer opened
+        path = self.dir / LEDGER
+        got = verify_file(data, lambda n: f"{path} line {n}")
+        self.repaired: tuple[Fault, str] | None = None
+        keep = len(data) - got.torn  # a torn last line from a crash: drop it, keep the rest
+        if got.fault is not None:
+            if not repair:
+                self.close()
+                raise LedgerCorrupt(run_id, got.fault)
+            assert got.fault.offset is not None
+            self.repaired = got.fault, self._set_aside(data)
+            keep = got.fault.offset
+        if keep < len(data):
+            self._f.truncate(keep)
+            os.fsync(self._f.fileno())
+        self.torn_dropped = got.torn
+        self.verified = got  # what the ledger held when the writer opened
+
+    def _set_aside(self, data: bytes) -> str:
+        """Copy the whole ledger to ``ledger.jsonl.corrupt-<n>`` (the first free n)."""
+        n = 1
+        while (self.dir / f"{LEDGER}.corrupt-{n}").exists():
+            n += 1
+        aside = self.dir / f"{LEDGER}.corrupt-{n}"
+        with open(aside, "xb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        return str(aside)
 
     def record(self, seq: int, line: bytes) -> None:
         self._f.write(line)
@@ -363,7 +465,7 @@ class _FileSink:
 class _ObjectSink:
     """Record objects and a renewed lease on an object store (see the module docstring)."""
 
-    def __init__(self, root: FsspecRoot, run_id: str) -> None:
+    def __init__(self, root: FsspecRoot, run_id: str, repair: bool) -> None:
         self.root, self.run_id, self.base = root, run_id, run_key(run_id)
         holder = _lease_holder(_lease(root, run_id), time.time())
         if holder is not None:
@@ -376,19 +478,42 @@ class _ObjectSink:
         self._thread = threading.Thread(target=self._keep_lease, daemon=True,
                                         name=f"ledger-lease-{run_id}")
         self._thread.start()
+        self.repaired: tuple[Fault, str] | None = None
         try:
-            got, segs = _read_listed(root, run_id, 0)
+            segs, files = _object_files(root, run_id)
+            got = _verify_objects(root, segs, files)
             self.torn_dropped = got.torn
-            self.records = list(got.records)  # what the ledger held when the writer opened
-            self.seq = got.records[-1]["seq"] + 1 if got.records else 0
             # one-record objects not yet merged (a crash before the checkpoint that merges
             # them), and merged ones a crash left behind: both go into the next merge
             singles = {first for first, last, _ in segs if first == last}
             self._pending: list[tuple[int, bytes]] = [
                 (int(r["seq"]), _line(r)) for r in got.records if r["seq"] in singles]
+            if got.fault is not None:
+                if not repair:
+                    raise LedgerCorrupt(run_id, got.fault)
+                self.repaired = got.fault, self._cut(segs, files, got)
+            self.verified = got  # what the ledger held when the writer opened
         except BaseException:
             self.close()
             raise
+
+    def _cut(self, segs: list[tuple[int, int, str]], files: Mapping[str, bytes],
+             got: Verified) -> str:
+        """Copy every record object to ``ledger.corrupt-<n>/``, keep only ``got.records``."""
+        taken = [int(m.group(1)) for name in self.root.children(self.base)
+                 if (m := re.fullmatch(r"ledger\.corrupt-([0-9]+)", name))]
+        aside = f"{self.base}/ledger.corrupt-{max(taken, default=0) + 1}"
+        for _, _, key in segs:
+            self.root.write(f"{aside}/{key.rsplit('/', 1)[1]}", files[key])
+        keep = None
+        if got.records:  # the good records as one segment, written before the rest goes
+            keep = f"{self.base}/ledger/{0:012d}-{len(got.records) - 1:012d}.jsonl"
+            self.root.write(keep, b"".join(_line(r) for r in got.records))
+        for _, _, key in segs:
+            if key != keep:
+                self.root.remove(key)
+        self._pending = []
+        return f"{self.root.url}/{aside}"
 
     def _renew(self) -> None:
         """Renew the lease, unless another writer took it (then this writer is done)."""
@@ -465,8 +590,7 @@ def _blob_file(name: str, sha256: str) -> str:
 
 
 def _line(rec: Mapping[str, Any]) -> bytes:
-    return (json.dumps(rec, sort_keys=True, separators=(",", ":"), allow_nan=False)
-            + "\n").encode()
+    return canonical(rec) + b"\n"
 
 
 class LedgerWriter:
@@ -475,24 +599,34 @@ class LedgerWriter:
     Args:
         root: the store root (a local directory or an object store).
         run_id: the run's name (letters, digits, ``_.-``).
+        repair: if the ledger's chain does not hold, copy the ledger aside and cut it back
+            to the records before the fault (else refuse).
 
     Attributes:
         seq: the seq of the next record.
         torn_dropped: bytes of a torn last record found (and dropped) on opening.
+        records: the (verified) records the ledger held when the writer opened.
+        repaired: (the fault, where the copy of the ledger went) if it was repaired.
 
     Raises:
+        LedgerCorrupt: the chain does not hold and ``repair`` is false.
         LedgerError: bad run id, or another process is writing this run.
     """
 
-    def __init__(self, root: LedgerRoot, run_id: str) -> None:
+    def __init__(self, root: LedgerRoot, run_id: str, *, repair: bool = False) -> None:
         local = _local(root)
         self._sink: _FileSink | _ObjectSink = (
-            _FileSink(local, run_id) if local is not None else _ObjectSink(_objects(root), run_id))
-        self.seq = self._sink.seq
+            _FileSink(local, run_id, repair) if local is not None
+            else _ObjectSink(_objects(root), run_id, repair))
+        got = self._sink.verified
+        self.records = got.records
+        self.seq = len(self.records)
+        self._prev = got.head
         self.torn_dropped = self._sink.torn_dropped
+        self.repaired = self._sink.repaired
         self.run_id = run_id
         self._blobs = {str(r["name"]): str(r["sha256"])  # checkpoint -> its latest blob's sha
-                       for r in self._sink.records if r.get("type") == "checkpoint"}
+                       for r in self.records if r.get("type") == "checkpoint"}
 
     def __enter__(self) -> LedgerWriter:
         return self
@@ -511,10 +645,15 @@ class LedgerWriter:
         """Append one record (durable when this returns); returns its ``seq``.
 
         Raises:
-            LedgerError: fields that are not JSON-able (NaN and infinities become null).
+            LedgerError: fields that are not JSON-able (NaN and infinities become null), or
+                that the writer sets itself (``type``, ``seq``, ``prev``, ``digest``).
         """
-        rec = {"type": type_, "seq": self.seq, **_jsonable(dict(fields))}
+        sealed = sorted(set(fields) & set(SEALS))
+        if sealed:
+            raise LedgerError(f"a record cannot set {sealed}: the ledger writer sets them")
+        rec = seal({"type": type_, "seq": self.seq, **_jsonable(dict(fields))}, self._prev)
         self._sink.record(self.seq, _line(rec))
+        self._prev = rec["digest"]
         self.seq += 1
         return int(rec["seq"])
 
@@ -556,14 +695,22 @@ class LedgerWriter:
         return seq
 
 
-def load_checkpoint(root: LedgerRoot, run_id: str, name: str | None = None) -> bytes | None:
+def load_checkpoint(root: LedgerRoot, run_id: str, name: str | None = None,
+                    records: tuple[dict[str, Any], ...] | None = None) -> bytes | None:
     """The latest (or the named) recorded checkpoint, verified; None if there is none.
 
+    Args:
+        root: the store root.
+        run_id: the run.
+        name: the checkpoint's name (None: the latest of any name).
+        records: the run's records if already read (e.g. verified); else they are read.
+
     Raises:
-        LedgerError: the blob is missing or its sha256 differs from the record.
+        CheckpointError: the blob is missing or its sha256 differs from the record.
+        LedgerError: a bad checkpoint name in the ledger.
     """
-    recs = [r for r in read(root, run_id).records if r.get("type") == "checkpoint"
-            and (name is None or r.get("name") == name)]
+    recs = [r for r in (read(root, run_id).records if records is None else records)
+            if r.get("type") == "checkpoint" and (name is None or r.get("name") == name)]
     if not recs:
         return None
     rec = recs[-1]
@@ -582,9 +729,10 @@ def load_checkpoint(root: LedgerRoot, run_id: str, name: str | None = None) -> b
         except FileNotFoundError:
             continue
     if data is None:
-        raise LedgerError(f"run {run_id!r}: checkpoint {rec['name']!r} is missing")
+        raise CheckpointError(f"run {run_id!r}: checkpoint {rec['name']!r} is missing")
     if hashlib.sha256(data).hexdigest() != rec["sha256"]:
-        raise LedgerError(f"run {run_id!r}: checkpoint {rec['name']!r} is corrupt")
+        raise CheckpointError(f"run {run_id!r}: checkpoint {rec['name']!r} is corrupt "
+                              "(its sha256 differs from the ledger's)")
     return data
 
 
