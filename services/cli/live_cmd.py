@@ -14,7 +14,7 @@ import typer
 from legbots_core.errors import LegbotsError
 from legbots_core.sim.episode import simulate, task
 from services import streaming as st
-from services.cli.common import StoreOpt, console, user_errors
+from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.evaluation import (
     EvalRequest,
     WorkerContext,
@@ -209,7 +209,14 @@ def replay(
     if best and eval_id is not None:
         raise LegbotsError("--best and --eval exclude each other")
     st.chunk(run)
-    problem, rec = pick_evaluation(ledgers.read(open_root(store), run).records, run, eval_id)
+    root = open_root(store)
+    got = ledgers.verify(root, run)
+    records = got.records
+    if got.fault is not None:  # replay is the independent check: go on, say it is not trusted
+        err_console.print(f"warning: run {run}: ledger {got.fault}; replaying the records as "
+                          "they stand", markup=False, highlight=False)
+        records = ledgers.read(root, run).records
+    problem, rec = pick_evaluation(records, run, eval_id)
     req = ledger_request(problem, rec)
     live = None if no_stream else st.RunStream(run, st.endpoint(stream))
     try:
@@ -222,13 +229,16 @@ def replay(
     finally:
         if live is not None:
             live.close()
-    same = _as_logged(out["terms"]) == rec.get("terms")
+    same_terms = _as_logged(out["terms"]) == rec.get("terms")
+    same_score = _as_logged({"score": out["score"]})["score"] == rec.get("score")
+    verdict = ("score and terms bit-identical to the ledger" if same_score and same_terms
+               else "score DIFFERS from the ledger, terms bit-identical" if same_terms
+               else "terms DIFFER from the ledger, score bit-identical" if same_score
+               else "score and terms DIFFER from the ledger")
     console.print(f"{req.candidate_id}: {out['status']}, score {out['score']:.6g} "
-                  f"(ledger {rec.get('score')}); terms "
-                  f"{'bit-identical to the ledger' if same else 'DIFFER from the ledger'}",
-                  highlight=False)
+                  f"(ledger {rec.get('score')}); {verdict}", highlight=False)
     if "recording" in out:
         console.print(f"trajectory: {out['recording']}", highlight=False)
-    if not same:
+    if not (same_score and same_terms):
         raise typer.Exit(1)
 

@@ -1,0 +1,102 @@
+"""The CLI against ledgers that do not verify: replay fails on a score, submit refuses."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from services.cli.app import app
+from services.evaluation import EvalRequest, WorkerContext, evaluate_request, single_blas_thread
+from store import ledger as ledgers
+from store.ledger import LedgerWriter
+from store.ledger_chain import seal
+from tests.services.conftest import TINY
+from tests.services.test_service import setup
+
+runner = CliRunner()
+RUN = "replay-run"
+
+
+def cli(*args: str) -> tuple[int, str]:
+    r = runner.invoke(app, list(args))
+    return r.exit_code, " ".join(r.output.split())
+
+
+@pytest.fixture(scope="module")
+def replayable(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A store with one run whose ledger holds a real evaluation (0.3 s of r01 walking)."""
+    root = tmp_path_factory.mktemp("replay")
+    single_blas_thread()
+    req = EvalRequest("r000.default.g0000.c000", "r01", {"L1": 60.0}, {"freq": 1.7}, "walk",
+                      0.3)
+    rec = evaluate_request(req, WorkerContext(str(root)))
+    assert rec["status"] == "ok"
+    with LedgerWriter(root, RUN) as log:
+        log.append("problem", {"robot": req.robot, "task": req.task,
+                               "duration_s": req.duration_s, "simulation": {},
+                               "seed": req.seed})
+        log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec["score"],
+                                  "terms": rec["terms"], "status": rec["status"],
+                                  "seed": req.seed, "params": {"L1": 60.0, "freq": 1.7}})
+    return root
+
+
+def _rewrite(path: Path, line: int, change: dict[str, object], reseal: bool) -> None:
+    """Change fields of one ledger line; ``reseal``: recompute its digest (a forger)."""
+    lines = path.read_bytes().splitlines()
+    rec = {**json.loads(lines[line - 1]), **change}
+    if reseal:
+        rec = seal({k: v for k, v in rec.items() if k not in ("prev", "digest")}, rec["prev"])
+    lines[line - 1] = json.dumps(rec, sort_keys=True, separators=(",", ":")).encode()
+    path.write_bytes(b"\n".join(lines) + b"\n")
+
+
+def _replay(root: Path) -> tuple[int, str]:
+    return cli("replay", RUN, "--best", "--fast", "--no-stream", "--store", str(root))
+
+
+def test_replay_of_an_untouched_ledger_passes(replayable: Path) -> None:
+    code, out = _replay(replayable)
+    assert code == 0, out
+    assert "score and terms bit-identical to the ledger" in out and "warning" not in out
+
+
+@pytest.mark.parametrize("reseal", [False, True], ids=["hand-edit", "resealed"])
+def test_replay_fails_when_the_ledger_score_differs(replayable: Path, tmp_path: Path,
+                                                    reseal: bool) -> None:
+    """The reported case: a better score written over the ledger's (terms left alone)."""
+    root = tmp_path / "store"
+    (root / "runs").mkdir(parents=True)
+    (root / "runs" / RUN).mkdir()
+    ledger = ledgers.run_dir(replayable, RUN) / ledgers.LEDGER
+    (ledgers.run_dir(root, RUN) / ledgers.LEDGER).write_bytes(ledger.read_bytes())
+    _rewrite(ledgers.run_dir(root, RUN) / ledgers.LEDGER, 2, {"score": 1e-05}, reseal)
+    code, out = _replay(root)
+    assert code == 1, out
+    assert "(ledger 1e-05); score DIFFERS from the ledger, terms bit-identical" in out
+    if reseal:  # a forged chain holds: the replay alone catches it
+        assert "warning" not in out
+    else:
+        assert "ledger.jsonl line 2 (record 1): digest mismatch" in out
+
+
+def test_submit_refuses_a_ledger_edited_by_hand_naming_the_line(tmp_path: Path) -> None:
+    """Refused before anything runs (no Ray is needed to find out)."""
+    exp = tmp_path / "tiny.toml"
+    exp.write_text(TINY)
+    store = tmp_path / "store"
+    rid = setup()[0]
+    with LedgerWriter(store, rid) as log:
+        log.append("run", {"run_id": rid})
+        log.append("evaluation", {"candidate_id": "r000.default.g0000.c000", "score": 0.2,
+                                  "status": "ok"})
+        log.append("generation", {"generation": 1, "stats": {}})
+    _rewrite(ledgers.run_dir(store, rid) / ledgers.LEDGER, 2, {"score": 1e-05}, reseal=False)
+    code, out = cli("submit", str(exp), "--store", str(store), "--quiet", "--no-dashboard")
+    assert code == 2, out
+    assert f"run {rid}: ledger " in out and "ledger.jsonl line 2 (record 1): digest mismatch" in out
+    assert "--repair-ledger" in out and "Traceback" not in out
+    assert not (ledgers.run_dir(store, rid) / f"{ledgers.LEDGER}.corrupt-1").exists()
