@@ -16,10 +16,17 @@ The final result depends only on the experiment: not on the number of workers,
 nor on completion order, nor on interruptions (the strategy resumes from its
 last checkpoint and re-asks the same generation; the ledger serves what was
 already evaluated).
+
+A resumed run trusts only a ledger whose digest chain holds (:func:`store.ledger.verify`):
+a record edited or garbled refuses the resume, naming the file and line (repairing is the
+caller's explicit choice, ``legbots submit --repair-ledger``). A strategy checkpoint that
+is missing or corrupt is rebuilt from the ledger (:func:`rebuild_strategy`): the seeded
+strategy asks each recorded generation again and is told the recorded values.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -32,7 +39,9 @@ from legbots_core.experiment_bind import SearchSpace
 from legbots_core.strategy import Candidate, Strategy, StrategySettings
 from services.evaluation import CODE_VERSION, EvalRequest, ledger_request
 from store import ledger as ledgers
-from store.ledger import LedgerRoot
+from store.ledger import CheckpointError, LedgerCorrupt, LedgerRoot
+
+log = logging.getLogger("legbots.coordinator")
 
 
 class Pool(Protocol):
@@ -132,8 +141,41 @@ class Progress:
 
 
 def _penalized_value(rec: Mapping[str, Any]) -> float:
-    v = float(rec["score"])
+    v = math.inf if rec["score"] is None else float(rec["score"])  # the ledger's null: ±inf/NaN
     return v if math.isfinite(v) else 5e9
+
+
+def rebuild_strategy(settings: StrategySettings, problem: Problem,
+                     records: tuple[dict[str, Any], ...]) -> Strategy:
+    """The strategy after the run's recorded generations, from the ledger alone.
+
+    The seeded strategy asks each generation again (the same candidates: asking is
+    deterministic) and is told the value the run told it: the penalized score of the
+    candidate's own evaluation record, else of the record its memo key was served from
+    (as :meth:`Coordinator.run` takes them). One ``generation`` record is written after
+    each tell, so their count is the number of tells to replay.
+
+    Raises:
+        CheckpointError: a candidate of a recorded generation has no evaluation in the
+            ledger (it was written by other code or other settings).
+    """
+    evals = [r for r in records if r.get("type") == "evaluation"]
+    by_id = {r["candidate_id"]: r for r in evals}
+    memo = {r["memo_key"]: r for r in evals if r.get("memo_key")}
+    strategy = Strategy(settings)
+    for g in range(sum(r.get("type") == "generation" for r in records)):
+        if strategy.finished:
+            raise CheckpointError(f"the ledger records more generations than the strategy "
+                                  f"asks ({g} asked): it cannot be rebuilt")
+        values = {}
+        for c in strategy.ask():
+            rec = by_id.get(c.id) or memo.get(problem.request(c).memo_key())
+            if rec is None:
+                raise CheckpointError(f"candidate {c.id} of generation {g} has no evaluation "
+                                      "in the ledger: the strategy cannot be rebuilt")
+            values[c.id] = _penalized_value(rec)
+        strategy.tell(values)
+    return strategy
 
 
 class Coordinator:
@@ -162,29 +204,56 @@ class Coordinator:
         self._stop = False
         self.meta = dict(meta or {})
         self.progress = Progress(max_evaluations=settings.max_evaluations)
+        self.rebuilt: str | None = None  # why the strategy was rebuilt from the ledger, if it was
 
     def stop(self) -> None:
         """Ask the loop to stop at the next generation boundary (resumable)."""
         self._stop = True
 
     def _restore(self) -> tuple[Strategy, dict[str, dict[str, Any]]]:
-        """The strategy from its last checkpoint, and the ledger's evaluations by memo key."""
+        """The strategy from its last checkpoint, and the ledger's evaluations by memo key.
+
+        Raises:
+            LedgerCorrupt: the ledger's chain does not hold (nothing is resumed from it).
+        """
         memo: dict[str, dict[str, Any]] = {}
-        blob = None
         generations = 0
+        strategy = None
         if self.run_id in ledgers.runs(self.root):
-            for r in ledgers.read(self.root, self.run_id).records:
+            got = ledgers.verify(self.root, self.run_id)
+            if got.fault is not None:
+                raise LedgerCorrupt(self.run_id, got.fault)
+            for r in got.records:
                 if r.get("type") == "evaluation" and r.get("memo_key"):
                     memo[r["memo_key"]] = r
                 generations += r.get("type") == "generation"
-            blob = ledgers.load_checkpoint(self.root, self.run_id, "strategy")
-        strategy = (Strategy.restore(blob, expected=self.settings) if blob is not None
-                    else Strategy(self.settings))
+            strategy = self._checkpointed(got.records, generations)
+        strategy = strategy or Strategy(self.settings)
         for rec in memo.values():
             self._track_best(rec, lambda r=rec: self.problem.request_of(r).as_dict())
         self.progress.generation = generations
         self.progress.evaluations = strategy.status.evaluations
         return strategy, memo
+
+    def _checkpointed(self, records: tuple[dict[str, Any], ...],
+                      generations: int) -> Strategy | None:
+        """The strategy of the last checkpoint, rebuilt if its blob is missing or corrupt
+        (or was never written after a recorded generation); None for a run not begun."""
+        try:
+            blob = ledgers.load_checkpoint(self.root, self.run_id, "strategy", records)
+        except CheckpointError as e:
+            reason = str(e)
+        else:
+            if blob is not None:
+                return Strategy.restore(blob, expected=self.settings)
+            if generations == 0:
+                return None
+            reason = f"run {self.run_id!r}: no strategy checkpoint after {generations} generations"
+        strategy = rebuild_strategy(self.settings, self.problem, records)
+        log.warning("%s: strategy rebuilt from the %d generations of the ledger", reason,
+                    generations)
+        self.rebuilt = reason
+        return strategy
 
     def _track_best(self, rec: Mapping[str, Any],
                     request: Callable[[], dict[str, Any]]) -> None:

@@ -10,6 +10,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.live import Live
+from rich.markup import escape
 
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment_bind import strategy_settings
@@ -41,8 +42,33 @@ def _workers(exp: Experiment, override: int | None) -> int:
     return int(exp.workers)
 
 
+def check_ledger(root: LocalRoot | FsspecRoot, rid: str, repair: bool) -> None:
+    """Resume only from a ledger whose chain holds: refuse, or (``repair``) cut it back.
+
+    Repairing copies the whole ledger aside and keeps the records before the first one
+    that does not verify; the run goes on from there (what was cut is evaluated again).
+
+    Raises:
+        LegbotsError: the chain does not hold and ``repair`` is false (one line: the
+            ledger file and line, what is wrong, how to go on).
+    """
+    fault = ledgers.verify(root, rid).fault
+    if fault is None:
+        return
+    if not repair:
+        raise LegbotsError(f"run {rid}: ledger {fault}; resubmit with --repair-ledger to "
+                           f"resume from the {fault.seq} records before it (the ledger is "
+                           "kept aside), or with --restart")
+    with ledgers.LedgerWriter(root, rid, repair=True) as w:
+        fault, aside = w.repaired or (fault, "")
+    console.print(escape(f"warning: run {rid}: ledger {fault}; resuming from the {fault.seq} "
+                         f"records before it (the whole ledger was kept as {aside})"),
+                  highlight=False)
+
+
 def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
-              dashboard: bool, quiet: bool, stream: str | None = None) -> dict[str, Any]:
+              dashboard: bool, quiet: bool, stream: str | None = None,
+              repair_ledger: bool = False) -> dict[str, Any]:
     """Run one experiment to its end on an embedded (or the job's) Ray; returns a summary."""
     exp = run.experiment
     space, _ = check_run(run, {})
@@ -56,6 +82,8 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
                                "--restart")
         ledgers.remove(root, rid)
     resumed = ledgers.exists(root, rid)
+    if resumed:
+        check_ledger(root, rid, repair_ledger)
     problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
                       _simulation_table(exp), exp.seed)
     rt = actors.connect(num_cpus=None, dashboard=dashboard)
@@ -116,6 +144,9 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
         if live is not None:
             live.close()
     st = coord.progress
+    if coord.rebuilt is not None:
+        console.print(f"note: {coord.rebuilt}: the strategy was rebuilt from the ledger",
+                      highlight=False)
     if interrupted:
         console.print(f"stopped at a resumable point: run `legbots submit {exp.source}` again "
                       "to resume", highlight=False)
@@ -138,6 +169,10 @@ def submit(
     ] = None,
     restart: Annotated[bool, typer.Option(
         "--restart", help="Start afresh instead of resuming.")] = False,
+    repair_ledger: Annotated[bool, typer.Option(
+        "--repair-ledger", help="Resume a run whose ledger does not verify from the records "
+        "before the first bad one (the ledger is kept aside as ledger.jsonl.corrupt-N).")
+    ] = False,
     workers: Annotated[int | None, typer.Option(
         "--workers", help="Evaluator actors (default: the experiment's).")] = None,
     store: StoreOpt = None,
@@ -158,6 +193,8 @@ def submit(
         args = ["legbots", "submit", file.name, "--quiet"]
         if restart:
             args.append("--restart")
+        if repair_ledger:
+            args.append("--repair-ledger")
         if store:
             args += ["--store", store]
         if workers is not None:
@@ -169,7 +206,8 @@ def submit(
                       f"  legbots runs", highlight=False)
         return
     for run in runs:
-        s = run_local(run, store, restart, workers, not no_dashboard, quiet, stream)
+        s = run_local(run, store, restart, workers, not no_dashboard, quiet, stream,
+                      repair_ledger)
         if s["interrupted"]:
             raise typer.Exit(130)
         best = s["best_terms"]
