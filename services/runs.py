@@ -23,6 +23,9 @@ class RunSummary:
         best: the best evaluation record, or None.
         meta: the run's first record (experiment, robot, task).
         failures: evaluations whose status was not ok.
+        history: every generation's statistics, in order.
+        fault: where and why the ledger's digest chain does not hold (None if it does);
+            the summary then reads every record as it stands, trusted or not.
     """
 
     run_id: str
@@ -33,6 +36,7 @@ class RunSummary:
     meta: dict[str, Any] = field(default_factory=dict)
     failures: int = 0
     history: tuple[dict[str, Any], ...] = ()
+    fault: str | None = None
 
 
 def run_status(root: LedgerRoot, run_id: str) -> str:
@@ -46,7 +50,8 @@ def summarize(root: LedgerRoot, run_id: str) -> RunSummary:
     Raises:
         LedgerError: no such run.
     """
-    recs = ledgers.read(root, run_id).records
+    got = ledgers.verify(root, run_id)
+    recs = got.records if got.fault is None else ledgers.read(root, run_id).records
     evals = [r for r in recs if r.get("type") == "evaluation"]
     gens = [r for r in recs if r.get("type") == "generation"]
     meta = next((r for r in recs if r.get("type") == "run"), None) \
@@ -59,7 +64,8 @@ def summarize(root: LedgerRoot, run_id: str) -> RunSummary:
               "running" if ledgers.writer_active(root, run_id) else "stopped")
     return RunSummary(run_id, status, len(evals), len(gens), best, meta,
                       sum(1 for r in evals if r.get("status") != "ok"),
-                      tuple(g.get("stats", {}) for g in gens))
+                      tuple(g.get("stats", {}) for g in gens),
+                      None if got.fault is None else str(got.fault))
 
 
 def all_runs(root: LedgerRoot) -> list[RunSummary]:

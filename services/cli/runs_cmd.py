@@ -10,11 +10,17 @@ import typer
 from rich.table import Column, Table
 
 from legbots_core.errors import LegbotsError
-from services.cli.common import StoreOpt, console, user_errors
+from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.runs import RunSummary, all_runs, summarize
 from store.roots import open_root
 
 RunArg = Annotated[str, typer.Argument(help="Run id (see `legbots runs`).")]
+
+
+def _warn_fault(s: RunSummary) -> None:
+    if s.fault is not None:
+        err_console.print(f"warning: run {s.run_id}: ledger {s.fault}; its records are shown "
+                          "as they stand", markup=False, highlight=False)
 
 
 def _fmt(v: Any) -> str:
@@ -48,6 +54,7 @@ def runs(store: StoreOpt = None) -> None:
 def status(run: RunArg, store: StoreOpt = None) -> None:
     """A run's progress: generations, best score over time, failures."""
     s = summarize(open_root(store), run)
+    _warn_fault(s)
     console.print(f"[bold]{s.run_id}[/]: {s.status}, {s.evaluations} evaluations in "
                   f"{s.generations} generations, {s.failures} not ok", highlight=False)
     t = Table("generation", "run", "regime", "λ", "σ", "best so far", "generation best",
@@ -86,6 +93,7 @@ def best(run: RunArg, store: StoreOpt = None,
          ) -> None:
     """The best evaluation of a run: parameters, score terms, commands to replay and export."""
     s = summarize(open_root(store), run)
+    _warn_fault(s)
     if s.best is None:
         raise LegbotsError(f"run {run!r} has no scored evaluation yet")
     b = s.best

@@ -54,6 +54,14 @@ def _rewrite(path: Path, line: int, change: dict[str, object], reseal: bool) -> 
     path.write_bytes(b"\n".join(lines) + b"\n")
 
 
+def _copy(src: Path, root: Path) -> Path:
+    """A root holding a copy of the run's ledger (the robots are compiled again if needed)."""
+    ledgers.run_dir(root, RUN).mkdir(parents=True)
+    ledger = ledgers.run_dir(src, RUN) / ledgers.LEDGER
+    (ledgers.run_dir(root, RUN) / ledgers.LEDGER).write_bytes(ledger.read_bytes())
+    return root
+
+
 def _replay(root: Path) -> tuple[int, str]:
     return cli("replay", RUN, "--best", "--fast", "--no-stream", "--store", str(root))
 
@@ -68,11 +76,7 @@ def test_replay_of_an_untouched_ledger_passes(replayable: Path) -> None:
 def test_replay_fails_when_the_ledger_score_differs(replayable: Path, tmp_path: Path,
                                                     reseal: bool) -> None:
     """The reported case: a better score written over the ledger's (terms left alone)."""
-    root = tmp_path / "store"
-    (root / "runs").mkdir(parents=True)
-    (root / "runs" / RUN).mkdir()
-    ledger = ledgers.run_dir(replayable, RUN) / ledgers.LEDGER
-    (ledgers.run_dir(root, RUN) / ledgers.LEDGER).write_bytes(ledger.read_bytes())
+    root = _copy(replayable, tmp_path / "store")
     _rewrite(ledgers.run_dir(root, RUN) / ledgers.LEDGER, 2, {"score": 1e-05}, reseal)
     code, out = _replay(root)
     assert code == 1, out
@@ -100,3 +104,16 @@ def test_submit_refuses_a_ledger_edited_by_hand_naming_the_line(tmp_path: Path) 
     assert f"run {rid}: ledger " in out and "ledger.jsonl line 2 (record 1): digest mismatch" in out
     assert "--repair-ledger" in out and "Traceback" not in out
     assert not (ledgers.run_dir(store, rid) / f"{ledgers.LEDGER}.corrupt-1").exists()
+
+
+def test_status_and_best_warn_of_a_ledger_that_does_not_verify(replayable: Path,
+                                                               tmp_path: Path) -> None:
+    root = _copy(replayable, tmp_path / "store")
+    for cmd in ("status", "best"):
+        code, out = cli(cmd, RUN, "--store", str(root))
+        assert code == 0 and "warning" not in out, out
+    _rewrite(ledgers.run_dir(root, RUN) / ledgers.LEDGER, 2, {"score": 1e-05}, reseal=False)
+    for cmd in ("status", "best"):
+        code, out = cli(cmd, RUN, "--store", str(root))
+        assert code == 0, out
+        assert f"warning: run {RUN}: ledger" in out and "line 2 (record 1): digest" in out
