@@ -10,6 +10,7 @@
   (``legbots_core.cache.CompileCache``); ``StoreCache(store).compile_solid`` fits
   any ``compile_fn`` hook with the signature of ``legbots_core.solid.compile_solid``.
 - :mod:`store.ledger`: append-only run ledgers with checkpoints.
+- :mod:`store.ledger_chain`: the digest chain sealing every ledger record, and its check.
 - :mod:`store.maintenance`: info, verify/repair, gc.
 - :mod:`store.recording`: trajectory recordings as zarr groups (from the [sim] work).
 
