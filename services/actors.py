@@ -8,37 +8,59 @@ gives the same record, and the pool returns each candidate exactly once.
 Actors are recycled (replaced by fresh processes) after a number of evaluations,
 against the slow leaks of long-lived PyBullet processes.
 
-Loopback by default (ECOSYSTEM §2): ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``
-makes Ray advertise 127.0.0.1 instead of the machine's address, usage stats
-are off, and the dashboard listens on 127.0.0.1.
+Loopback by default: ``services/__init__.py`` fixes Ray's environment before ray
+is imported (see there), so Ray advertises 127.0.0.1 and its servers listen there;
+the dashboard listens on 127.0.0.1 too, and usage stats are off. An embedded Ray
+takes free ports (the dashboard 8265 when free), and a watchdog
+(:mod:`services.watchdog`) stops its processes when the driver ends, however it ends.
 """
 
 from __future__ import annotations
 
 import os
+import secrets
+import socket
+import subprocess
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import ray
+from ray._private import ray_constants
 from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
 from ray.util.metrics import Counter, Gauge, Histogram
 
+import services
 from legbots_core.errors import LegbotsError
 from legbots_core.scores import PENALTIES, Status
+from services import watchdog
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from services.streaming import StreamError, WorkerStream
 
 NAMESPACE = "legbots"
-LOOPBACK_ENV = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
+LOOPBACK_ENV = {services.RAY_CLUSTER_ENV: "0", "RAY_USAGE_STATS_ENABLED": "0"}
+DEFAULT_DASHBOARD_PORT = 8265
+FIXED_PORT_ENV = ("DASHBOARD_METRIC_PORT", "AUTOSCALER_METRIC_PORT")
+"""Ray's metrics servers of the dashboard and the autoscaler, on fixed ports (44227,
+44217) unless these name others: a second embedded Ray would find them taken."""
 
 
 def loopback_environment() -> None:
-    """Set the variables that keep a Ray started from this process on 127.0.0.1."""
-    for k, v in LOOPBACK_ENV.items():
-        os.environ.setdefault(k, v)
+    """Check that Ray read the environment ``services`` fixed (ray imported after it).
+
+    Raises:
+        LegbotsError: ray was imported before ``services`` with another
+            ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER``: Ray would listen elsewhere.
+    """
+    wanted = os.environ.get(services.RAY_CLUSTER_ENV) == "1"
+    if bool(ray_constants.ENABLE_RAY_CLUSTER) != wanted:
+        raise LegbotsError(
+            f"ray was imported before legbots' services with {services.RAY_CLUSTER_ENV}="
+            f"{int(bool(ray_constants.ENABLE_RAY_CLUSTER))}: Ray reads it once, at import. "
+            f"Import services (or set {services.NODE_IP_ENV}) before ray")
 
 
 @dataclass(frozen=True)
@@ -49,15 +71,35 @@ class Runtime:
         address: GCS address of the cluster.
         dashboard_url: the dashboard's URL, or None without one.
         embedded: this process started the cluster (and stops it).
+        watchdog: the watchdog of an embedded cluster (see :mod:`services.watchdog`).
     """
 
     address: str
     dashboard_url: str | None
     embedded: bool
+    watchdog: subprocess.Popen[bytes] | None = field(default=None, compare=False, repr=False)
+
+
+def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
+    """Whether a listening socket can bind ``host:port`` now."""
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A port nothing listens on now (the kernel's pick)."""
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 def connect(address: str | None = None, *, num_cpus: int | None = None, dashboard: bool = True,
-            dashboard_port: int = 8265) -> Runtime:
+            dashboard_port: int | None = None) -> Runtime:
     """Attach to a cluster (``address``, or ``RAY_ADDRESS`` inside a Ray job) or start one.
 
     Args:
@@ -65,21 +107,53 @@ def connect(address: str | None = None, *, num_cpus: int | None = None, dashboar
             process runs inside a Ray job.
         num_cpus: CPUs of an embedded cluster (default: all).
         dashboard: start the dashboard with an embedded cluster (needs ray[default]).
-        dashboard_port: its port (on 127.0.0.1).
+        dashboard_port: its port on 127.0.0.1; None or 0: 8265 when free, else the
+            next free one (Ray tries 50).
+
+    Raises:
+        LegbotsError: ``dashboard_port`` is taken, or ray was imported too early.
+        KeyboardInterrupt: during start-up, once what had started is stopped.
     """
     loopback_environment()
     if ray.is_initialized():
         ctx = ray.get_runtime_context()
         return Runtime(ctx.gcs_address, None, False)
     if address is None and "RAY_ADDRESS" not in os.environ:
-        info = ray.init(num_cpus=num_cpus, include_dashboard=dashboard,
-                        dashboard_host="127.0.0.1", dashboard_port=dashboard_port,
-                        namespace=NAMESPACE, log_to_driver=False, configure_logging=False)
-        url = info.dashboard_url or None
-        return Runtime(info.address_info["gcs_address"], f"http://{url}" if url else None, True)
+        return _start_embedded(num_cpus, dashboard, dashboard_port or None)
     info = ray.init(address=address, namespace=NAMESPACE, log_to_driver=False,
                     configure_logging=False)
     return Runtime(info.address_info["gcs_address"], info.dashboard_url or None, False)
+
+
+def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int | None) -> Runtime:
+    """``ray.init`` a local cluster on free ports, its processes marked for the watchdog."""
+    if dashboard and dashboard_port is not None and not port_is_free(dashboard_port):
+        raise LegbotsError(f"dashboard port {dashboard_port}: 127.0.0.1:{dashboard_port} is in "
+                           "use (another run or program); pick another, or 0 for a free one")
+    node_ip = os.environ.get(services.NODE_IP_ENV, "").strip()
+    token = secrets.token_hex(8)
+    dog = subprocess.Popen([sys.executable, "-I", watchdog.__file__, token],
+                           stdin=subprocess.PIPE, start_new_session=True,
+                           env={k: v for k, v in os.environ.items() if k != watchdog.MARK})
+    # Inherited by everything ray.init starts, and only by that (removed after).
+    session_env = {watchdog.MARK: token, **{var: str(free_port()) for var in FIXED_PORT_ENV
+                                            if var not in os.environ}}
+    os.environ.update(session_env)
+    try:
+        info = ray.init(num_cpus=num_cpus, include_dashboard=dashboard,
+                        dashboard_host="127.0.0.1", dashboard_port=dashboard_port,
+                        namespace=NAMESPACE, log_to_driver=False, configure_logging=False,
+                        _node_ip_address=None if node_ip in services.LOOPBACK_HOSTS else node_ip)
+    except BaseException:  # Ctrl-C or a failed start: stop what had started
+        if ray.is_initialized():
+            ray.shutdown()
+        _stop_watchdog(dog)
+        raise
+    finally:
+        for var in session_env:
+            os.environ.pop(var, None)
+    url = info.dashboard_url or None
+    return Runtime(info.address_info["gcs_address"], f"http://{url}" if url else None, True, dog)
 
 
 def cluster_cpus() -> int:
@@ -88,9 +162,21 @@ def cluster_cpus() -> int:
 
 
 def shutdown(rt: Runtime) -> None:
-    """Disconnect (and stop an embedded cluster)."""
+    """Disconnect (and stop an embedded cluster, then whatever of it is left)."""
     if ray.is_initialized():
         ray.shutdown()
+    if rt.watchdog is not None:
+        _stop_watchdog(rt.watchdog)
+
+
+def _stop_watchdog(dog: subprocess.Popen[bytes], timeout_s: float = 15.0) -> None:
+    """Close the watchdog's pipe (it reaps the session's processes) and wait for it."""
+    if dog.stdin is not None:
+        dog.stdin.close()
+    try:
+        dog.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:  # it keeps reaping on its own
+        pass
 
 
 @ray.remote(max_restarts=-1, max_task_retries=0, num_cpus=1)
