@@ -16,7 +16,7 @@ from legbots_core.experiment_bind import strategy_settings
 from legbots_core.experiment_campaign import Run, load_runs
 from legbots_core.experiment_model import Experiment, run_id, simulation_dict, to_dict
 from services import actors, streaming
-from services.cli.common import StoreOpt, console, user_errors
+from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.progress import Display
@@ -41,24 +41,37 @@ def _workers(exp: Experiment, override: int | None) -> int:
     return int(exp.workers)
 
 
+class StartupInterrupted(Exception):
+    """Ctrl-C before the run started (while Ray was starting): nothing was evaluated."""
+
+
 def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
-              dashboard: bool, quiet: bool, stream: str | None = None) -> dict[str, Any]:
-    """Run one experiment to its end on an embedded (or the job's) Ray; returns a summary."""
+              dashboard: bool, quiet: bool, stream: str | None = None,
+              dashboard_port: int | None = None) -> dict[str, Any]:
+    """Run one experiment to its end on an embedded (or the job's) Ray; returns a summary.
+
+    Raises:
+        StartupInterrupted: Ctrl-C before the run started (what had started is stopped);
+            a Ctrl-C during the run stops it at a resumable point instead.
+    """
     exp = run.experiment
-    space, _ = check_run(run, {})
-    settings = strategy_settings(exp, space)
-    rid = run_id(exp)
-    root = store_root(store, exp)
-    run_path = ledgers.describe(root, rid)
-    if restart and ledgers.exists(root, rid):
-        if run_status(root, rid) == "running":
-            raise LegbotsError(f"run {rid} is running (its ledger is locked): stop it before "
-                               "--restart")
-        ledgers.remove(root, rid)
-    resumed = ledgers.exists(root, rid)
-    problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
-                      _simulation_table(exp), exp.seed)
-    rt = actors.connect(num_cpus=None, dashboard=dashboard)
+    try:
+        space, _ = check_run(run, {})
+        settings = strategy_settings(exp, space)
+        rid = run_id(exp)
+        root = store_root(store, exp)
+        run_path = ledgers.describe(root, rid)
+        if restart and ledgers.exists(root, rid):
+            if run_status(root, rid) == "running":
+                raise LegbotsError(f"run {rid} is running (its ledger is locked): stop it "
+                                   "before --restart")
+            ledgers.remove(root, rid)
+        resumed = ledgers.exists(root, rid)
+        problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
+                          _simulation_table(exp), exp.seed)
+        rt = actors.connect(num_cpus=None, dashboard=dashboard, dashboard_port=dashboard_port)
+    except KeyboardInterrupt:
+        raise StartupInterrupted() from None
     try:
         return _run_connected(run, rt, root, rid, run_path, resumed, problem, settings, space,
                               _workers(exp, workers), quiet, stream)
@@ -143,6 +156,10 @@ def submit(
     store: StoreOpt = None,
     no_dashboard: Annotated[bool, typer.Option(
         "--no-dashboard", help="Do not start the Ray dashboard.")] = False,
+    dashboard_port: Annotated[int, typer.Option(
+        "--dashboard-port", min=0, max=65535,
+        help="Port of the embedded Ray's dashboard on 127.0.0.1 (0: 8265 when free, else "
+        "a free one; a port in use is an error).")] = 0,
     quiet: Annotated[bool, typer.Option("--quiet", help="No live display.")] = False,
     stream: Annotated[str | None, typer.Option(
         "--stream", help="zenoh endpoint to listen on for viewers (default: $LEGBOTS_ZENOH, "
@@ -169,7 +186,13 @@ def submit(
                       f"  legbots runs", highlight=False)
         return
     for run in runs:
-        s = run_local(run, store, restart, workers, not no_dashboard, quiet, stream)
+        try:
+            s = run_local(run, store, restart, workers, not no_dashboard, quiet, stream,
+                          dashboard_port or None)
+        except StartupInterrupted:
+            err_console.print(f"interrupted while starting Ray: run {run_id(run.experiment)} "
+                              "did not start, nothing was evaluated", highlight=False)
+            raise typer.Exit(130) from None
         if s["interrupted"]:
             raise typer.Exit(130)
         best = s["best_terms"]
