@@ -128,8 +128,8 @@ def connect(address: str | None = None, *, num_cpus: int | None = None, dashboar
 def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int | None) -> Runtime:
     """``ray.init`` a local cluster on free ports, its processes marked for the watchdog."""
     if dashboard and dashboard_port is not None and not port_is_free(dashboard_port):
-        raise LegbotsError(f"dashboard port {dashboard_port}: 127.0.0.1:{dashboard_port} is in "
-                           "use (another run or program); pick another, or 0 for a free one")
+        raise LegbotsError(f"dashboard port {dashboard_port} is in use on 127.0.0.1 "
+                           "(0 picks a free one)")  # short: one line on a terminal
     node_ip = os.environ.get(services.NODE_IP_ENV, "").strip()
     token = secrets.token_hex(8)
     dog = subprocess.Popen([sys.executable, "-I", watchdog.__file__, token],

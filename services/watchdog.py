@@ -5,13 +5,17 @@ the driver with ``PR_SET_PDEATHSIG``, but not the processes the raylet starts: a
 a SIGKILL of the driver the dashboard agent and the runtime-env agent wait for a GCS
 that is gone (45-100 s measured), and a Ctrl-C during ``ray.init`` leaves them too.
 
-The driver marks every process of its Ray session with an environment variable
-(:data:`MARK` = a token; children inherit it, and the raylet passes its environment
-on to the workers and agents it starts) and runs this module as a separate process,
-in its own session (a terminal's Ctrl-C or hang-up does not reach it), holding the
-write end of a pipe on its stdin. When the driver ends, however it ends, the pipe
-reads end-of-file and the watchdog terminates every process that carries the token,
-then exits. The driver closes the pipe itself after a normal ``ray.shutdown``, to
+The driver runs this module as a separate process, in its own session (a terminal's
+Ctrl-C or hang-up does not reach it), holding the write end of a pipe on its stdin.
+While the driver lives, the watchdog notes its descendants every
+:data:`POLL_S` (once the driver is gone they are reparented, and no longer found
+by ancestry); the driver also marks every process its ``ray.init`` starts with an
+environment variable (:data:`MARK` = a token, inherited down to the raylet's
+workers and agents), which catches processes younger than the last poll (a
+process that rewrites its title, as Ray's do, may hide its environment, hence
+both). When the driver ends, however it ends, the pipe reads end-of-file and the
+watchdog terminates every noted or marked process and their descendants, then
+exits. The driver closes the pipe itself after a normal ``ray.shutdown``, to
 sweep up what is left without waiting for its own exit.
 
 Standard library only: it runs as ``python -I services/watchdog.py TOKEN``.
@@ -20,6 +24,7 @@ Standard library only: it runs as ``python -I services/watchdog.py TOKEN``.
 from __future__ import annotations
 
 import os
+import select
 import signal
 import sys
 import time
@@ -28,71 +33,132 @@ from collections.abc import Iterator
 MARK = "LEGBOTS_RAY_SESSION"
 """The environment variable that marks the processes of one embedded Ray."""
 
+POLL_S = 0.5
+"""How often the watchdog notes the driver's descendants."""
+
 GRACE_S = 2.0
 """Time a marked process gets to exit after SIGTERM before it is SIGKILLed."""
 
 
+def _is_marked(pid: int, needle: bytes) -> bool:
+    try:
+        with open(f"/proc/{pid}/environ", "rb") as f:
+            return needle in f.read().split(b"\0")
+    except OSError:  # gone, or another user's
+        return False
+
+
 def marked(token: str, exclude: frozenset[int] = frozenset()) -> Iterator[int]:
-    """Process ids whose initial environment holds ``MARK=token`` (readable ones only)."""
+    """Process ids whose environment (as /proc shows it) holds ``MARK=token``."""
     needle = f"{MARK}={token}".encode()
     for entry in os.listdir("/proc"):
-        if not entry.isdigit() or int(entry) in exclude:
-            continue
-        try:
-            with open(f"/proc/{entry}/environ", "rb") as f:
-                env = f.read().split(b"\0")
-        except OSError:  # gone, or another user's
-            continue
-        if needle in env:
+        if entry.isdigit() and int(entry) not in exclude and _is_marked(int(entry), needle):
             yield int(entry)
 
 
-def _signal_all(pids: list[int], sig: int) -> None:
-    for pid in pids:
+Proc = tuple[int, bytes]
+"""A process: its pid and its start time (against pid reuse)."""
+
+
+def _stat(pid: int) -> tuple[int, bytes, bytes] | None:
+    """``pid``'s parent, state and start time, or None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read()
+    except OSError:
+        return None
+    rest = fields[fields.rindex(b")") + 2:].split()
+    return int(rest[1]), rest[0], rest[19]
+
+
+def _table() -> dict[int, tuple[int, bytes, bytes]]:
+    out = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and (st := _stat(int(entry))) is not None:
+            out[int(entry)] = st
+    return out
+
+
+def descendants(roots: set[int], table: dict[int, tuple[int, bytes, bytes]]) -> set[Proc]:
+    """The live processes below ``roots`` (and the roots) in a process table."""
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _, _) in table.items():
+        children.setdefault(ppid, []).append(pid)
+    seen, todo = set(), list(roots)
+    while todo:
+        pid = todo.pop()
+        if pid in seen or pid not in table:
+            continue
+        seen.add(pid)
+        todo += children.get(pid, [])
+    return {(p, table[p][2]) for p in seen if table[p][1] not in (b"Z", b"X")}
+
+
+def _signal_all(procs: set[Proc], sig: int) -> None:
+    for pid, _ in procs:
         try:
             os.kill(pid, sig)
         except OSError:  # already gone
             pass
 
 
-def reap(token: str, exclude: frozenset[int] = frozenset(), rounds: int = 3) -> int:
-    """SIGTERM every marked process, SIGKILL what is left after :data:`GRACE_S`.
+def _alive(procs: set[Proc]) -> set[Proc]:
+    """Those of ``procs`` still running (same start time; a zombie does not run)."""
+    out = set()
+    for pid, start in procs:
+        st = _stat(pid)
+        if st is not None and st[2] == start and st[1] not in (b"Z", b"X"):
+            out.add((pid, start))
+    return out
 
-    A few rounds: a dying raylet may still start a worker. Returns how many were
-    signalled."""
+
+def reap(token: str, noted: set[Proc], exclude: frozenset[int] = frozenset(),
+         rounds: int = 3) -> int:
+    """SIGTERM the noted and marked processes and their descendants, SIGKILL what is
+    left after :data:`GRACE_S`; a few rounds (a dying raylet may still start a worker).
+
+    Returns how many were signalled."""
     total = 0
     for _ in range(rounds):
-        pids = list(marked(token, exclude))
-        if not pids:
+        table = _table()
+        roots = {p for p, _ in _alive(noted)} | set(marked(token, exclude))
+        procs = {p for p in descendants(roots, table) if p[0] not in exclude}
+        if not procs:
             break
-        total += len(pids)
-        _signal_all(pids, signal.SIGTERM)
+        total += len(procs)
+        _signal_all(procs, signal.SIGTERM)
         deadline = time.monotonic() + GRACE_S
-        while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        while time.monotonic() < deadline and _alive(procs):
             time.sleep(0.05)
-        _signal_all([p for p in pids if _alive(p)], signal.SIGKILL)
+        _signal_all(_alive(procs), signal.SIGKILL)
+        noted = _alive(noted)
     return total
 
 
-def _alive(pid: int) -> bool:
-    """Whether ``pid`` runs (a zombie waiting for its parent does not)."""
-    try:
-        with open(f"/proc/{pid}/stat", "rb") as f:
-            stat = f.read()
-    except OSError:
-        return False
-    return stat[stat.rindex(b")") + 2:][:1] not in (b"Z", b"X")
-
-
 def main(argv: list[str]) -> int:
-    """Wait for end-of-file on stdin, then reap the processes marked with ``argv[1]``."""
+    """Note the driver's descendants until end-of-file on stdin, then reap them and the
+    processes marked with ``argv[1]``."""
     for sig in (signal.SIGINT, signal.SIGHUP):
         signal.signal(sig, signal.SIG_IGN)  # only the driver's end decides
     token = argv[1]
-    driver = os.getppid()
-    while os.read(0, 4096):
-        pass
-    reap(token, exclude=frozenset({os.getpid(), driver}))
+    me, driver = os.getpid(), os.getppid()
+    needle = f"{MARK}={token}".encode()
+    checked: set[Proc] = set()  # the driver's children, looked at once
+    ray: set[Proc] = set()  # those ray.init started (marked): the roots of the session
+    noted: set[Proc] = set()
+    while True:
+        readable, _, _ = select.select([0], [], [], POLL_S)
+        if readable and not os.read(0, 4096):
+            break
+        table = _table()
+        for pid, (ppid, _, start) in table.items():
+            if ppid == driver and (pid, start) not in checked:
+                checked.add((pid, start))
+                if _is_marked(pid, needle):
+                    ray.add((pid, start))
+        noted |= descendants({p for p, _ in _alive(ray)}, table)
+    noted = {p for p in noted if p[0] not in (me, driver)}
+    reap(token, noted, exclude=frozenset({me, driver}))
     return 0
 
 

@@ -1,0 +1,294 @@
+"""The embedded Ray of `legbots submit`: loopback only, free ports, nothing left behind.
+
+Each case runs `legbots submit` as a subprocess with a clean environment (no ``RAY_*``
+variable, its own HOME, store and Ray temp dir), as a user's shell would, so that the
+legbots processes have to fix their environment themselves. The processes of a run
+are found by its HOME (every process of the run inherits it, reparented or not) and
+by the submit process's descendants; their listening sockets are read from /proc.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.services.conftest import TINY
+
+LEGBOTS = [sys.executable, "-c", "from services.cli.app import main; main()"]
+
+LONG = TINY.replace("max_evaluations = 15", "max_evaluations = 2000").replace(
+    "duration_s = 0.3", "duration_s = 1.0")
+"""TINY made long enough to still run while the test looks at it."""
+
+Proc = tuple[int, str]
+"""A process: its pid and its start time (clock ticks since boot), against pid reuse."""
+
+
+def _stat(pid: int) -> list[str] | None:
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    return text[text.rindex(")") + 2:].split()  # fields from the state on
+
+
+def _pids() -> Iterator[int]:
+    return (int(d) for d in os.listdir("/proc") if d.isdigit())
+
+
+def processes(root: int, home: Path) -> set[Proc]:
+    """The live processes of a run: ``root``'s descendants and whatever has its HOME."""
+    parent = {}
+    for pid in _pids():
+        st = _stat(pid)
+        if st is not None:
+            parent[pid] = int(st[1])
+    tree, todo = set(), [root]
+    while todo:
+        p = todo.pop()
+        tree.add(p)
+        todo += [c for c, pp in parent.items() if pp == p and c not in tree]
+    needle = f"HOME={home}".encode()
+    for pid in parent:
+        try:
+            if needle in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0"):
+                tree.add(pid)
+        except OSError:
+            pass
+    out = set()
+    for pid in tree:
+        st = _stat(pid)
+        if st is not None and st[0] not in ("Z", "X"):
+            out.add((pid, st[19]))
+    return out
+
+
+def alive(procs: set[Proc]) -> set[Proc]:
+    """Those of ``procs`` still running (same pid and start time, not a zombie)."""
+    out = set()
+    for pid, start in procs:
+        st = _stat(pid)
+        if st is not None and st[19] == start and st[0] not in ("Z", "X"):
+            out.add((pid, start))
+    return out
+
+
+def _address(hex_addr: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address:
+    raw = bytes.fromhex(hex_addr)
+    if len(raw) == 4:
+        return ipaddress.IPv4Address(raw[::-1])
+    return ipaddress.IPv6Address(b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4)))
+
+
+def listeners(pid: int) -> list[tuple[ipaddress.IPv4Address | ipaddress.IPv6Address, int]]:
+    """The TCP sockets ``pid`` listens on: (address, port), from /proc/PID/net/tcp{,6}."""
+    inodes = set()
+    try:
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            try:
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+    except OSError:
+        return []
+    out = []
+    for table in ("tcp", "tcp6"):
+        try:
+            rows = Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for row in rows:
+            f = row.split()
+            if f[3] == "0A" and f[9] in inodes:  # 0A: LISTEN
+                host, port = f[1].split(":")
+                out.append((_address(host), int(port, 16)))
+    return out
+
+
+def on_loopback(addr: ipaddress.IPv4Address | ipaddress.IPv6Address) -> bool:
+    mapped = getattr(addr, "ipv4_mapped", None)
+    return addr.is_loopback or (mapped is not None and mapped.is_loopback)
+
+
+class Submit:
+    """`legbots submit` of one experiment in a subprocess, with a clean environment."""
+
+    def __init__(self, tmp_path: Path, experiment: str, *args: str) -> None:
+        self.home = tmp_path / "home"
+        self.home.mkdir(parents=True)
+        self.store = tmp_path / "store"
+        exp = tmp_path / "exp.toml"
+        exp.write_text(experiment)
+        # Short: Ray's AF_UNIX socket paths under it must stay within 107 bytes.
+        self.ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))
+        env = {k: v for k, v in os.environ.items()
+               if not k.startswith("RAY_") and k != "LEGBOTS_RAY_SESSION"}
+        env.update(HOME=str(self.home), RAY_TMPDIR=str(self.ray_dir),
+                   PYTHONPATH=os.pathsep.join(sys.path))
+        self.proc = subprocess.Popen([*LEGBOTS, "submit", str(exp), "--store", str(self.store),
+                                      "--quiet", *args], env=env, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+
+    def processes(self) -> set[Proc]:
+        return processes(self.proc.pid, self.home)
+
+    def evaluated(self) -> bool:
+        """Whether the ledger holds an evaluation."""
+        return any('"score"' in f.read_text() for f in self.store.glob("runs/*/ledger.jsonl"))
+
+    def wait_for(self, what: str, timeout_s: float = 120.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        check = {"evaluation": self.evaluated, "ray": self._ray_started}[what]
+        while not check():
+            if self.proc.poll() is not None:
+                out, err = self.proc.communicate()
+                pytest.fail(f"submit ended ({self.proc.returncode}) before {what}:\n{out}\n{err}")
+            assert time.monotonic() < deadline, f"no {what} after {timeout_s} s"
+            time.sleep(0.05)
+
+    def _ray_started(self) -> bool:
+        return any("gcs_server" in _cmdline(pid) for pid, _ in self.processes())
+
+    def communicate(self, timeout_s: float = 120.0) -> tuple[str, str]:
+        return self.proc.communicate(timeout=timeout_s)
+
+    def close(self) -> None:
+        """Kill whatever of the run is left (a failed case must not leak processes)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.communicate()
+        for pid, _ in alive(self.processes()):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        shutil.rmtree(self.ray_dir, ignore_errors=True)
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def gone_within(procs: set[Proc], timeout_s: float) -> set[Proc]:
+    """Poll until every process of ``procs`` has exited; returns those still running."""
+    deadline = time.monotonic() + timeout_s
+    left = alive(procs)
+    while left and time.monotonic() < deadline:
+        time.sleep(0.1)
+        left = alive(left)
+    return left
+
+
+def describe(procs: set[Proc]) -> list[str]:
+    return sorted(f"{pid} {_cmdline(pid)[:80]}" for pid, _ in procs)
+
+
+@pytest.fixture
+def submit_factory(tmp_path: Path) -> Iterator[type[Submit]]:
+    made: list[Submit] = []
+
+    class Tracked(Submit):
+        def __init__(self, *args: str, experiment: str = TINY) -> None:
+            super().__init__(tmp_path / f"s{len(made)}", experiment, *args)
+            made.append(self)
+
+    yield Tracked
+    for s in made:
+        s.close()
+
+
+def hold(port: int) -> socket.socket | None:
+    """Listen on 127.0.0.1:``port`` (None: something else already does, which serves too)."""
+    s = socket.socket()
+    try:
+        s.bind(("127.0.0.1", port))
+    except OSError:
+        s.close()
+        return None
+    s.listen()
+    return s
+
+
+@pytest.mark.slow
+def test_every_listener_is_on_loopback_and_a_killed_submit_leaves_nothing(
+        submit_factory: type[Submit]) -> None:
+    run = submit_factory(experiment=LONG)  # with the dashboard: its agents are covered
+    run.wait_for("evaluation")
+    procs = run.processes()
+    found = [(pid, _cmdline(pid)[:60], addr, port) for pid, _ in procs
+             for addr, port in listeners(pid)]
+    # GCS, raylet (2), driver, 2 evaluators, dashboard (+ metrics), dashboard agent,
+    # runtime-env agent, autoscaler metrics: at least ten, so the case sees something.
+    assert len(found) >= 10, found
+    assert [f for f in found if not on_loopback(f[2])] == [], found
+
+    procs |= run.processes()
+    run.proc.send_signal(signal.SIGKILL)
+    run.proc.wait()
+    left = gone_within(procs, timeout_s=10.0)
+    assert left == set(), describe(left)
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_while_ray_starts_says_so_and_leaves_nothing(
+        submit_factory: type[Submit]) -> None:
+    run = submit_factory()
+    run.wait_for("ray")
+    procs = run.processes()
+    run.proc.send_signal(signal.SIGINT)
+    out, err = run.communicate()
+    procs |= run.processes()
+    assert run.proc.returncode == 130, out + err
+    assert "interrupted while starting Ray" in err and "Traceback" not in err + out, err
+    left = gone_within(procs, timeout_s=10.0)
+    assert left == set(), describe(left)
+
+
+@pytest.mark.slow
+def test_a_busy_default_dashboard_port_gives_the_dashboard_another(
+        submit_factory: type[Submit]) -> None:
+    # As if another run held 8265 and the dashboard agent's fixed 52365.
+    held = [hold(8265), hold(52365)]
+    try:
+        run = submit_factory()
+        out, err = run.communicate()
+    finally:
+        for s in held:
+            if s is not None:
+                s.close()
+    assert run.proc.returncode == 0, out + err
+    url = re.search(r"Ray dashboard: http://127\.0\.0\.1:(\d+)", out)
+    assert url is not None, out
+    assert int(url.group(1)) != 8265
+    assert "13 evaluations" in out
+
+
+def test_an_explicit_busy_dashboard_port_is_one_line_and_exit_2(
+        submit_factory: type[Submit]) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        run = submit_factory("--dashboard-port", str(port))
+        out, err = run.communicate()
+    assert run.proc.returncode == 2, out + err
+    lines = [ln for ln in err.splitlines() if ln.strip() and "pybullet build time" not in ln]
+    assert len(lines) == 1 and str(port) in lines[0], err
+    assert "Traceback" not in out + err
