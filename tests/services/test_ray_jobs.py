@@ -30,9 +30,13 @@ def test_a_submission_runs_as_a_ray_job_on_a_started_cluster(tmp_path: Path) -> 
     ray = shutil.which("ray", path=str(BIN))
     if ray is None:
         pytest.skip("the ray CLI is not installed next to this interpreter")
-    env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
-           "RAY_USAGE_STATS_ENABLED": "0", "RAY_TMPDIR": str(ray_dir),
-           "PATH": f"{BIN}:{os.environ.get('PATH', '')}"}
+    # `ray start` is Ray's own CLI, not a legbots process: nothing of legbots fixes its
+    # environment, so the test keeps the cluster on loopback itself. The legbots
+    # processes (the CLI here, the job's entrypoint) fix theirs on their own
+    # (services/__init__.py); tests/services/test_runtime.py checks that without help.
+    env = {**{k: v for k, v in os.environ.items() if not k.startswith("RAY_")},
+           "RAY_TMPDIR": str(ray_dir), "PATH": f"{BIN}:{os.environ.get('PATH', '')}"}
+    ray_env = {**env, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "RAY_USAGE_STATS_ENABLED": "0"}
     gcs, dash, agent, agent_grpc, metrics, client, renv = (free_port() for _ in range(7))
     # Free ports for everything a second cluster on this machine would otherwise share with
     # the session's (the job agent's default 52365 among them).
@@ -43,7 +47,7 @@ def test_a_submission_runs_as_a_ray_job_on_a_started_cluster(tmp_path: Path) -> 
          f"--metrics-export-port={metrics}", f"--ray-client-server-port={client}",
          f"--runtime-env-agent-port={renv}",
          "--disable-usage-stats", f"--temp-dir={ray_dir}"],
-        env=env, capture_output=True, text=True, timeout=120)
+        env=ray_env, capture_output=True, text=True, timeout=120)
     assert started.returncode == 0, started.stderr
     try:
         exp = tmp_path / "job" / "tiny.toml"
