@@ -30,7 +30,7 @@ from typing import Any
 
 import ray
 from ray._private import ray_constants
-from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
+from ray.exceptions import ActorDiedError, GetTimeoutError, RayActorError, RayTaskError
 from ray.util.metrics import Counter, Gauge, Histogram
 
 import services
@@ -249,8 +249,56 @@ def _failed(request: Mapping[str, Any], error: str) -> dict[str, Any]:
             "seed": request.get("seed"), "robot_address": None, "memo_key": None}
 
 
+PROBE_FIRST_S = 0.05
+"""Delay before the first liveness probe of an actor whose call failed, s (then doubled)."""
+PROBE_MAX_S = 1.0
+"""Longest delay between two probes of an unavailable actor, s."""
+PROBE_TIMEOUT_S = 30.0
+"""A probe unanswered this long is sent again, s."""
+
+
+@dataclass
+class _Slot:
+    """What the pool knows of one actor between calls (loop bookkeeping, not a value).
+
+    Attributes:
+        pid: process id of the actor's last answer (None: not answered yet).
+        call: (pid ref, evaluate ref, request) in flight; the pid call runs first, so
+            when it answered, the process that answered took the request.
+        down_since: monotonic s since a call failed; None while the actor is usable.
+        taken: (request, pid) that was running when the call failed, or None.
+        probe: the pid ref sent to find out whether the actor is back.
+        probe_sent: monotonic s at which it was sent.
+        probe_at: monotonic s at which to send the next probe.
+        backoff_s: the delay before the probe after the next failed one.
+        respawns: replacements since the actor last answered (an actor that cannot start).
+    """
+
+    pid: int | None = None
+    call: tuple[Any, Any, dict[str, Any]] | None = None
+    down_since: float | None = None
+    taken: tuple[dict[str, Any], int] | None = None
+    probe: Any = None
+    probe_sent: float = 0.0
+    probe_at: float = 0.0
+    backoff_s: float = PROBE_FIRST_S
+    respawns: int = 0
+
+
 class EvaluatorPool:
     """A fixed number of named evaluator actors and a dispatcher over them.
+
+    An actor whose call fails (``RayActorError``: its process died, or the call
+    reached it while Ray restarts it) gets no work until it answers a probe
+    (``pid()``, sent with back-off); its request goes back to the head of the queue,
+    for whichever actor is alive and free first. The probe's answer tells what
+    happened: a new process id means the process that ran the request died (a
+    death, counted against the candidate); the same one means a call error only,
+    which costs the candidate nothing. Each dispatch is a ``pid()`` call followed
+    by ``evaluate()``: a call that fails after its ``pid()`` answered was running
+    on the process that died. A candidate whose worker died ``max_attempts`` times
+    is recorded as failed (a candidate that crashes its worker every time cannot
+    stall the run). Deaths, restarts and retries are reported to ``on_event``.
 
     Args:
         run_id: names the actors ``<run_id>-eval-<k>`` in the legbots namespace.
@@ -262,6 +310,10 @@ class EvaluatorPool:
             experiment's ``[streaming]``; missing: the defaults).
         store_root: the artifact store the workers compile parts through (their
             ``LEGBOTS_STORE``; None: the workers' default).
+
+    Attributes:
+        lost: calls that failed and were dispatched again.
+        deaths: worker processes found dead (with or without a request).
     """
 
     def __init__(self, run_id: str, workers: int, recycle_after: int = 500,
@@ -278,8 +330,12 @@ class EvaluatorPool:
             env["LEGBOTS_STORE_OPTIONS"] = os.environ["LEGBOTS_STORE_OPTIONS"]
         self.runtime_env: dict[str, Any] = {"env_vars": env}
         self.actors = [self._spawn(k) for k in range(workers)]
+        self.slots = [_Slot() for _ in range(workers)]
         self.done_by = [0] * workers
-        self.lost = 0
+        self.lost = self.deaths = 0
+        self._deaths: dict[str, int] = {}  # candidate id -> deaths of the worker running it
+        self._errors: dict[str, int] = {}  # candidate id -> failed calls without a death
+        self._sent: dict[str, int] = {}  # candidate id -> dispatches
         self.best = Gauge("legbots_best_score", "Best score so far", ("run",))
         self.best.set_default_tags({"run": run_id})
         self.evals_total = Counter("legbots_coordinator_evaluations",
@@ -301,47 +357,164 @@ class EvaluatorPool:
         return list(ray.get([a.pid.remote() for a in self.actors]))
 
     def run(self, requests: Iterable[Mapping[str, Any]],
-            on_result: Callable[[dict[str, Any]], None] | None = None) -> dict[str, dict[str, Any]]:
+            on_result: Callable[[dict[str, Any]], None] | None = None,
+            on_event: Callable[[dict[str, Any]], None] | None = None
+            ) -> dict[str, dict[str, Any]]:
         """Evaluate every request; results by candidate id, each exactly once.
 
-        Results are collected as they complete (any order); a worker that dies
-        mid-evaluation is restarted by Ray and its request dispatched again.
+        Results are collected as they complete (any order). ``on_event`` receives
+        the pool's worker events, JSON-native dicts with ``event`` and ``worker``
+        (the actor's index): ``died`` (``pid`` of the dead process; ``candidate_id``
+        and ``attempt``, its deaths so far, when it was running one), ``restarted``
+        (the new ``pid``, ``down_s`` unavailable), ``unavailable`` (a call failed but
+        the process lived: ``pid``, ``candidate_id``) and ``retry`` (``candidate_id``
+        dispatched again to ``worker``: ``attempt``, its dispatches so far, and
+        ``deaths``).
         """
-        queue = deque(dict(r) for r in requests)
-        attempts: dict[str, int] = {}
-        idle = deque(range(len(self.actors)))
-        pending: dict[Any, tuple[int, dict[str, Any]]] = {}
+        emit = on_event or (lambda ev: None)
+        wanted = {str(r["candidate_id"]): dict(r) for r in requests}
+        queue = deque(wanted.values())
         out: dict[str, dict[str, Any]] = {}
-        while queue or pending:
-            while queue and idle:
-                k = idle.popleft()
-                req = queue.popleft()
-                pending[self.actors[k].evaluate.remote(req)] = (k, req)
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            for ref in ready:
-                k, req = pending.pop(ref)
-                cid = req["candidate_id"]
-                try:
-                    rec = ray.get(ref)
-                except RayActorError:
-                    self.lost += 1
-                    attempts[cid] = attempts.get(cid, 0) + 1
-                    if attempts[cid] < self.max_attempts:
-                        queue.appendleft(req)
-                        idle.append(k)
-                        continue
-                    rec = _failed(req, f"worker died {attempts[cid]} times")
-                except RayTaskError as e:  # a bug in the worker: record, do not crash the run
-                    rec = _failed(req, f"{type(e).__name__}: {e}")
-                if cid not in out:
-                    out[cid] = rec
-                    self.evals_total.inc()
-                    if on_result is not None:
-                        on_result(rec)
+
+        def finish(k: int | None, rec: dict[str, Any]) -> None:
+            cid = rec["candidate_id"]
+            if cid in out or cid not in wanted:
+                return
+            out[cid] = rec
+            self.evals_total.inc()
+            if on_result is not None:
+                on_result(rec)
+            if k is not None:
                 self.done_by[k] += 1
-                idle.append(k)
+
+        while len(out) < len(wanted):
+            now = time.monotonic()
+            for k, s in enumerate(self.slots):
+                if s.down_since is None and s.call is None:
+                    while queue and queue[0]["candidate_id"] in out:
+                        queue.popleft()  # recorded failed while it waited
+                    if queue:
+                        self._dispatch(k, queue.popleft(), emit)
+                elif s.down_since is not None and s.probe is None and now >= s.probe_at:
+                    s.probe, s.probe_sent = self.actors[k].pid.remote(), now
+            if not any(s.respawns <= self.max_attempts for s in self.slots):
+                for req in queue:  # every actor fails to start: nothing can run these
+                    finish(None, _failed(req, "no evaluator could start"))
+                break
+            waiting = {s.call[1]: (k, "call") for k, s in enumerate(self.slots) if s.call}
+            waiting.update({s.probe: (k, "probe") for k, s in enumerate(self.slots)
+                            if s.probe is not None})
+            due = [s.probe_at if s.probe is None else s.probe_sent + PROBE_TIMEOUT_S
+                   for s in self.slots if s.down_since is not None]
+            timeout = max(0.0, min(due) - now) if due else None
+            if not waiting:  # every actor waits for its next probe
+                assert timeout is not None, "a request is neither queued nor in flight"
+                time.sleep(timeout)
+                continue
+            ready, _ = ray.wait(list(waiting), num_returns=1, timeout=timeout)
+            for ref in ready:
+                k, kind = waiting[ref]
+                if kind == "call":
+                    self._collected(k, queue, finish)
+                else:
+                    self._probed(k, finish, emit)
+            for s in self.slots:  # a probe lost on the way: send another
+                if s.probe is not None and time.monotonic() - s.probe_sent > PROBE_TIMEOUT_S:
+                    s.probe, s.probe_at = None, time.monotonic()
+        for cid in wanted:
+            for counts in (self._sent, self._deaths, self._errors):
+                counts.pop(cid, None)
         self._recycle()
         return out
+
+    def _dispatch(self, k: int, req: dict[str, Any],
+                  emit: Callable[[dict[str, Any]], None]) -> None:
+        """Send ``req`` to actor ``k``, after a ``pid()`` that tells which process took it."""
+        a, cid = self.actors[k], req["candidate_id"]
+        self.slots[k].call = (a.pid.remote(), a.evaluate.remote(req), req)
+        self._sent[cid] = n = self._sent.get(cid, 0) + 1
+        if n > 1:
+            emit({"event": "retry", "worker": k, "candidate_id": cid, "attempt": n,
+                  "deaths": self._deaths.get(cid, 0)})
+
+    def _collected(self, k: int, queue: deque[dict[str, Any]],
+                   finish: Callable[[int | None, dict[str, Any]], None]) -> None:
+        """The call in flight on actor ``k`` ended: a record, or the actor is down."""
+        s = self.slots[k]
+        assert s.call is not None
+        pid_ref, ref, req = s.call
+        s.call = None
+        try:
+            rec = ray.get(ref)
+        except RayActorError:
+            self.lost += 1
+            try:  # answered: the process that answered took the request
+                taken: int | None = int(ray.get(pid_ref))
+            except RayActorError:  # down before it took it: not this request's death
+                taken = None
+            s.down_since, s.probe, s.backoff_s = time.monotonic(), None, PROBE_FIRST_S
+            s.probe_at = s.down_since + PROBE_FIRST_S
+            s.taken = (req, taken) if taken is not None else None
+            if taken is not None:
+                s.pid = taken
+            queue.appendleft(req)  # to whichever actor is back first; counted once probed
+            return
+        except RayTaskError as e:  # a bug in the worker: record, do not crash the run
+            rec = _failed(req, f"{type(e).__name__}: {e}")
+        s.pid = int(ray.get(pid_ref))
+        finish(k, rec)
+
+    def _probed(self, k: int,
+                finish: Callable[[int | None, dict[str, Any]], None],
+                emit: Callable[[dict[str, Any]], None]) -> None:
+        """A probe of the unavailable actor ``k`` answered: back (and was it a death?) or not."""
+        s = self.slots[k]
+        now = time.monotonic()
+        try:
+            pid: int | None = int(ray.get(s.probe))
+        except ActorDiedError:  # gone for good (killed without restart): replace it
+            pid = None
+        except RayActorError:  # still restarting: probe again later
+            s.probe, s.backoff_s = None, min(2 * s.backoff_s, PROBE_MAX_S)
+            s.probe_at = now + s.backoff_s
+            return
+        s.probe = None
+        if s.pid is not None and pid != s.pid:
+            self._died(k, s.pid, finish, emit)
+        elif s.taken is not None:  # the process lived: a call error, not the request's death
+            req = s.taken[0]
+            cid = req["candidate_id"]
+            self._errors[cid] = n = self._errors.get(cid, 0) + 1
+            emit({"event": "unavailable", "worker": k, "pid": pid, "candidate_id": cid})
+            if n >= 4 * self.max_attempts:  # keeps failing on live processes: give up
+                finish(None, _failed(req, f"worker call failed {n} times"))
+        s.taken = None
+        if pid is None:
+            self.actors[k] = self._spawn(k)
+            s.pid, s.respawns, s.probe_at = None, s.respawns + 1, now + s.backoff_s
+            s.backoff_s = min(2 * s.backoff_s, PROBE_MAX_S)
+            return
+        if pid != s.pid:
+            emit({"event": "restarted", "worker": k, "pid": pid,
+                  "down_s": round(now - (s.down_since or now), 3)})
+        s.pid, s.down_since, s.respawns = pid, None, 0
+
+    def _died(self, k: int, pid: int,
+              finish: Callable[[int | None, dict[str, Any]], None],
+              emit: Callable[[dict[str, Any]], None]) -> None:
+        """Process ``pid`` of actor ``k`` died: count it against the request it ran."""
+        self.deaths += 1
+        s = self.slots[k]
+        if s.taken is None or s.taken[1] != pid:  # idle, or restarting before it took one
+            emit({"event": "died", "worker": k, "pid": pid, "candidate_id": None,
+                  "attempt": None})
+            return
+        req = s.taken[0]
+        cid = req["candidate_id"]
+        self._deaths[cid] = n = self._deaths.get(cid, 0) + 1
+        emit({"event": "died", "worker": k, "pid": pid, "candidate_id": cid, "attempt": n})
+        if n >= self.max_attempts:
+            finish(None, _failed(req, f"worker died {n} times"))
 
     def set_best(self, score: float) -> None:
         """Publish the best score as a Ray metric."""
@@ -349,10 +522,11 @@ class EvaluatorPool:
 
     def _recycle(self) -> None:
         for k, n in enumerate(self.done_by):
-            if n >= self.recycle_after:
+            if n >= self.recycle_after and self.slots[k].call is None:
                 _close_actors([self.actors[k]])
                 ray.kill(self.actors[k], no_restart=True)
                 self.actors[k] = self._spawn(k)
+                self.slots[k] = _Slot()
                 self.done_by[k] = 0
 
     def close(self) -> None:

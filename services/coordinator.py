@@ -46,10 +46,17 @@ log = logging.getLogger("legbots.coordinator")
 
 
 class Pool(Protocol):
-    """What the coordinator needs from an evaluator pool (services.actors.EvaluatorPool)."""
+    """What the coordinator needs from an evaluator pool (services.actors.EvaluatorPool).
+
+    ``run`` calls ``on_result`` with each evaluation record as it completes and
+    ``on_event`` with each worker event (a JSON-native dict with ``event`` and
+    ``worker``: a death, a restart, a retry), which the coordinator records as a
+    ``worker`` record of the ledger.
+    """
 
     def run(self, requests: list[dict[str, Any]],
-            on_result: Callable[[dict[str, Any]], None] | None = None
+            on_result: Callable[[dict[str, Any]], None] | None = None,
+            on_event: Callable[[dict[str, Any]], None] | None = None
             ) -> dict[str, dict[str, Any]]: ...
 
     def set_best(self, score: float) -> None: ...
@@ -329,8 +336,14 @@ class Coordinator:
                     if self.on_progress is not None:
                         self.on_progress(p)
 
+                def worker_event(event: dict[str, Any], generation: int = generation) -> None:
+                    # Deaths and retries are facts of the run, not of the evaluations:
+                    # records of their own, so evaluation records match a fault-free run.
+                    log.append("worker", {**event, "generation": generation})
+
                 if todo:
-                    results.update(self.pool.run(todo, on_result=collected))
+                    results.update(self.pool.run(todo, on_result=collected,
+                                                 on_event=worker_event))
                 values = {cid: _penalized_value(results[cid]) for cid in reqs}
                 strategy.tell(values)
                 st = strategy.status

@@ -80,7 +80,8 @@ class InstantPool:
     def __init__(self, record: dict[str, Any]) -> None:
         self.record = record
 
-    def run(self, reqs: list[dict[str, Any]], on_result: Any = None) -> dict[str, Any]:
+    def run(self, reqs: list[dict[str, Any]], on_result: Any = None,
+            on_event: Any = None) -> dict[str, Any]:
         out = {}
         for r in reqs:
             rec = {**self.record, "candidate_id": r["candidate_id"],

@@ -1,0 +1,63 @@
+"""The evaluator pool on a real local Ray: what a worker's death costs a candidate."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services import actors
+from services.evaluation import EvalRequest
+from tests.services.conftest import Burst
+
+
+def request(cid: str, duration_s: float) -> dict[str, Any]:
+    return EvalRequest(cid, "r01", {}, {}, "walk", duration_s, {"backlash": False}).as_dict()
+
+
+@pytest.mark.slow
+def test_a_candidate_whose_worker_dies_every_time_is_recorded_failed(ray_cluster: Any,
+                                                                    tmp_path: Path) -> None:
+    """The guard against a candidate that kills its worker: every process that runs it is
+    killed, and after ``max_attempts`` deaths it is recorded failed instead of retried."""
+    pool = actors.EvaluatorPool("deadly", 1, max_attempts=3, store_root=str(tmp_path))
+    events: list[dict[str, Any]] = []
+    try:
+        actors.wait_until_ready(pool)
+        with Burst("deadly", 1, kills=10, every_s=0.0) as burst:
+            out = pool.run([request("c0", 3.0)], on_event=events.append)
+    finally:
+        pool.close()
+    assert out["c0"]["status"] == "failed" and out["c0"]["error"] == "worker died 3 times"
+    died = [e for e in events if e["event"] == "died"]
+    assert [(e["candidate_id"], e["attempt"]) for e in died] == [("c0", 1), ("c0", 2), ("c0", 3)]
+    assert [e["pid"] for e in died] == burst.killed[:3]
+    assert [e["attempt"] for e in events if e["event"] == "retry"] == [2, 3]
+
+
+@pytest.mark.slow
+def test_a_call_that_reaches_a_dead_worker_costs_the_candidate_nothing(ray_cluster: Any,
+                                                                      tmp_path: Path) -> None:
+    """An idle worker is killed, then given work: the call fails while Ray restarts it,
+    which is no death of the candidate's; it waits for the new process and runs there."""
+    pool = actors.EvaluatorPool("idle-kill", 1, max_attempts=1, store_root=str(tmp_path))
+    events: list[dict[str, Any]] = []
+    try:
+        actors.wait_until_ready(pool)
+        (pid,) = pool.pids()
+        assert pool.run([request("c0", 0.2)])["c0"]["status"] == "ok"  # the pool knows the pid
+        os.kill(pid, signal.SIGKILL)
+        time.sleep(0.1)  # dead, not yet restarted
+        out = pool.run([request("c1", 0.2)], on_event=events.append)
+        (new_pid,) = pool.pids()
+    finally:
+        pool.close()
+    assert out["c1"]["status"] == "ok", "max_attempts=1: a death of its own would fail it"
+    kinds = [(e["event"], e.get("candidate_id")) for e in events]
+    assert kinds == [("died", None), ("restarted", None), ("retry", "c1")]
+    assert events[0]["pid"] == pid and events[1]["pid"] == new_pid != pid
+    assert pool.deaths == 1
