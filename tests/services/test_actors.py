@@ -61,3 +61,22 @@ def test_a_call_that_reaches_a_dead_worker_costs_the_candidate_nothing(ray_clust
     assert kinds == [("died", None), ("restarted", None), ("retry", "c1")]
     assert events[0]["pid"] == pid and events[1]["pid"] == new_pid != pid
     assert pool.deaths == 1
+
+
+@pytest.mark.slow
+def test_an_actor_killed_for_good_is_replaced(ray_cluster: Any, tmp_path: Path) -> None:
+    """An actor that will not restart (killed without restart) is spawned again."""
+    import ray
+
+    pool = actors.EvaluatorPool("gone", 1, store_root=str(tmp_path))
+    events: list[dict[str, Any]] = []
+    try:
+        assert pool.run([request("c0", 0.2)])["c0"]["status"] == "ok"
+        (pid,) = pool.pids()
+        ray.kill(pool.actors[0], no_restart=True)
+        out = pool.run([request("c1", 0.2)], on_event=events.append)
+    finally:
+        pool.close()
+    assert out["c1"]["status"] == "ok"
+    assert [e["event"] for e in events] == ["died", "restarted", "retry"]
+    assert events[0]["pid"] == pid != events[1]["pid"]

@@ -24,7 +24,7 @@ from services.runs import summarize
 from store import ledger as ledgers
 from store.artifacts import Store, open_store
 from store.roots import open_root
-from tests.services.conftest import TINY
+from tests.services.conftest import TINY, Burst
 from tests.store.conftest import BUCKET, s3_options
 
 
@@ -107,19 +107,42 @@ def test_one_and_two_workers_give_the_same_result(ray_cluster: Any, tmp_path: Pa
     assert by_id(e1) == by_id(e2)
 
 
-@pytest.mark.slow
-def test_a_killed_evaluator_loses_nothing_and_tells_nothing_twice(ray_cluster: Any,
-                                                                  tmp_path: Path) -> None:
-    """The other worker is killed when the first result arrives: it is mid-evaluation."""
-    text = TINY.replace("duration_s = 0.3", "duration_s = 1.5")
-    rid, problem, settings = setup(text)
-    ref_pool = actors.EvaluatorPool(rid + "-ref", 2, store_root=str(tmp_path / "store"))
+FAULTS = TINY.replace("duration_s = 0.3", "duration_s = 1.0").replace(
+    "max_evaluations = 15", "max_evaluations = 25")
+"""1 s episodes, six generations: long enough for kills to land mid-run."""
+
+EVALUATION_FACTS = ("candidate_id", "generation", "params", "score", "terms", "scores",
+                    "status", "robot_address", "seed", "code_version", "memo_key", "error")
+"""What an evaluation record says about its candidate (not when or where it ran)."""
+
+
+def facts(records: list[dict]) -> tuple[dict[str, dict], list[dict]]:
+    """Evaluation records by candidate id (their facts) and the generation statistics."""
+    evals = {r["candidate_id"]: {k: r.get(k) for k in EVALUATION_FACTS}
+             for r in records if r["type"] == "evaluation"}
+    return evals, [r["stats"] for r in records if r["type"] == "generation"]
+
+
+@pytest.fixture(scope="module")
+def fault_free(ray_cluster: Any, tmp_path_factory: pytest.TempPathFactory
+               ) -> tuple[Any, list[dict]]:
+    """The FAULTS experiment without faults: its status and ledger records."""
+    root = tmp_path_factory.mktemp("fault-free")
+    rid, problem, settings = setup(FAULTS)
+    pool = actors.EvaluatorPool(rid + "-ref", 2, store_root=str(root / "store"))
     try:
-        reference = Coordinator(rid, problem, settings, ref_pool, tmp_path / "ref").run()
+        strategy = Coordinator(rid, problem, settings, pool, root).run()
     finally:
-        ref_pool.close()
-    ref_evals = [x for x in ledgers.read(tmp_path / "ref", rid).records
-                 if x["type"] == "evaluation"]
+        pool.close()
+    return strategy.status, list(ledgers.read(root, rid).records)
+
+
+@pytest.mark.slow
+def test_a_killed_evaluator_loses_nothing_and_tells_nothing_twice(
+        fault_free: tuple[Any, list[dict]], tmp_path: Path) -> None:
+    """The other worker is killed when the first result arrives: it is mid-evaluation."""
+    reference, ref_records = fault_free
+    rid, problem, settings = setup(FAULTS)
     pool = actors.EvaluatorPool(rid, 2, store_root=str(tmp_path / "store"))
     actors.wait_until_ready(pool)
     pids = pool.pids()
@@ -136,12 +159,45 @@ def test_a_killed_evaluator_loses_nothing_and_tells_nothing_twice(ray_cluster: A
                              on_progress=kill_the_other).run()
     finally:
         pool.close()
-    evals = [x for x in ledgers.read(tmp_path / "run", rid).records if x["type"] == "evaluation"]
+    records = list(ledgers.read(tmp_path / "run", rid).records)
+    evals = [x for x in records if x["type"] == "evaluation"]
     assert killed, "a worker was killed during the run"
     assert pool.lost >= 1, "its evaluation was in flight and dispatched again"
     assert len(evals) == len(by_id(evals)) == status.status.evaluations
-    assert by_id(evals) == by_id(ref_evals)
-    assert status.status.best_f == reference.status.best_f
+    assert facts(records) == facts(ref_records)
+    assert status.status.best_f == reference.best_f
+    died = [r for r in records if r["type"] == "worker" and r["event"] == "died"]
+    assert [r["pid"] for r in died] == killed and died[0]["candidate_id"] in by_id(evals)
+
+
+@pytest.mark.slow
+def test_a_burst_of_kills_loses_nothing_and_is_recorded(
+        fault_free: tuple[Any, list[dict]], tmp_path: Path) -> None:
+    """Eight kills about 1.25 s apart, each of a worker running an evaluation, many of
+    them of a process Ray has just restarted: no candidate fails, the evaluations are
+    those of the fault-free run, and the ledger names every death."""
+    reference, ref_records = fault_free
+    rid, problem, settings = setup(FAULTS)
+    pool = actors.EvaluatorPool(rid, 2, store_root=str(tmp_path / "store"))
+    try:
+        actors.wait_until_ready(pool)
+        with Burst(rid, 2, kills=8, every_s=1.25) as burst:
+            status = Coordinator(rid, problem, settings, pool, tmp_path / "run").run().status
+    finally:
+        pool.close()
+    records = list(ledgers.read(tmp_path / "run", rid).records)
+    evals = [r for r in records if r["type"] == "evaluation"]
+    assert [e["candidate_id"] for e in evals if e["status"] != "ok"] == []
+    assert facts(records) == facts(ref_records)
+    assert len(burst.killed) == 8, "the burst ended within the run"
+    assert status.best_f == reference.best_f and status.best_x == reference.best_x
+    worker = [r for r in records if r["type"] == "worker"]
+    died = [r for r in worker if r["event"] == "died"]
+    assert sorted(r["pid"] for r in died) == sorted(burst.killed), "every death, once"
+    assert all(r["candidate_id"] in by_id(evals) for r in died if r["candidate_id"])
+    retried = {r["candidate_id"] for r in worker if r["event"] == "retry"}
+    assert {r["candidate_id"] for r in died if r["candidate_id"]} <= retried
+    assert summarize(tmp_path / "run", rid).evaluations == len(evals)  # readers skip them
 
 
 CHILD = """
