@@ -30,6 +30,7 @@ from typing import Any
 
 import ray
 from ray._private import ray_constants
+from ray._private import state as ray_state
 from ray.exceptions import ActorDiedError, GetTimeoutError, RayActorError, RayTaskError
 from ray.util.metrics import Counter, Gauge, Histogram
 
@@ -250,11 +251,29 @@ def _failed(request: Mapping[str, Any], error: str) -> dict[str, Any]:
 
 
 PROBE_FIRST_S = 0.05
-"""Delay before the first liveness probe of an actor whose call failed, s (then doubled)."""
-PROBE_MAX_S = 1.0
-"""Longest delay between two probes of an unavailable actor, s."""
+"""Delay before the first look at an actor whose call failed, s (then doubled)."""
+PROBE_MAX_S = 0.5
+"""Longest delay between two looks at an unavailable actor, s."""
 PROBE_TIMEOUT_S = 30.0
 """A probe unanswered this long is sent again, s."""
+RESTARTING = frozenset({"RESTARTING", "PENDING_CREATION", "DEPENDENCIES_UNREADY"})
+"""Actor states in which a call cannot run yet."""
+
+
+def _actor_state(actor: Any) -> str | None:
+    """The actor's state in the cluster's actor table (``ALIVE``, ``RESTARTING``, ``DEAD``
+    ...), or None when it cannot be read.
+
+    A call sent to a restarting actor fails only after about 2 s, even when the actor is
+    back sooner (measured on Ray 2.61); the table tells at once. It is read through a
+    private Ray API (``ray._private.state``; the public ``ray.util.state`` needs the
+    dashboard), so any failure to read it means "unknown": the pool then probes.
+    """
+    try:
+        info = ray_state.actors(actor._actor_id.hex())
+    except Exception:  # an API that moved, a GCS hiccup: probe instead
+        return None
+    return str(info["State"]) if isinstance(info, Mapping) and "State" in info else None
 
 
 @dataclass
@@ -289,9 +308,10 @@ class EvaluatorPool:
     """A fixed number of named evaluator actors and a dispatcher over them.
 
     An actor whose call fails (``RayActorError``: its process died, or the call
-    reached it while Ray restarts it) gets no work until it answers a probe
-    (``pid()``, sent with back-off); its request goes back to the head of the queue,
-    for whichever actor is alive and free first. The probe's answer tells what
+    reached it while Ray restarts it) gets no work until the actor table says it is
+    back (read with back-off) and it answers a probe (``pid()``); its request goes to
+    the back of the queue, for whichever actor is alive and free first (so a burst
+    of kills spreads over candidates). The probe's answer tells what
     happened: a new process id means the process that ran the request died (a
     death, counted against the candidate); the same one means a call error only,
     which costs the candidate nothing. Each dispatch is a ``pid()`` call followed
@@ -396,7 +416,11 @@ class EvaluatorPool:
                     if queue:
                         self._dispatch(k, queue.popleft(), emit)
                 elif s.down_since is not None and s.probe is None and now >= s.probe_at:
-                    s.probe, s.probe_sent = self.actors[k].pid.remote(), now
+                    if _actor_state(self.actors[k]) in RESTARTING:  # not back yet: look later
+                        s.backoff_s = min(2 * s.backoff_s, PROBE_MAX_S)
+                        s.probe_at = now + s.backoff_s
+                    else:
+                        s.probe, s.probe_sent = self.actors[k].pid.remote(), now
             if not any(s.respawns <= self.max_attempts for s in self.slots):
                 for req in queue:  # every actor fails to start: nothing can run these
                     finish(None, _failed(req, "no evaluator could start"))
@@ -457,7 +481,10 @@ class EvaluatorPool:
             s.taken = (req, taken) if taken is not None else None
             if taken is not None:
                 s.pid = taken
-            queue.appendleft(req)  # to whichever actor is back first; counted once probed
+            # Behind the others (a burst of kills then spreads over candidates instead of
+            # hitting the retried one again and again), for whichever actor is free first;
+            # the death is counted once the probe tells it was one.
+            queue.append(req)
             return
         except RayTaskError as e:  # a bug in the worker: record, do not crash the run
             rec = _failed(req, f"{type(e).__name__}: {e}")
