@@ -218,7 +218,7 @@ class Evaluator:
         return rec
 
     def pid(self) -> int:
-        """The worker's process id (tests kill it)."""
+        """The worker's process id (the pool's liveness probe; tests kill it)."""
         return os.getpid()
 
     def close(self) -> None:
