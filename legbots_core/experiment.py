@@ -61,7 +61,7 @@ from legbots_core.gait import gait_space
 from legbots_core.params import ParamSpec
 from legbots_core.scores import SCORES
 from legbots_core.servo import ServoParams
-from legbots_core.sim.episode import TASKS, SimSettings
+from legbots_core.sim.episode import START_STATES, TASKS, SimSettings
 from legbots_core.sim.world import PhysicsSettings
 
 SECTIONS = ("experiment", "robot", "task", "gait", "simulation", "optimizer", "budget",
@@ -235,6 +235,7 @@ _PHYSICS: dict[str, tuple[type, float, float, bool]] = {  # key: type, low, high
     "dt_s": (float, 0.0, 0.01, True), "gravity_m_s2": (float, 0.0, 100.0, False),
     "friction": (float, 0.0, 10.0, False), "solver_iterations": (int, 1, 10_000, False),
     "clearance_mm": (float, 0.0, 1000.0, False), "self_collision": (bool, 0, 0, False),
+    "parent_child_collision": (bool, 0, 0, False),
     "backlash": (bool, 0, 0, False), "backlash_rad": (float, 0.0, 0.5, True),
     "rotor_inertia_kgm2": (float, 0.0, 1.0, True), "fixed_base": (bool, 0, 0, False),
 }
@@ -265,18 +266,20 @@ def _values(t: Table, rows: Mapping[str, tuple[type, float, float, bool]],
 
 def _simulation(doc: Table) -> SimSettings:
     base = SimSettings()
-    t = doc.table("simulation", [*_PHYSICS, *_CONTROL, "ik", "servo"])
+    t = doc.table("simulation", [*_PHYSICS, *_CONTROL, "ik", "start", "servo"])
     physics = PhysicsSettings(**_values(t, _PHYSICS, base.physics))
     servo_t = t.table("servo", list(_SERVO))
     servo = dataclasses.replace(base.servo, dt_s=physics.dt_s,
                                 **_values(servo_t, _SERVO, ServoParams()))
     control = _values(t, _CONTROL, base)
     ik = cast(Literal["dls", "stochastic"], t.string("ik", base.ik, choices=("dls", "stochastic")))
+    start = cast(Literal["zero-pose", "posture"], t.string("start", base.start,
+                                                           choices=START_STATES))
     steps = control["control_hz"] * physics.dt_s
     if abs(round(1.0 / steps) * steps - 1.0) > 1e-9:
         raise t.error(InvalidValueError, "control_hz", f"{control['control_hz']:g} Hz is not a "
                       f"whole number of {physics.dt_s:g} s physics steps")
-    return SimSettings(physics=physics, servo=servo, ik=ik, **control)
+    return SimSettings(physics=physics, servo=servo, ik=ik, start=start, **control)
 
 
 def _optimizer(doc: Table) -> OptimizerSection:

@@ -193,10 +193,11 @@ def simulation_dict(s: SimSettings) -> dict[str, Any]:
     out: dict[str, Any] = {
         "dt_s": p.dt_s, "gravity_m_s2": p.gravity_m_s2, "friction": p.friction,
         "solver_iterations": p.solver_iterations, "clearance_mm": p.clearance_mm,
-        "self_collision": p.self_collision, "backlash": p.backlash,
+        "self_collision": p.self_collision,
+        "parent_child_collision": p.parent_child_collision, "backlash": p.backlash,
         "backlash_rad": p.backlash_rad, "rotor_inertia_kgm2": p.rotor_inertia_kgm2,
         "fixed_base": p.fixed_base, "control_hz": s.control_hz, "ik": s.ik,
-        "max_height_m": s.max_height_m, "max_speed_m_s": s.max_speed_m_s,
+        "start": s.start, "max_height_m": s.max_height_m, "max_speed_m_s": s.max_speed_m_s,
         "max_contact_n": s.max_contact_n,
         "servo": {"gain_per_s": v.gain_per_s, "omega_max_rad_s": v.omega_max_rad_s,
                   "tau_max_nm": v.tau_max_nm, "kd_nm_s_rad": v.kd_nm_s_rad,

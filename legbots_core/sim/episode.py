@@ -102,6 +102,10 @@ def task(name: str, duration_s: float | None = None) -> Task:
     return t if duration_s is None else Task(t.name, t.score, duration_s)
 
 
+START_STATES = ("zero-pose", "posture")
+"""Where an episode starts (see :attr:`SimSettings.start`)."""
+
+
 @dataclass(frozen=True)
 class SimSettings:
     """Everything but the robot and the gait that determines an evaluation.
@@ -114,6 +118,11 @@ class SimSettings:
         max_height_m: the base flying higher than this is unstable.
         max_speed_m_s: a base faster than this is unstable.
         max_contact_n: a contact normal-force sum above this is unstable.
+        start: the robot's state when the world is built. ``zero-pose`` (the paper's,
+            FACTS Physics): every joint at 0, the lowest point ``physics.clearance_mm``
+            above the ground, at rest; the servos then bring it to the controller's
+            posture. ``posture``: built at the controller's first joint targets instead
+            (the lowest point at the same clearance).
     """
 
     physics: PhysicsSettings = field(default_factory=PhysicsSettings)
@@ -123,8 +132,12 @@ class SimSettings:
     max_height_m: float = 2.0
     max_speed_m_s: float = 20.0
     max_contact_n: float = 1e4
+    start: Literal["zero-pose", "posture"] = "zero-pose"
 
     def __post_init__(self) -> None:
+        if self.start not in START_STATES:
+            raise LegbotsError(f"unknown start state {self.start!r} "
+                               f"({', '.join(START_STATES)})")
         if not math.isclose(self.servo.dt_s, self.physics.dt_s):
             raise LegbotsError("the servo period must equal the physics step")
         if self.ik not in ("dls", "stochastic"):
@@ -254,9 +267,10 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
     rec: dict[str, list[Array]] = {"t": [], "poses": [], "q": [], "target": [], "feet": []}
     status = Status.OK
     reason = ""
-    with World(robot, s.physics, q_target) as world:
+    q_start = np.zeros(len(robot.joints)) if s.start == "zero-pose" else q_target
+    with World(robot, s.physics, q_start) as world:
         setup = time.perf_counter() - t0
-        servo = ServoBank(s.servo, q_target)
+        servo = ServoBank(s.servo, q_start)
         start, _ = world.base_pose()
         xy.append(np.zeros(2))
         waypoint = 0

@@ -53,8 +53,13 @@ class PhysicsSettings:
         friction: effective foot-ground friction coefficient.
         solver_iterations: Bullet's constraint solver iterations.
         clearance_mm: height of the robot's lowest point at the start, mm.
-        self_collision: robot parts collide with each other (parent-child
-            pairs excluded).
+        self_collision: robot parts collide with each other.
+        parent_child_collision: with ``self_collision``, the two links of a joint
+            collide too. Off by default, unlike the paper's implementation: a
+            servo's body and the bracket clamped on its horns share the joint by
+            construction (their plain collision boxes overlap by a few mm in
+            several components), and the joint itself already holds them
+            together. Every other pair collides (see :func:`collision_pairs`).
         backlash: simulate free play at every joint.
         backlash_rad: total free play about each motor axis, rad.
         rotor_inertia_kgm2: reflected rotor inertia with backlash on.
@@ -67,6 +72,7 @@ class PhysicsSettings:
     solver_iterations: int = 50
     clearance_mm: float = 10.0
     self_collision: bool = True
+    parent_child_collision: bool = False
     backlash: bool = True
     backlash_rad: float = 0.04
     rotor_inertia_kgm2: float = REFLECTED_INERTIA_KGM2
@@ -119,6 +125,20 @@ def lowest_point_mm(shapes: list[tuple[CollisionShape, Array]]) -> float:
             ext = a
         low = min(low, float(c[2]) - ext)
     return low
+
+
+def collision_pairs(robot: CompiledRobot, settings: PhysicsSettings) -> list[tuple[int, int]]:
+    """Robot link pairs (a < b) whose contacts the simulation resolves.
+
+    Every pair of links, less the two links of each joint unless
+    ``settings.parent_child_collision``; none without ``settings.self_collision``.
+    """
+    if not settings.self_collision:
+        return []
+    joined = set() if settings.parent_child_collision else \
+        {(min(j.parent, j.child), max(j.parent, j.child)) for j in robot.joints}
+    n = len(robot.links)
+    return [(a, b) for a in range(n) for b in range(a + 1, n) if (a, b) not in joined]
 
 
 def _shape_array(client: int, shapes: tuple[CollisionShape, ...]) -> int:
@@ -266,8 +286,10 @@ class World:
         poses = robot.link_poses(q0)
         low = lowest_point_mm([(sh, poses[i]) for i, link in enumerate(robot.links)
                                for sh in link.collisions])
-        flags = pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT \
-            if s.self_collision else 0
+        flags = 0
+        if s.self_collision:
+            flags = pb.URDF_USE_SELF_COLLISION if s.parent_child_collision else \
+                pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
         lift_mm = s.clearance_mm - low + (300.0 if s.fixed_base else 0.0)
         self.body: int = pb.createMultiBody(
             baseMass=0.0 if s.fixed_base else base.mass.mass_kg,
@@ -293,7 +315,7 @@ class World:
             half = 0.5 * s.backlash_rad
             pb.changeDynamics(b, k, jointLowerLimit=-half, jointUpperLimit=half,
                               jointLimitForce=JOINT_LIMIT_FORCE_NM, physicsClientId=c)
-        if s.backlash and s.self_collision:
+        if s.backlash and s.self_collision and not s.parent_child_collision:
             # The real link's Bullet parent is its rotor: exclude the robot's parent link too.
             for j in robot.joints:
                 pb.setCollisionFilterPair(b, b, layout.link_of[j.parent], layout.link_of[j.child],
@@ -383,6 +405,29 @@ class World:
             normal += cp[9]
             friction += cp[10] * np.asarray(cp[11]) + cp[12] * np.asarray(cp[13])
         return normal, friction
+
+    def interpenetrations(self, pairs: list[tuple[int, int]],
+                          min_depth_mm: float = 0.0) -> list[tuple[int, int, float]]:
+        """Link pairs whose collision shapes overlap now (no step taken).
+
+        Asks Bullet's own narrow phase (``getClosestPoints`` with zero distance) on the
+        shapes the simulation collides, whatever the collision filters say.
+
+        Args:
+            pairs: (robot link index, robot link index) pairs to test.
+            min_depth_mm: report only overlaps deeper than this, mm.
+
+        Returns:
+            (link a, link b, depth mm) for each overlapping pair, in the order given.
+        """
+        out = []
+        for a, b in pairs:
+            pts = pb.getClosestPoints(self.body, self.body, 0.0, self._layout.link_of[a],
+                                      self._layout.link_of[b], physicsClientId=self._c)
+            depth_mm = -min((pt[8] for pt in pts), default=0.0) / MM
+            if depth_mm > min_depth_mm:
+                out.append((a, b, depth_mm))
+        return out
 
     def base_velocity(self) -> tuple[Array, Array]:
         """Base linear (m/s) and angular (rad/s) velocity."""
