@@ -288,8 +288,10 @@ class World:
                                for sh in link.collisions])
         flags = 0
         if s.self_collision:
-            flags = pb.URDF_USE_SELF_COLLISION if s.parent_child_collision else \
-                pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT
+            # Bullet skips a link's parent unless told to include it (INCLUDE_PARENT).
+            flags = pb.URDF_USE_SELF_COLLISION | (
+                pb.URDF_USE_SELF_COLLISION_INCLUDE_PARENT if s.parent_child_collision
+                else pb.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT)
         lift_mm = s.clearance_mm - low + (300.0 if s.fixed_base else 0.0)
         self.body: int = pb.createMultiBody(
             baseMass=0.0 if s.fixed_base else base.mass.mass_kg,

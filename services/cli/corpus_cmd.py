@@ -1,4 +1,4 @@
-"""``legbots corpus``: list, show and export the robots of the corpus (or any robot file)."""
+"""``legbots corpus``: list, show, export and check the robots of the corpus (or any robot file)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,15 @@ from rich.table import Table
 from components import corpus
 from legbots_core.robot import CompiledRobot, RobotSpec
 from legbots_core.robot.export import export_robot
+from legbots_core.sim.selfcheck import POSES, self_check
 from legbots_core.solid import CompileSettings
 from services.cli.common import console, parse_assignments, user_errors
+
+FOUND = 1
+"""Exit status of ``corpus check`` when links interpenetrate (2 stays for bad input)."""
+CHECK_PITCH_MM = 4.0
+"""Voxel pitch of the robots ``corpus check`` compiles: collision shapes and joint
+frames do not depend on it (only mass properties do), so a coarse one is faster."""
 
 app = typer.Typer(help="Browse and export the 22-robot corpus (or any robot file).",
                   no_args_is_help=True)
@@ -108,3 +115,36 @@ def export(robot: RobotArg,
     console.print(t)
     console.print(f"wrote {len(res.parts)} part STL files, {res.bom}, {res.mesh}, {res.urdf}",
                   highlight=False)
+
+
+@app.command("check")
+@user_errors
+def check(
+    robots: Annotated[list[str] | None, typer.Argument(
+        help="Corpus ids or robot files (default: the whole corpus).", show_default=False)] = None,
+    set_: SetOpt = None,
+) -> None:
+    """Interpenetrating link pairs in the simulation's own world, with their depth.
+
+    Builds the world an evaluation builds, at the zero pose (where an episode starts)
+    and at the posture (the controller's first targets with the robot's default gait),
+    and lists every pair of links the simulation collides whose shapes overlap.
+    Exits with status 1 if any robot has one, 2 on bad input.
+    """
+    values = parse_assignments(set_)
+    bad = 0
+    t = Table("robot", "pose", "links", "depth mm")
+    for name in robots or corpus.ids():
+        spec = corpus.load(name)
+        r = corpus.compile(spec, values, CompileSettings(voxel_pitch_mm=CHECK_PITCH_MM))
+        res = self_check(r, spec.gait)
+        if res.ok:
+            t.add_row(spec.name, ", ".join(POSES), "none", "—")
+        for o in res.overlaps:
+            t.add_row(spec.name, o.pose, f"{o.link_a} / {o.link_b}", f"{o.depth_mm:.1f}")
+        bad += not res.ok
+    console.print(t)
+    total = len(robots or corpus.ids())
+    console.print(f"{bad} of {total} robots with interpenetrating links", highlight=False)
+    if bad:
+        raise typer.Exit(FOUND)

@@ -106,3 +106,23 @@ def test_user_errors_exit_2_without_traceback(args: tuple[str, ...]) -> None:
     code, out, exc = run(*args)
     assert code == 2 and isinstance(exc, SystemExit)
     assert "error:" in out and "Traceback" not in out
+
+
+def test_check_passes_a_clean_robot() -> None:
+    code, out, _ = run("corpus", "check", ROBOT)
+    assert code == 0, out
+    assert "r01 │ zero pose, posture │ none" in out and "0 of 1 robots" in out
+
+
+def test_check_lists_the_pairs_of_a_posture_folded_into_itself(tmp_path: Path) -> None:
+    folded = tmp_path / "folded.toml"
+    folded.write_text(corpus.robot_path(ROBOT).read_text()
+                      + "\n[gait]\nx = 0.1\ny = 0.1\nz = 10\n")
+    code, out, _ = run("corpus", "check", str(folded))
+    assert code == 1, out
+    assert "posture │ thigh3 / thigh4 │" in out and "1 of 1 robots" in out
+
+
+def test_check_of_an_unknown_robot_is_bad_input() -> None:
+    code, out, _ = run("corpus", "check", "r99")
+    assert code == 2 and "neither a corpus robot" in out
