@@ -3,7 +3,10 @@
 Legs/2 servos stand in each row, ``LegsSpacing`` apart along X (the body's
 length is spacing·(Legs/2 − 1) + 24 mm); the rows' shafts are ``Width``
 apart along Y and every servo's body points outwards (±Y), so the two rows
-never touch. Two rectangular plates sandwich the servo bodies at z = ±[12,
+never touch. Anchors share their servo's frame; with ``Outward = 1`` each
+anchor's X axis points away from the body's middle along X instead (forward at
+the front, backward at the rear: the rear-left and front-right anchors turn
+180° about their shafts). Two rectangular plates sandwich the servo bodies at z = ±[12,
 12 + Thickness]. Legs are numbered counter-clockwise seen from +Z, starting
 front-left (+X, +Y): down the left row towards −X, then up the right row.
 """
@@ -39,7 +42,9 @@ def square_params(width: float, spacing: float, thickness: bool) -> tuple[Param,
         Param("Legs", 4, 4, 8, "count", "number of legs (even)"),
     )
     if thickness:
-        params += (Param("Thickness", 2.2, 2.2, 5, "mm", "plate thickness", quantum=0.1),)
+        params += (Param("Thickness", 2.2, 2.2, 5, "mm", "plate thickness", quantum=0.1),
+                   Param("Outward", 0, 0, 1, "count",
+                         "1: every anchor's X points away from the middle along X"))
     return params
 
 
@@ -81,5 +86,11 @@ def build_square(name: str, p: Mapping[str, float], side: bool) -> Build:
                                                       (0, 0, 1), t + 2.0)))
     models: list[Model] = []
     for k, m in enumerate(poses, start=1):
-        models.extend(xl320.servo_models(m, prefix=f"servo{k}", anchor=f"leg{k}"))
+        # Outward: every anchor's X points away from the body's middle along X (front
+        # legs forward, rear legs back), so chains that start along X leave the body
+        # instead of crossing it (legs 2 and 4 of r22 did).
+        inward = float(m[0, 3]) * float(m[0, 0]) < 0.0
+        turn = 180.0 if inward and p.get("Outward", 0) else 0.0
+        models.extend(xl320.servo_models(m, prefix=f"servo{k}", anchor=f"leg{k}",
+                                         anchor_turn_deg=turn))
     return Build(name, dict(p), parts=tuple(parts), models=tuple(models))

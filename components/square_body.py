@@ -1,7 +1,8 @@
 """square_body: a rectangular body, two rows of servos with vertical shafts (Legs × male).
 
 See :mod:`components._square` for the layout. Male anchor ``legk`` is servo
-k's shaft (Z axis +Z; left row Y axis +Y, right row Y axis −Y); the plates
+k's shaft (Z axis +Z; left row Y axis +Y, right row Y axis −Y; with Outward = 1,
+X forward for the front legs and backward for the rear ones); the plates
 are cut around each shaft so the horns and the child's clamp turn freely.
 """
 

@@ -65,14 +65,19 @@ def horns_shape() -> csg.Node:
 
 
 def servo_models(pose: tf.Matrix | None = None, prefix: str = "servo",
-                 anchor: str = "shaft") -> tuple[Model, Model]:
+                 anchor: str = "shaft", anchor_turn_deg: float = 0.0) -> tuple[Model, Model]:
     """A servo body and its horns placed at ``pose`` (servo frame -> component frame).
 
-    The body carries the male anchor ``anchor``; the horns follow it (they turn
-    with the shaft, so they belong to the child link).
+    The body carries the male anchor ``anchor``, turned by ``anchor_turn_deg`` about
+    the shaft (the horns are round: where the child's zero points is a choice of the
+    carrying component); the horns follow it (they turn with the shaft, so they
+    belong to the child link).
     """
     m = tf.identity() if pose is None else pose
-    body = csg.union(body_shape(), csg.Anchor(anchor, "male", CONNECTOR)).transform(m)
+    male = csg.Anchor(anchor, "male", CONNECTOR)
+    if anchor_turn_deg:
+        male = male.transform(tf.rotation_axis_angle((0, 0, 1), anchor_turn_deg))
+    body = csg.union(body_shape(), male).transform(m)
     horns = horns_shape().transform(m)
     return (
         Model(prefix, body, mass_kg=MASS_KG, sku="Robotis XL-320"),

@@ -9,13 +9,11 @@ Regenerate the golden table after an intended geometry change with
 from __future__ import annotations
 
 import functools
-import itertools
 import json
 import math
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
 import pytest
 
 from components import REGISTRY, corpus
@@ -23,6 +21,7 @@ from legbots_core.geometry import csg
 from legbots_core.robot import CompiledRobot, assembled_csg
 from legbots_core.robot import kinematics as kin
 from legbots_core.robot.urdf import write_urdf
+from legbots_core.sim.selfcheck import self_check
 from legbots_core.solid import CompileSettings
 from tests.legbots_core.robot.test_urdf import check_round_trip
 
@@ -123,34 +122,15 @@ def test_fast_ik_agrees_with_the_reference(rid):
         assert np.linalg.norm(kin.fk(ch, q_ref) - kin.fk(ch, q_fast)) < 0.5
 
 
-PENETRATING = {  # component geometry to fix in the library (reported), not in the robot file
-    "r10": "body_arms' fixations overlap arm_to_side's servo; BODY=25 lets neighbours touch",
-}
+@pytest.mark.parametrize("rid", IDS)
+def test_no_two_links_interpenetrate_in_the_simulated_world(rid):
+    """At the zero pose (the start) and the default posture, in the world the simulation builds.
 
-
-def penetrations(urdf: Path) -> list[tuple[str, str, float]]:
-    """Link pairs whose collision shapes interpenetrate by more than 0.1 mm at zero pose."""
-    cid = p.connect(p.DIRECT)
-    try:
-        body = p.loadURDF(str(urdf), useFixedBase=True, physicsClientId=cid)
-        names = {-1: "base"} | {j: p.getJointInfo(body, j, physicsClientId=cid)[12].decode()
-                                for j in range(p.getNumJoints(body, physicsClientId=cid))}
-        out = []
-        for a, b in itertools.combinations(sorted(names), 2):
-            pts = p.getClosestPoints(body, body, 0.0, a, b, physicsClientId=cid)
-            depth = -min((pt[8] for pt in pts), default=0.0)
-            if depth > 1e-4:
-                out.append((names[a], names[b], depth * 1e3))
-        return out
-    finally:
-        p.disconnect(cid)
-
-
-@pytest.mark.parametrize("rid", [pytest.param(r, marks=pytest.mark.xfail(
-    reason=PENETRATING[r], strict=True)) if r in PENETRATING else r for r in IDS])
-def test_no_two_links_interpenetrate_at_zero_pose(rid, tmp_path):
-    """Self-collisions are on in the simulation, parent and child included (FACTS, Physics)."""
-    assert penetrations(write_urdf(compiled(rid), tmp_path)) == []
+    The pairs are those the simulation collides (parent and child of a joint excluded,
+    README "Simulation"); the posture is the robot file's default gait's.
+    """
+    res = self_check(compiled(rid), corpus.load(rid).gait)
+    assert [o.describe() for o in res.overlaps] == []
 
 
 def golden_row(r: CompiledRobot) -> dict[str, float | int]:
