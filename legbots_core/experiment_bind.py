@@ -39,14 +39,17 @@ class SearchSpace:
         morphology: searched robot parameters (narrowed ranges), in the robot's order.
         gait: searched controller parameters, in gait_space order.
         morphology_fixed: every robot parameter not searched: fixed or at its default.
-        gait_fixed: controller parameters held fixed (the others not searched take
-            their defaults in the simulation).
+        gait_fixed: controller parameters held fixed.
+        gait_defaults: the robot file's ``[gait]`` values of the controller parameters
+            neither searched nor fixed (the others take the controller's defaults in
+            the simulation).
     """
 
     morphology: ParamSpace
     gait: ParamSpace
     morphology_fixed: Fixed
     gait_fixed: Fixed
+    gait_defaults: Fixed = ()
 
     @property
     def dimension(self) -> int:
@@ -71,7 +74,8 @@ class SearchSpace:
             self.morphology.denormalize(arr)  # raises with the expected length
         m = self.morphology.dim
         robot = {**dict(self.morphology_fixed), **self.morphology.denormalize(arr[:m])}
-        gait = {**dict(self.gait_fixed), **self.gait.denormalize(arr[m:])}
+        gait = {**dict(self.gait_defaults), **dict(self.gait_fixed),
+                **self.gait.denormalize(arr[m:])}
         return robot, gait
 
 
@@ -119,6 +123,16 @@ def robot_specs(spec: RobotSpec) -> dict[str, ParamSpec]:
             for p in spec.params if p.min < p.max}
 
 
+def robot_gait_specs(specs: Mapping[str, ParamSpec], spec: RobotSpec) -> dict[str, ParamSpec]:
+    """The controller's parameters with the robot file's ``[gait]`` values as defaults.
+
+    A default outside a searched sub-range is clamped into it (see ``_narrow``).
+    """
+    return {n: s if n not in spec.gait else
+            ParamSpec(s.name, s.low, s.high, spec.gait[n], s.unit, s.doc)
+            for n, s in specs.items()}
+
+
 def bind(exp: Experiment, spec: RobotSpec, n_legs: int, ctx: Context | None = None) -> SearchSpace:
     """Check the experiment against its robot and build the search space.
 
@@ -154,13 +168,16 @@ def bind(exp: Experiment, spec: RobotSpec, n_legs: int, ctx: Context | None = No
         morphology = ParamSpace(tuple(s for s in morphology.specs
                                       if s.name not in dict(fixed_morph)))
     checkpoints = TASKS[exp.task.name].name == "checkpoints"
-    gait = _space(c, "gait", exp.gait.search, exp.gait.fixed,
-                  gait_specs(checkpoints, n_legs), f"gait parameter for {n_legs} legs")
+    specs = robot_gait_specs(gait_specs(checkpoints, n_legs), spec)
+    gait = _space(c, "gait", exp.gait.search, exp.gait.fixed, specs,
+                  f"gait parameter for {n_legs} legs")
     held = dict(fixed_morph)
     searched = set(morphology.names)
     morph_fixed = tuple((p.name, held.get(p.name, p.default)) for p in spec.params
                         if p.name not in searched)
-    space = SearchSpace(morphology, gait, morph_fixed, exp.gait.fixed)
+    taken = set(gait.names) | {n for n, _ in exp.gait.fixed}
+    gait_defaults = tuple((n, v) for n, v in spec.gait.items() if n in specs and n not in taken)
+    space = SearchSpace(morphology, gait, morph_fixed, exp.gait.fixed, gait_defaults)
     if space.dimension == 0:
         raise c.error(InvalidValueError, "robot.search", "nothing to search: every robot and "
                       "gait parameter is fixed")

@@ -15,7 +15,13 @@ from pathlib import Path
 from legbots_core.component import Build, Component, Registry
 from legbots_core.errors import ComponentError
 from legbots_core.geometry import csg
-from legbots_core.robot.spec import NodeSpec, RobotFileError, RobotSpec, load_robot_file
+from legbots_core.robot.spec import (
+    NodeSpec,
+    RobotFileError,
+    RobotSpec,
+    check_gait,
+    load_robot_file,
+)
 
 
 def node_values(node: NodeSpec, robot_values: Mapping[str, float]) -> dict[str, float]:
@@ -73,7 +79,8 @@ def check_robot(spec: RobotSpec, registry: Registry) -> None:
     Raises:
         RobotFileError: unknown component, parameter or anchor; a robot
             parameter range the component cannot take; two male or two female
-            anchors joined; mismatched connectors; a build that fails.
+            anchors joined; mismatched connectors; a build that fails; a
+            ``[gait]`` phase for a leg the robot does not have.
     """
     values = spec.defaults()
     builds: dict[str, Build] = {}
@@ -102,6 +109,7 @@ def check_robot(spec: RobotSpec, registry: Registry) -> None:
         if pa.connector != ca.connector:
             raise RobotFileError(spec.source, f"{node.key}.anchor",
                                  f"connector {ca.connector!r} does not fit {pa.connector!r}")
+    check_gait(spec.source, spec.gait, sum(len(b.tips()) for b in builds.values()))
 
 
 def load_robot(path: str | Path, registry: Registry) -> RobotSpec:

@@ -34,6 +34,16 @@ parameter::
     component = "side_to_side"
     range_deg = [-180, 0]
 
+An optional ``[gait]`` table gives the robot's own default controller values
+(names and units of :func:`legbots_core.gait.gait_space`); a parameter it does
+not name keeps the controller's default. They are the gait ``legbots
+evaluate`` runs when none is given and the optimizer's ``x0 = "defaults"``::
+
+    [gait]
+    z = 70        # mm, body height
+    freq = 1.5    # Hz
+    p3 = 0.5      # phase of leg 3 (p2..pN, N the number of legs)
+
 This module parses and checks the file's structure (unknown keys, types,
 parameter ranges, dangling references, cycles); :mod:`.check` validates it
 against a component registry.
@@ -44,12 +54,14 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from legbots_core.component import UNITS, Param, Unit
 from legbots_core.errors import LegbotsError
+from legbots_core.gait import gait_space
+from legbots_core.params import ParameterError
 
 DEFAULT_RANGE_DEG = (-90.0, 90.0)
 """Joint range when a robot file gives none (degrees)."""
@@ -122,6 +134,8 @@ class RobotSpec:
         params: robot-level parameters (morphology), in file order.
         nodes: every node, parents before children, the root first.
         source: where it was read from.
+        gait: the robot's default controller values (the ``[gait]`` table), by name;
+            names the table leaves out take the controller's defaults.
     """
 
     name: str
@@ -129,6 +143,7 @@ class RobotSpec:
     params: tuple[Param, ...]
     nodes: tuple[NodeSpec, ...]
     source: str = "<robot>"
+    gait: Mapping[str, float] = field(default_factory=dict)
 
     def param(self, name: str) -> Param:
         """The robot parameter ``name``.
@@ -175,7 +190,7 @@ class RobotSpec:
         return ({p.name: p.min for p in self.params}, {p.name: p.max for p in self.params})
 
 
-_TOP_KEYS = {"name", "doc", "params", "node", "chain"}
+_TOP_KEYS = {"name", "doc", "params", "node", "chain", "gait"}
 _PARAM_KEYS = {"default", "min", "max", "unit", "doc"}
 _NODE_KEYS = {"id", "component", "params", "parent", "parent_anchor", "anchor", "zero_deg",
               "offset_deg", "range_deg"}
@@ -341,6 +356,37 @@ def _order(r: _Reader, nodes: list[NodeSpec]) -> tuple[NodeSpec, ...]:
     return tuple(out)
 
 
+MAX_LEGS = 64
+"""Most legs a ``[gait]`` table may give phases for before the robot is placed
+(:func:`~legbots_core.robot.check.check_robot` then checks the real leg count)."""
+
+
+def check_gait(source: str, gait: Mapping[str, float], n_legs: int) -> dict[str, float]:
+    """Check a ``[gait]`` table against the controller's parameters for ``n_legs`` legs.
+
+    Returns:
+        The values by name, as floats.
+
+    Raises:
+        RobotFileError: an unknown name (``gait.p5`` on a four-legged robot) or a
+            value outside its range, with the key ``gait.<name>``.
+    """
+    space = gait_space(n_legs, checkpoints=True)
+    out: dict[str, float] = {}
+    for name, value in gait.items():
+        try:
+            out.update(space.validate({name: value}, complete=False))
+        except ParameterError as e:
+            raise RobotFileError(source, f"gait.{name}", e.reason) from None
+    return out
+
+
+def _gait(r: _Reader, raw: Any) -> dict[str, float]:
+    t = r.table(raw, "gait", set(raw) if isinstance(raw, dict) else set())
+    values = {name: r.number(v, f"gait.{name}") for name, v in t.items()}
+    return check_gait(r.source, values, MAX_LEGS)
+
+
 def parse_robot(data: Mapping[str, Any], source: str = "<robot>") -> RobotSpec:
     """Parse a robot file already read as a TOML table.
 
@@ -367,7 +413,8 @@ def parse_robot(data: Mapping[str, Any], source: str = "<robot>") -> RobotSpec:
                 raise r.fail(f"{n.key}.params.{pname}",
                              f"reference to an undefined robot parameter {pv!r} "
                              f"(defined: {', '.join(sorted(names)) or 'none'})")
-    return RobotSpec(name, str(top.get("doc", "")), params, _order(r, nodes), source)
+    gait = _gait(r, top.get("gait", {}))
+    return RobotSpec(name, str(top.get("doc", "")), params, _order(r, nodes), source, gait)
 
 
 def load_robot_file(path: str | Path) -> RobotSpec:

@@ -85,9 +85,10 @@ def evaluate(
 ) -> None:
     """Simulate one robot with one gait and print the score terms and a verdict."""
     the_task = task(task_name, duration)
-    gait_values = read_gait_file(gait) if gait is not None else {}
-    gait_values.update(parse_assignments(gait_set, "--gait-set"))
     spec = corpus.load(robot)
+    gait_values = dict(spec.gait)  # the robot file's default gait, then --gait, --gait-set
+    gait_values.update(read_gait_file(gait) if gait is not None else {})
+    gait_values.update(parse_assignments(gait_set, "--gait-set"))
     values = parse_assignments(set_)
     _, compiled = compile_cached(spec, REGISTRY, StoreCache(open_store(store)), values)
     settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))

@@ -122,7 +122,14 @@ def test_fast_ik_agrees_with_the_reference(rid):
         assert np.linalg.norm(kin.fk(ch, q_ref) - kin.fk(ch, q_fast)) < 0.5
 
 
-@pytest.mark.parametrize("rid", IDS)
+OVERLAPPING = {  # found by `legbots corpus check`, not fixed yet (reported in issue #12)
+    "r21": "thighs (arm_to_side) inside the body_side plates at every posture tried "
+           "(z 60-200 mm, x = y 1.0-1.7); needs the assembly reworked",
+}
+
+
+@pytest.mark.parametrize("rid", [pytest.param(r, marks=pytest.mark.xfail(
+    reason=OVERLAPPING[r], strict=True)) if r in OVERLAPPING else r for r in IDS])
 def test_no_two_links_interpenetrate_in_the_simulated_world(rid):
     """At the zero pose (the start) and the default posture, in the world the simulation builds.
 

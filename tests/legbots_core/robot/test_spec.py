@@ -137,3 +137,29 @@ def test_toml_syntax_error_and_missing_file(tmp_path: Path):
         load_robot_file(bad)
     with pytest.raises(RobotFileError, match="cannot read"):
         load_robot_file(tmp_path / "absent.toml")
+
+
+def test_a_gait_table_gives_the_robots_default_gait():
+    spec = parse_robot(tomllib.loads(TOY_ROBOT + "\n[gait]\nz = 70\nfreq = 1.5\n"), "g.toml")
+    assert dict(spec.gait) == {"z": 70.0, "freq": 1.5}
+    assert dict(parse_robot(tomllib.loads(TOY_ROBOT), "toy.toml").gait) == {}
+
+
+@pytest.mark.parametrize(("table", "key", "reason"), [
+    ("zz = 1", "gait.zz", "unknown"),
+    ("z = 400", "gait.z", "is outside [0, 300] mm"),
+    ("freq = 'fast'", "gait.freq", "expected a finite number"),
+])
+def test_a_bad_gait_table_names_file_and_key(table: str, key: str, reason: str):
+    with pytest.raises(RobotFileError) as e:
+        parse_robot(tomllib.loads(TOY_ROBOT + f"\n[gait]\n{table}\n"), "g.toml")
+    assert e.value.source == "g.toml" and e.value.key == key
+    assert reason in str(e.value)
+
+
+def test_a_gait_phase_for_a_missing_leg_is_an_error(tmp_path: Path):
+    path = tmp_path / "g.toml"
+    path.write_text(TOY_ROBOT + "\n[gait]\np9 = 0.5\n")
+    with pytest.raises(RobotFileError) as e:
+        load_robot(path, REGISTRY)
+    assert e.value.key == "gait.p9"
