@@ -14,11 +14,25 @@ Usage (minimization; the coordinator negates a score to maximize it)::
     strategy.status.best_f
 
 Every run's first generation carries one extra candidate, the run's x0 (id ``...x0``),
-whose value pycma needs for initial elitism. Ids are content-derived:
+whose value pycma needs for initial elitism; every run ends with a one-candidate
+generation, the distribution's final mean (id ``...mean``), as pycma's ``fmin2`` does
+(``eval_final_mean``; the mean is usually better than the best sample), when the budget
+affords it. Ids are content-derived:
 ``r{run:03d}.{regime}.g{generation:04d}.c{index:03d}``. A generation is told exactly once,
 all candidates together; ``ask()`` while a generation is pending returns it again (so a
 resumed coordinator can re-dispatch it). Values told must be finite: map failed
 evaluations with :func:`penalize` first.
+
+Plateaus: every failed evaluation scores the same penalty, so a run started among
+failures sees generations of equal values, on which pycma stops at once (``tolfun``:
+the f range is 0). A generation is *flat* when its best value equals its ⌈0.7 λ⌉-th
+best (Hansen, "The CMA Evolution Strategy: A Tutorial", 2016, Appendix B, "escape flat
+fitness"); σ is then multiplied by exp(0.2 + c_σ/d_σ) and the run does not stop on the
+criteria a flat generation meets by construction (:data:`FLAT_STOPS`). σ grows until
+the samples leave the plateau; a run still flat after more than :data:`FLAT_PATIENCE`
+generations sampled across the whole box (pycma caps every coordinate's spread, so a
+larger σ changes nothing) ends with the reason ``flat`` and BIPOP restarts.
+:attr:`Strategy.status` says whether the last generation was flat and the factor σ got.
 
 Randomness: each run samples from its own picklable generator (``randn`` option, pycma's
 ``seed`` set to NaN), so pycma never touches the global ``np.random`` and the whole state,
@@ -31,7 +45,7 @@ import math
 import pickle
 import re
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -65,9 +79,41 @@ __all__ = ["PENALTY_BASE", "Candidate", "Strategy", "StrategyError", "StrategySe
            "StrategyStatus", "TellError", "penalize"]
 
 CHECKPOINT_MAGIC: Final = b"LEGBOTS-STRATEGY"
-CHECKPOINT_VERSION: Final = 1
+CHECKPOINT_VERSION: Final = 2  # 2: flat-generation state and the final-mean generation
 
-_ID = re.compile(r"^r(\d{3,})\.(default|large|small)\.g(\d{4,})\.(x0|c\d{3,})$")
+_ID = re.compile(r"^r(\d{3,})\.(default|large|small)\.g(\d{4,})\.(x0|mean|c\d{3,})$")
+
+X0_INDEX: Final = -1
+"""``Candidate.index`` of a run's x0."""
+
+MEAN_INDEX: Final = -2
+"""``Candidate.index`` of a run's final mean."""
+
+FLAT_STOPS: Final = frozenset({"tolfun", "tolfunhist", "tolfunrel", "tolflatfitness",
+                               "tolstagnation"})
+"""pycma stop reasons ignored after a flat generation: equal values meet them trivially."""
+
+FLAT_QUANTILE: Final = 0.7
+"""A generation is flat when its best equals its ⌈0.7 λ⌉-th best (Hansen's tutorial)."""
+
+FLAT_WIDE_STD: Final = 1.0 / 3.0
+"""Every coordinate's standard deviation at least this (a third of the box, pycma's
+``maxstd_boundrange``): the samples cover the box and a larger σ cannot widen them."""
+
+FLAT_PATIENCE: Final = 3
+"""A run ends ("flat") after more than this many consecutive flat generations sampled
+that wide (pycma's default ``tolflatfitness`` is 3 flat iterations)."""
+
+
+def is_flat(values: Sequence[float]) -> bool:
+    """True when the best of ``values`` (λ ≥ 1 samples) equals the ⌈0.7 λ⌉-th best."""
+    ranked = sorted(values)
+    return ranked[0] == ranked[math.ceil(FLAT_QUANTILE * len(ranked)) - 1]
+
+
+def flat_sigma_factor(cs: float, damps: float) -> float:
+    """exp(0.2 + c_σ/d_σ), the step-size factor after a flat generation (Hansen's tutorial)."""
+    return math.exp(0.2 + cs / damps)
 
 
 class Randn:
@@ -80,9 +126,10 @@ class Randn:
         return self.rng.standard_normal((lam, n))
 
 
-def candidate_id(run: int, regime: Regime, generation: int, index: int | None) -> str:
-    """The id of a candidate; ``index`` None names the run's x0."""
-    tail = "x0" if index is None else f"c{index:03d}"
+def candidate_id(run: int, regime: Regime, generation: int, index: int) -> str:
+    """The id of a candidate; ``index`` :data:`X0_INDEX` or :data:`MEAN_INDEX` names the
+    run's x0 or final mean."""
+    tail = {X0_INDEX: "x0", MEAN_INDEX: "mean"}.get(index, f"c{index:03d}")
     return f"r{run:03d}.{regime}.g{generation:04d}.{tail}"
 
 
@@ -95,6 +142,7 @@ class _Pending:
     candidates: tuple[Candidate, ...]
     samples: tuple[NDArray[np.float64], ...]  # pycma's own arrays, told back unchanged
     x0: NDArray[np.float64] | None
+    final_mean: bool = False  # the one-candidate generation that closes a run
 
 
 def _schedule_params(s: StrategySettings) -> ScheduleParams:
@@ -122,6 +170,11 @@ class Strategy:
         self._evaluations = 0
         self._best: tuple[tuple[float, ...], float] | None = None
         self._pending: _Pending | None = None
+        self._closing: tuple[str, ...] | None = None  # stop reasons; the final mean is due
+        self._flat = False  # the last generation told was flat ...
+        self._sigma_boost = 1.0  # ... and σ was multiplied by this
+        self._run_flat = 0  # flat generations in the current run
+        self._wide_flat = 0  # consecutive flat generations sampled box-wide
 
     # ----------------------------------------------------------------- pycma
     def _new_es(self, plan: RunPlan) -> Any:
@@ -159,7 +212,8 @@ class Strategy:
             popsize=plan.popsize, generation=self._generation,
             sigma=float(self._es.sigma),
             best_x=best_x, best_f=best_f, evaluations=self._evaluations,
-            finished=self._plan is None, pending=self._pending is not None)
+            finished=self._plan is None, pending=self._pending is not None,
+            flat=self._flat, sigma_boost=self._sigma_boost)
 
     # --------------------------------------------------------------- ask/tell
     def ask(self) -> list[Candidate]:
@@ -173,25 +227,31 @@ class Strategy:
         plan = self._plan
         if plan is None:
             raise StrategyError("the strategy is finished; nothing to ask")
-        es = self._es
-        samples = tuple(np.asarray(x, dtype=np.float64) for x in es.ask())
-        x0 = None
-        if self._generation == 0 and self._settings.elitism:
-            x0 = np.asarray(es.to_phenotype(es.mean, copy=True,
-                                            into_bounds=es.boundary_handler.repair,
-                                            archive=es.sent_solutions), dtype=np.float64)
+        if self._closing is not None:
+            mean = self._candidate(plan, MEAN_INDEX, self._mean())
+            self._pending = _Pending(plan.index, self._generation, (mean,), (), None, True)
+            return [mean]
+        samples = tuple(np.asarray(x, dtype=np.float64) for x in self._es.ask())
+        x0 = self._mean() if self._generation == 0 and self._settings.elitism else None
         cands = []
         if x0 is not None:
-            cands.append(self._candidate(plan, None, x0))
+            cands.append(self._candidate(plan, X0_INDEX, x0))
         cands.extend(self._candidate(plan, i, x) for i, x in enumerate(samples))
         self._pending = _Pending(plan.index, self._generation, tuple(cands), samples, x0)
         return cands
 
-    def _candidate(self, plan: RunPlan, index: int | None, x: NDArray[np.float64]) -> Candidate:
+    def _mean(self) -> NDArray[np.float64]:
+        """The distribution mean in [0, 1]^d, shape (d,), as pycma's ``fmin`` evaluates it."""
+        es = self._es
+        return np.asarray(es.to_phenotype(es.mean, copy=True,
+                                          into_bounds=es.boundary_handler.repair,
+                                          archive=es.sent_solutions), dtype=np.float64)
+
+    def _candidate(self, plan: RunPlan, index: int, x: NDArray[np.float64]) -> Candidate:
         inside = np.clip(x, 0.0, 1.0)  # pycma's bound transform already keeps x in [0, 1]
         return Candidate(id=candidate_id(plan.index, plan.regime, self._generation, index),
                          x=tuple(float(v) for v in inside), run=plan.index, regime=plan.regime,
-                         generation=self._generation, index=-1 if index is None else index)
+                         generation=self._generation, index=index)
 
     def tell(self, results: Mapping[str, float]) -> None:
         """Give the values (minimized) of every candidate of the pending generation, once.
@@ -206,12 +266,25 @@ class Strategy:
         pending = self._checked(results)
         values = [float(results[c.id]) for c in pending.candidates]
         es = self._es
-        if pending.x0 is not None:
-            f0, values = values[0], values[1:]
-            es.f0 = f0
-            es.best.update([pending.x0], es.sent_solutions, [f0], 1)
+        if pending.final_mean:
+            es.best.update([np.asarray(pending.candidates[0].x)], es.sent_solutions, values,
+                           es.countevals + 1)
             es.countevals += 1
-        es.tell(list(pending.samples), values)
+            self._flat, self._sigma_boost = False, 1.0
+        else:
+            if pending.x0 is not None:
+                f0, values = values[0], values[1:]
+                es.f0 = f0
+                es.best.update([pending.x0], es.sent_solutions, [f0], 1)
+                es.countevals += 1
+            wide = float(np.min(es.stds)) >= FLAT_WIDE_STD  # as this generation was sampled
+            es.tell(list(pending.samples), values)
+            self._flat = is_flat(values)
+            self._wide_flat = self._wide_flat + 1 if self._flat and wide else 0
+            self._sigma_boost = (flat_sigma_factor(es.adapt_sigma.cs, es.adapt_sigma.damps)
+                                 if self._flat else 1.0)
+            es.sigma *= self._sigma_boost
+            self._run_flat += self._flat
         n = len(pending.candidates)
         self._evaluations += n
         self._run_evals += n
@@ -222,7 +295,11 @@ class Strategy:
             if self._best is None or f < self._best[1]:
                 self._best = (c.x, f)
         self._pending = None
-        self._maybe_end_run()
+        if pending.final_mean:
+            assert self._closing is not None
+            self._end_run(self._closing)
+        else:
+            self._maybe_end_run()
 
     def _checked(self, results: Mapping[str, float]) -> _Pending:
         """The pending generation, after checking ``results`` against it."""
@@ -261,19 +338,41 @@ class Strategy:
         return run == self._plan.index and gen < self._generation
 
     def _maybe_end_run(self) -> None:
+        """End the run if pycma says so (flat-trivial reasons aside), if it stays flat at a
+        box-wide spread, or if its budget is spent.
+
+        The final mean is due next when the run's budget affords it; a run stopped by its
+        budget keeps one evaluation for it.
+        """
         plan = self._plan
         assert plan is not None
-        reasons = tuple(sorted(str(k) for k in dict(self._es.stop())))
-        if not reasons and plan.budget is not None \
-                and self._run_evals + plan.popsize > plan.budget:
+        ignored = FLAT_STOPS if self._flat else frozenset()
+        stops = {str(k) for k in dict(self._es.stop()) if k not in ignored}
+        if self._wide_flat > FLAT_PATIENCE:
+            stops.add("flat")
+        reasons = tuple(sorted(stops))
+        left = None if plan.budget is None else plan.budget - self._run_evals
+        if not reasons and left is not None and left < plan.popsize + 1:
             reasons = ("budget",)
         if not reasons:
             return
-        self._runs = (*self._runs, RunRecord(plan, self._run_evals, self._run_best, reasons))
+        if left is None or left >= 1:
+            self._closing = reasons
+        else:
+            self._end_run(reasons)
+
+    def _end_run(self, reasons: tuple[str, ...]) -> None:
+        plan = self._plan
+        assert plan is not None
+        record = RunRecord(plan, self._run_evals, self._run_best, reasons, self._run_flat)
+        self._runs = (*self._runs, record)
         self._plan = next_run(self._params, self._runs)
         self._generation = 0
         self._run_evals = 0
         self._run_best = math.inf
+        self._run_flat = 0
+        self._wide_flat = 0
+        self._closing = None
         if self._plan is not None:  # once finished, the last run's ES stays for inspection
             self._es = self._new_es(self._plan)
 

@@ -85,12 +85,14 @@ class RunPlan:
 
 @dataclass(frozen=True)
 class RunRecord:
-    """A finished run: its plan, the evaluations it used, its best f and why it stopped."""
+    """A finished run: its plan, the evaluations it used, its best f, why it stopped and
+    how many of its generations were flat (σ boosted, see :mod:`legbots_core.strategy`)."""
 
     plan: RunPlan
     evaluations: int
     best_f: float
     stop: tuple[str, ...]
+    flat_generations: int = 0
 
 
 @dataclass(frozen=True)

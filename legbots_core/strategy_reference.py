@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from legbots_core.strategy import Strategy
-from legbots_core.strategy_settings import StrategySettings
+from legbots_core.strategy_settings import PENALTY_BASE, StrategySettings
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message="Could not import matplotlib")
@@ -40,13 +40,54 @@ def rosenbrock01(x: ArrayLike) -> float:
     return float(np.sum(100.0 * (z[1:] - z[:-1] ** 2) ** 2 + (1.0 - z[:-1]) ** 2))
 
 
+SPHERE_OPTIMUM = 0.3
+"""The sphere and ellipsoid optima sit at x = 0.3 in every coordinate."""
+
+PLATEAU_EDGE = 1.0 / 3.0
+"""The plateau's flat penalty covers x_0 < 1/3, a third of the box."""
+
+PLATEAU_OPTIMUM = 0.7
+"""The plateau's sphere has its optimum at x = 0.7, outside the flat region."""
+
+
+def sphere01(x: ArrayLike) -> float:
+    """Sphere on [0, 1]^d: f = Σ (x_i − 0.3)²; min 0."""
+    z = np.asarray(x, dtype=np.float64) - SPHERE_OPTIMUM
+    return float(np.sum(z * z))
+
+
+def ellipsoid01(x: ArrayLike) -> float:
+    """Ellipsoid of condition 1e6 on [0, 1]^d: f = Σ 10^(6 i/(d−1)) (x_i − 0.3)²; min 0."""
+    z = np.asarray(x, dtype=np.float64) - SPHERE_OPTIMUM
+    scales = 10.0 ** (6.0 * np.arange(z.size) / max(z.size - 1, 1))
+    return float(np.sum(scales * z * z))
+
+
+def plateau01(x: ArrayLike) -> float:
+    """A flat penalty on a third of the box, a sphere elsewhere; min 0 at x = 0.7.
+
+    f = PENALTY_BASE for x_0 < 1/3 (what every unstable robot scores: one value, no
+    slope), else Σ (x_i − 0.7)². A start with x_0 < 1/3 lies on the plateau.
+    """
+    z = np.asarray(x, dtype=np.float64)
+    if z[0] < PLATEAU_EDGE:
+        return PENALTY_BASE
+    return float(np.sum((z - PLATEAU_OPTIMUM) ** 2))
+
+
 @dataclass(frozen=True)
 class Outcome:
-    """Best value, evaluations used and number of runs of one optimization."""
+    """One optimization: best value within the budget, evaluations used, number of runs.
+
+    ``best_f_all`` is the best over every evaluation made, budget overshoot included
+    (pycma's ``fmin2`` ends a run only after ``maxfevals`` is passed, then evaluates the
+    final mean); ours never overshoots, so the two are equal for it.
+    """
 
     best_f: float
     evaluations: int
     runs: int
+    best_f_all: float
 
 
 def run_ours(f: Objective, settings: StrategySettings) -> Outcome:
@@ -56,7 +97,21 @@ def run_ours(f: Objective, settings: StrategySettings) -> Outcome:
         cands = strategy.ask()
         strategy.tell({c.id: f(c.x) for c in cands})
     status = strategy.status
-    return Outcome(status.best_f, status.evaluations, len(strategy.runs))
+    return Outcome(status.best_f, status.evaluations, len(strategy.runs), status.best_f)
+
+
+class BudgetedObjective:
+    """``f`` that remembers the best value among its first ``budget`` calls."""
+
+    def __init__(self, f: Objective, budget: int) -> None:
+        self.f, self.budget, self.calls, self.best = f, budget, 0, math.inf
+
+    def __call__(self, x: ArrayLike) -> float:
+        value = self.f(x)
+        self.calls += 1
+        if self.calls <= self.budget:
+            self.best = min(self.best, value)
+        return value
 
 
 def run_pycma(f: Objective, x0: Sequence[float], sigma0: float, *, seed: int, restarts: int,
@@ -64,9 +119,10 @@ def run_pycma(f: Objective, x0: Sequence[float], sigma0: float, *, seed: int, re
               popsize: int | None = None) -> Outcome:
     """``cma.fmin2(f, x0, sigma0, opts, restarts=..., bipop=True)`` with the same settings.
 
-    The overall best is ``es.all_best[0]`` (fmin2's returned x is the last run's best,
-    ECOSYSTEM §3). Initial elitism as ours; pycma draws from the global ``np.random``,
-    seeded by its ``seed`` option.
+    The overall best is ``es.all_best[0]`` (fmin2's returned x is the last run's best);
+    ``best_f`` counts only the first ``max_evaluations`` evaluations (the same budget as
+    ours), ``best_f_all`` all of them. Initial elitism as ours; pycma draws from the
+    global ``np.random``, seeded by its ``seed`` option.
     """
     opts: dict[str, object] = {"bounds": [0.0, 1.0], "tolfun": tolfun, "tolx": tolx,
                                "CMA_elitist": "initial", "seed": seed,
@@ -74,12 +130,13 @@ def run_pycma(f: Objective, x0: Sequence[float], sigma0: float, *, seed: int, re
                                "verb_disp": 0}
     if popsize is not None:
         opts["popsize"] = popsize
+    counted = BudgetedObjective(f, max_evaluations)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        _, es = cma.fmin2(f, list(x0), sigma0, opts, restarts=restarts, bipop=True)
+        _, es = cma.fmin2(counted, list(x0), sigma0, opts, restarts=restarts, bipop=True)
     best = es.all_best[0].f
-    return Outcome(float(best) if best is not None else math.inf, int(es.countevals),
-                   len(es.all_best) - 1)
+    return Outcome(counted.best, int(es.countevals), len(es.all_best) - 1,
+                   float(best) if best is not None else math.inf)
 
 
 def pycma_default_popsize(dimension: int) -> int:

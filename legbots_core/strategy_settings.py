@@ -139,6 +139,10 @@ class StrategyStatus:
         evaluations: candidates told so far.
         finished: restarts exhausted or budget used.
         pending: a generation is asked and not told yet.
+        flat: the last generation told was flat (its best equal to its ⌈0.7 λ⌉-th best:
+            all penalties, say); the run went on with a larger σ.
+        sigma_boost: the factor σ was multiplied by after that generation
+            (exp(0.2 + c_σ/d_σ) when flat, else 1).
     """
 
     run: int
@@ -152,6 +156,8 @@ class StrategyStatus:
     evaluations: int
     finished: bool
     pending: bool
+    flat: bool = False
+    sigma_boost: float = 1.0
 
 
 def penalize(status: str, value: float | None = None, violation: float = 0.0) -> float:

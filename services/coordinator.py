@@ -271,7 +271,8 @@ class Coordinator:
                 p.finished = st.finished
                 log.generation(p.generation, {
                     "run": st.run, "regime": str(st.regime), "popsize": st.popsize,
-                    "sigma": st.sigma, "evaluations": st.evaluations, "best_f": st.best_f,
+                    "sigma": st.sigma, "flat": st.flat, "sigma_boost": st.sigma_boost,
+                    "evaluations": st.evaluations, "best_f": st.best_f,
                     "generation_best": min(values.values()),
                     "generation_median": float(np.median(list(values.values())))})
                 log.checkpoint("strategy", strategy.checkpoint())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import re
@@ -17,9 +18,20 @@ import pytest
 from numpy.typing import ArrayLike
 
 from legbots_core.errors import LegbotsError
-from legbots_core.strategy import Strategy, StrategyError, StrategySettings, TellError, penalize
+from legbots_core.strategy import (
+    MEAN_INDEX,
+    Strategy,
+    StrategyError,
+    StrategySettings,
+    TellError,
+    flat_sigma_factor,
+    is_flat,
+    penalize,
+)
 from legbots_core.strategy_bipop import small_popsize, small_sigma
 from legbots_core.strategy_reference import (
+    PLATEAU_EDGE,
+    plateau01,
     pycma_default_popsize,
     rastrigin01,
     rosenbrock01,
@@ -28,7 +40,7 @@ from legbots_core.strategy_reference import (
 )
 from legbots_core.strategy_settings import PENALTY_BASE
 
-ID = re.compile(r"^r(\d{3})\.(default|large|small)\.g(\d{4})\.(x0|c\d{3})$")
+ID = re.compile(r"^r(\d{3})\.(default|large|small)\.g(\d{4})\.(x0|mean|c\d{3})$")
 
 
 def sphere(x: tuple[float, ...]) -> float:
@@ -117,7 +129,7 @@ def test_ids_name_run_regime_generation_and_index() -> None:
             assert m is not None, c.id
             assert (int(m.group(1)), m.group(2), int(m.group(3))) == (c.run, c.regime,
                                                                       c.generation)
-            assert m.group(4) == ("x0" if c.index == -1 else f"c{c.index:03d}")
+            assert m.group(4) == {-1: "x0", -2: "mean"}.get(c.index, f"c{c.index:03d}")
         assert seen.isdisjoint(c.id for c in cands)
         seen.update(c.id for c in cands)
         s.tell({c.id: rastrigin01(c.x) for c in cands})
@@ -237,10 +249,95 @@ def test_penalize_maps_failures_to_explicit_finite_values() -> None:
 
 
 def test_all_failed_generations_still_end_the_strategy() -> None:
-    """A flat fitness stops pycma at once; the schedule moves on and ends."""
+    """σ grows on flat generations until the samples cover the box, then the run ends."""
     s = Strategy(settings(max_evaluations=None, restarts=2))
     run_to_end(s, lambda x: penalize("failed"))
     assert s.finished and len(s.runs) >= 3
+    for r in s.runs:  # a small run's own budget may end it first
+        assert r.stop == ("flat",) or (r.plan.regime == "small" and r.stop == ("budget",))
+        assert 2 < r.flat_generations < 20
+
+
+# ------------------------------------------------------------------ plateaus
+
+
+def test_flatness_is_the_best_equal_to_the_70_percent_quantile() -> None:
+    assert is_flat([5.0] * 12)
+    assert is_flat([5.0] * 9 + [6.0, 7.0, 8.0])  # best = 9th best of 12 (⌈8.4⌉)
+    assert not is_flat([5.0] * 8 + [6.0] * 4)
+    assert not is_flat([1.0, 2.0, 3.0])
+    assert flat_sigma_factor(0.25, 1.25) == pytest.approx(math.exp(0.4))
+
+
+def test_a_flat_generation_grows_sigma_and_does_not_end_the_run() -> None:
+    s = Strategy(settings(dimension=16, sigma0=1 / 16, max_evaluations=3000))
+    sigmas = [s.status.sigma]
+    for generation in range(1, 6):
+        step(s, lambda x: PENALTY_BASE)
+        st = s.status
+        assert (st.run, st.generation, s.runs) == (0, generation, ())
+        assert st.flat and st.sigma_boost > 1.4
+        sigmas.append(st.sigma)
+    assert all(b > a for a, b in itertools.pairwise(sigmas))
+    assert sigmas[-1] > 4 * sigmas[0]
+
+
+def test_a_generation_that_is_not_flat_is_not_boosted() -> None:
+    s = Strategy(settings())
+    step(s, sphere)
+    assert not s.status.flat and s.status.sigma_boost == 1.0
+
+
+def plateau_settings(**kw: object) -> StrategySettings:
+    """d = 16, the paper's 3 restarts and σ0 = 1/d, x0 deep inside the plateau x_0 < 1/3."""
+    x0 = (0.1, *(0.5,) * 15)
+    assert plateau01(x0) == PENALTY_BASE and x0[0] + 3 / 16 < PLATEAU_EDGE
+    base: dict[str, object] = {"dimension": 16, "x0": x0, "seed": 3, "restarts": 3,
+                               "max_evaluations": 3000}
+    base.update(kw)
+    return StrategySettings(**base)  # type: ignore[arg-type]
+
+
+def test_a_run_started_on_a_plateau_escapes_it_within_the_budget() -> None:
+    s = Strategy(plateau_settings())
+    run_to_end(s, plateau01)
+    assert s.status.best_f < 1e-3 and s.status.evaluations <= 3000
+    assert s.runs[0].best_f < 1e-3  # the first run left the plateau and converged ...
+    assert s.runs[0].flat_generations >= 1  # ... though it started there
+
+
+def test_restore_is_exact_across_flat_generations() -> None:
+    ref = Strategy(plateau_settings(max_evaluations=600))
+    full = run_to_end(ref, plateau01)
+    assert ref.runs[0].flat_generations >= 1
+    s, trace = Strategy(plateau_settings(max_evaluations=600)), []
+    while not s.finished:
+        s = Strategy.restore(s.checkpoint())
+        asked = s.ask()
+        s = Strategy.restore(s.checkpoint())  # between ask and tell, too
+        assert s.ask() == asked
+        trace.extend(step(s, plateau01))
+    assert trace == full and s.status == ref.status and s.runs == ref.runs
+
+
+# ---------------------------------------------------------------- final mean
+
+
+def test_every_run_ends_with_its_mean_within_the_budget() -> None:
+    s = Strategy(settings(max_evaluations=1500))
+    means: list[tuple[int, tuple[float, ...]]] = []
+    while not s.finished:
+        run, es = s.status.run, s._es  # the pycma ES whose mean closes the run
+        cands = s.ask()
+        if any(c.index == MEAN_INDEX for c in cands):
+            assert len(cands) == 1 and cands[0].id.endswith(".mean")
+            assert np.allclose(cands[0].x, es.result.xfavorite, atol=1e-12)
+            means.append((run, cands[0].x))
+        s.tell({c.id: rastrigin01(c.x) for c in cands})
+        if means and means[-1][0] == run:
+            assert s.status.run != run or s.finished  # the mean closes its run
+    assert [r for r, _ in means] == list(range(len(s.runs)))
+    assert s.status.evaluations <= 1500
 
 
 # -------------------------------------------------------------- checkpoints
