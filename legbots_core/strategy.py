@@ -14,10 +14,12 @@ Usage (minimization; the coordinator negates a score to maximize it)::
     strategy.status.best_f
 
 Every run's first generation carries one extra candidate, the run's x0 (id ``...x0``),
-whose value pycma needs for initial elitism; every run ends with a one-candidate
-generation, the distribution's final mean (id ``...mean``), as pycma's ``fmin2`` does
+whose value pycma needs for initial elitism. Every run ends with a closing generation:
+the distribution's final mean (id ``...mean``), as pycma's ``fmin2`` does
 (``eval_final_mean``; the mean is usually better than the best sample), when the budget
-affords it. Ids are content-derived:
+affords it, and, after a run stopped by its budget, as many samples of the final
+distribution as the budget still affords (fewer than λ; never told to pycma), so that
+the last evaluations of a budget are not left unused. Ids are content-derived:
 ``r{run:03d}.{regime}.g{generation:04d}.c{index:03d}``. A generation is told exactly once,
 all candidates together; ``ask()`` while a generation is pending returns it again (so a
 resumed coordinator can re-dispatch it). Values told must be finite: map failed
@@ -142,7 +144,7 @@ class _Pending:
     candidates: tuple[Candidate, ...]
     samples: tuple[NDArray[np.float64], ...]  # pycma's own arrays, told back unchanged
     x0: NDArray[np.float64] | None
-    final_mean: bool = False  # the one-candidate generation that closes a run
+    final_mean: bool = False  # the generation that closes a run: its mean (and samples)
 
 
 def _schedule_params(s: StrategySettings) -> ScheduleParams:
@@ -228,9 +230,13 @@ class Strategy:
         if plan is None:
             raise StrategyError("the strategy is finished; nothing to ask")
         if self._closing is not None:
-            mean = self._candidate(plan, MEAN_INDEX, self._mean())
-            self._pending = _Pending(plan.index, self._generation, (mean,), (), None, True)
-            return [mean]
+            cands = [self._candidate(plan, MEAN_INDEX, self._mean())]
+            left = 0 if plan.budget is None else plan.budget - self._run_evals - 1
+            if "budget" in self._closing and left > 0:
+                extra = tuple(np.asarray(x, dtype=np.float64) for x in self._es.ask(left))
+                cands.extend(self._candidate(plan, i, x) for i, x in enumerate(extra))
+            self._pending = _Pending(plan.index, self._generation, tuple(cands), (), None, True)
+            return cands
         samples = tuple(np.asarray(x, dtype=np.float64) for x in self._es.ask())
         x0 = self._mean() if self._generation == 0 and self._settings.elitism else None
         cands = []
@@ -267,9 +273,9 @@ class Strategy:
         values = [float(results[c.id]) for c in pending.candidates]
         es = self._es
         if pending.final_mean:
-            es.best.update([np.asarray(pending.candidates[0].x)], es.sent_solutions, values,
-                           es.countevals + 1)
-            es.countevals += 1
+            es.best.update([np.asarray(c.x) for c in pending.candidates], es.sent_solutions,
+                           values, es.countevals + len(values))
+            es.countevals += len(values)
             self._flat, self._sigma_boost = False, 1.0
         else:
             if pending.x0 is not None:
@@ -341,8 +347,8 @@ class Strategy:
         """End the run if pycma says so (flat-trivial reasons aside), if it stays flat at a
         box-wide spread, or if its budget is spent.
 
-        The final mean is due next when the run's budget affords it; a run stopped by its
-        budget keeps one evaluation for it.
+        The closing generation is due next when the run's budget affords its mean; a run
+        stopped by its budget keeps one evaluation for the mean.
         """
         plan = self._plan
         assert plan is not None

@@ -330,14 +330,15 @@ def test_every_run_ends_with_its_mean_within_the_budget() -> None:
         run, es = s.status.run, s._es  # the pycma ES whose mean closes the run
         cands = s.ask()
         if any(c.index == MEAN_INDEX for c in cands):
-            assert len(cands) == 1 and cands[0].id.endswith(".mean")
+            assert cands[0].index == MEAN_INDEX and cands[0].id.endswith(".mean")
             assert np.allclose(cands[0].x, es.result.xfavorite, atol=1e-12)
+            assert len(cands) < s.status.popsize + 1
             means.append((run, cands[0].x))
         s.tell({c.id: rastrigin01(c.x) for c in cands})
         if means and means[-1][0] == run:
             assert s.status.run != run or s.finished  # the mean closes its run
     assert [r for r, _ in means] == list(range(len(s.runs)))
-    assert s.status.evaluations <= 1500
+    assert s.status.evaluations == 1500  # the last run, stopped by the budget, used it all
 
 
 # -------------------------------------------------------------- checkpoints
