@@ -7,6 +7,7 @@ imported nowhere else. Not used by the optimizer itself.
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -15,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from legbots_core.strategy import Strategy
+from legbots_core.strategy import Randn, Strategy
+from legbots_core.strategy_bipop import run_seed
 from legbots_core.strategy_settings import PENALTY_BASE, StrategySettings
 
 with warnings.catch_warnings():
@@ -116,13 +118,20 @@ class BudgetedObjective:
 
 def run_pycma(f: Objective, x0: Sequence[float], sigma0: float, *, seed: int, restarts: int,
               max_evaluations: int, tolfun: float = 1e-6, tolx: float = 1e-3,
-              popsize: int | None = None) -> Outcome:
+              popsize: int | None = None, paired: bool = False) -> Outcome:
     """``cma.fmin2(f, x0, sigma0, opts, restarts=..., bipop=True)`` with the same settings.
 
     The overall best is ``es.all_best[0]`` (fmin2's returned x is the last run's best);
     ``best_f`` counts only the first ``max_evaluations`` evaluations (the same budget as
     ours), ``best_f_all`` all of them. Initial elitism as ours; pycma draws from the
     global ``np.random``, seeded by its ``seed`` option.
+
+    ``paired``: common random numbers. Run k samples from the generator our run k uses
+    (its ``randn``, swapped in at each restart through fmin2's ``init_callback``), and
+    the global ``np.random`` (fmin2's BIPOP draws) is seeded from ``seed`` and restored
+    afterwards. A run with the same plan as ours is then bit-identical to it, so the
+    differences left are those of the restart schedule, the flat-generation rule and the
+    final mean, not of sampling luck.
     """
     opts: dict[str, object] = {"bounds": [0.0, 1.0], "tolfun": tolfun, "tolx": tolx,
                                "CMA_elitist": "initial", "seed": seed,
@@ -131,9 +140,22 @@ def run_pycma(f: Objective, x0: Sequence[float], sigma0: float, *, seed: int, re
     if popsize is not None:
         opts["popsize"] = popsize
     counted = BudgetedObjective(f, max_evaluations)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        _, es = cma.fmin2(counted, list(x0), sigma0, opts, restarts=restarts, bipop=True)
+    runs = itertools.count()
+
+    def same_sampler_as_ours(es: cma.CMAEvolutionStrategy) -> None:
+        es.opts["randn"] = es.sm.randn = Randn(run_seed(seed, next(runs)))
+
+    if paired:
+        opts.update({"seed": math.nan, "randn": Randn(run_seed(seed, 0))})
+    state = np.random.get_state()  # noqa: NPY002 (pycma's BIPOP draws use the global one)
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _, es = cma.fmin2(counted, list(x0), sigma0, opts, restarts=restarts, bipop=True,
+                              init_callback=same_sampler_as_ours if paired else None)
+    finally:
+        np.random.set_state(state)  # noqa: NPY002
     best = es.all_best[0].f
     return Outcome(counted.best, int(es.countevals), len(es.all_best) - 1,
                    float(best) if best is not None else math.inf)

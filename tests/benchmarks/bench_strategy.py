@@ -3,9 +3,18 @@
 Issue 6: the coordinator overhead per evaluation must stay ≤ 1 % of an evaluation (a
 few seconds of simulation), so the strategy's own share is measured here on a free
 objective, at the paper's dimensions (15–20) and populations (pycma's default, 48),
-with the checkpoint size and time. Then our BIPOP against pycma's own
-``cma.fmin2(..., bipop=True)`` on 6-D Rastrigin and 10-D Rosenbrock in [0, 1] with the
-same budget, x0, σ0 and restarts, over several seeds.
+with the checkpoint size and time.
+
+Then our BIPOP against pycma's own ``cma.fmin2(..., bipop=True)`` at the paper's
+settings (paper §4: 3 restarts, initial elitism, tolfun 1e-6, tolx 1e-3, σ0 = 1/d) with
+3000 evaluations at d = 16 in [0, 1]^16, on sphere, ellipsoid (condition 1e6),
+Rosenbrock, Rastrigin and a flat plateau (a constant penalty on x_0 < 1/3, the start
+inside it, a sphere elsewhere: what a robot that falls from its first gaits looks like to
+the strategy); same x0 (uniform random per seed, x_0 scaled into the plateau for it), σ0,
+popsize, tolerances and budget; medians over 15 seeds. pycma's best counts only its
+first 3000 evaluations (it passes ``maxfevals`` by up to a generation, then evaluates
+the final mean); ours never passes the budget. Then the same at 9 restarts and 2500
+evaluations, where pycma's restarts on the plateau all end after one generation.
 
 The overhead is measured twice, in child processes: with OpenBLAS's default threads and
 with ``OPENBLAS_NUM_THREADS=1``. On this shared 2-core machine pycma's per-generation
@@ -27,13 +36,25 @@ from typing import Any
 import numpy as np
 
 from legbots_core.strategy import Strategy
-from legbots_core.strategy_reference import rastrigin01, rosenbrock01, run_ours, run_pycma
-from legbots_core.strategy_settings import StrategySettings
+from legbots_core.strategy_reference import (
+    PLATEAU_EDGE,
+    Objective,
+    ellipsoid01,
+    plateau01,
+    rastrigin01,
+    rosenbrock01,
+    run_ours,
+    run_pycma,
+    sphere01,
+)
+from legbots_core.strategy_settings import PENALTY_BASE, StrategySettings
 from tests.benchmarks.common import write
 
-
-def sphere(x: tuple[float, ...]) -> float:
-    return float(sum((v - 0.3) ** 2 for v in x))
+DIMENSION = 16
+SEEDS = range(1, 16)
+FUNCTIONS: dict[str, Objective] = {"sphere": sphere01, "ellipsoid": ellipsoid01,
+                                   "rosenbrock": rosenbrock01, "rastrigin": rastrigin01,
+                                   "plateau": plateau01}
 
 
 def overhead(dimension: int, popsize: int | None, evaluations: int) -> dict[str, Any]:
@@ -45,7 +66,7 @@ def overhead(dimension: int, popsize: int | None, evaluations: int) -> dict[str,
         t = time.perf_counter()
         cands = s.ask()
         strategy_s += time.perf_counter() - t
-        values = {c.id: sphere(c.x) for c in cands}
+        values = {c.id: sphere01(c.x) for c in cands}
         t = time.perf_counter()
         s.tell(values)
         strategy_s += time.perf_counter() - t
@@ -77,20 +98,59 @@ def overhead_in_child(dimension: int, popsize: int | None, evaluations: int,
     return row
 
 
-def compare(name: str, f: Any, d: int, budget: int, seeds: range) -> dict[str, Any]:
-    ours, theirs = [], []
+def start(name: str, seed: int, d: int) -> tuple[float, ...]:
+    """The x0 of a seed: uniform in [0, 1]^d; for the plateau, x_0 scaled into it."""
+    x0 = np.random.default_rng(100 + seed).random(d)
+    if name == "plateau":
+        x0[0] *= PLATEAU_EDGE
+    return tuple(float(v) for v in x0)
+
+
+def compare(name: str, d: int, budget: int, restarts: int, seeds: range) -> dict[str, Any]:
+    """Ours and fmin2 at the paper's settings (σ0 = 1/d, default λ, tolerances) per seed."""
+    f = FUNCTIONS[name]
+    ours, theirs, paired = [], [], []
     for seed in seeds:
-        x0 = tuple(float(v) for v in np.random.default_rng(100 + seed).random(d))
-        ours.append(run_ours(f, StrategySettings(dimension=d, x0=x0, sigma0=0.25, seed=seed,
-                                                 restarts=9, max_evaluations=budget)))
-        theirs.append(run_pycma(f, x0, 0.25, seed=seed, restarts=9, max_evaluations=budget))
-    return {"function": name, "dimension": d, "budget": budget, "seeds": len(seeds),
-            "ours_median": statistics.median(o.best_f for o in ours),
-            "pycma_median": statistics.median(o.best_f for o in theirs),
-            "ours_best": [o.best_f for o in ours], "pycma_best": [o.best_f for o in theirs],
-            "ours_runs": [o.runs for o in ours], "pycma_runs": [o.runs for o in theirs],
-            "ours_evals": [o.evaluations for o in ours],
-            "pycma_evals": [o.evaluations for o in theirs]}
+        x0 = start(name, seed, d)
+        ours.append(run_ours(f, StrategySettings(dimension=d, x0=x0, seed=seed,
+                                                 restarts=restarts, max_evaluations=budget)))
+        for out, same_samples in ((theirs, False), (paired, True)):
+            out.append(run_pycma(f, x0, 1.0 / d, seed=seed, restarts=restarts,
+                                 max_evaluations=budget, paired=same_samples))
+    ours_best = [o.best_f for o in ours]
+    row: dict[str, Any] = {"function": name, "dimension": d, "budget": budget,
+                           "restarts": restarts, "seeds": len(seeds),
+                           "ours_median": statistics.median(ours_best),
+                           "ours_stuck": sum(v >= PENALTY_BASE for v in ours_best),
+                           "ours_best": ours_best, "ours_runs": [o.runs for o in ours],
+                           "ours_evals": [o.evaluations for o in ours]}
+    for key, outs in (("pycma", theirs), ("paired", paired)):
+        best = [o.best_f for o in outs]
+        row.update({f"{key}_median": statistics.median(best),
+                    f"{key}_ours_wins": sum(a <= b for a, b in zip(ours_best, best,
+                                                                   strict=True)),
+                    f"{key}_stuck": sum(v >= PENALTY_BASE for v in best),
+                    f"{key}_best": best, f"{key}_best_all_evaluations":
+                        [o.best_f_all for o in outs],
+                    f"{key}_runs": [o.runs for o in outs],
+                    f"{key}_evals": [o.evaluations for o in outs]})
+    return row
+
+
+def print_table(table: list[dict[str, Any]]) -> None:
+    print("medians of the best f; pycma = fmin2 seeded by its own seed, paired = fmin2 "
+          "sampling each run from our run's generator;\n'≤' = seeds where ours ≤ it; "
+          "stuck = seeds still on the plateau's penalty (ours/pycma/paired)")
+    print(f"{'function':11} {'d':>3} {'budget':>6} {'restarts':>8} {'seeds':>5} "
+          f"{'ours':>10} {'pycma':>10} {'≤':>3} {'paired':>10} {'≤':>3} {'stuck':>8}")
+    for t in table:
+        print(f"{t['function']:11} {t['dimension']:3d} {t['budget']:6d} {t['restarts']:8d} "
+              f"{t['seeds']:5d} {t['ours_median']:10.4g} {t['pycma_median']:10.4g} "
+              f"{t['pycma_ours_wins']:3d} {t['paired_median']:10.4g} "
+              f"{t['paired_ours_wins']:3d} "
+              f"{t['ours_stuck']:>2d}/{t['pycma_stuck']}/{t['paired_stuck']}")
+        for key in ("ours", "pycma", "paired"):
+            print(f"  {key:6} " + " ".join(f"{v:.3g}" for v in t[f"{key}_best"]))
 
 
 def main(out_dir: Path) -> dict[str, Any]:
@@ -102,15 +162,10 @@ def main(out_dir: Path) -> dict[str, Any]:
         print(f"{r['blas_threads']!s:>7} {r['dimension']:3d} {r['popsize']:4d} "
               f"{r['evaluations']:6d} {r['ask_tell_us_per_eval']:17.1f} "
               f"{r['checkpoint_ms_per_generation']:12.2f} {r['checkpoint_kb']:9.1f}")
-    table = [compare("rastrigin", rastrigin01, 6, 20000, range(1, 12)),
-             compare("rosenbrock", rosenbrock01, 10, 20000, range(1, 12))]
-    print(f"{'function':11} {'d':>3} {'budget':>7} {'seeds':>5} {'ours median':>12} "
-          f"{'pycma median':>13}")
-    for t in table:
-        print(f"{t['function']:11} {t['dimension']:3d} {t['budget']:7d} {t['seeds']:5d} "
-              f"{t['ours_median']:12.4g} {t['pycma_median']:13.4g}")
-        print("  ours  " + " ".join(f"{v:.3g}" for v in t["ours_best"]))
-        print("  pycma " + " ".join(f"{v:.3g}" for v in t["pycma_best"]))
+    table = [compare(name, DIMENSION, 3000, 3, SEEDS) for name in FUNCTIONS]
+    table += [compare(name, DIMENSION, 2500, 9, SEEDS) for name in ("rastrigin", "plateau")]
+    print("(stuck: seeds whose best is still the plateau's penalty, ours/pycma)")
+    print_table(table)
     figures = {"overhead": rows, "comparison": table}
     write(out_dir, "strategy", figures)
     return figures
