@@ -500,13 +500,14 @@ def test_comparable_to_pycmas_own_bipop(f: Callable[[ArrayLike], float], d: int,
                                         factor: float, eps: float) -> None:
     """Median best over 7 seeds, same x0 (random, per seed), σ0 0.25, restarts 9, same budget.
 
-    Measured (3000 evaluations; ours uses ≤ 3000, fmin2 overshoots by < 1 generation):
-      6-D Rastrigin (optimum 0 at x ≈ 0.373): ours median 3.02
-        [2.04 4.00 3.02 2.00 5.01 6.02 3.00], pycma fmin2 median 2.99
-        [5.00 2.99 4.33 3.99 2.00 2.00 2.99].
-      10-D Rosenbrock (optimum 0 at x = 0.75): ours median 1.59
-        [0.80 4.63 1.78 0.87 1.24 3.02 1.59], pycma median 2.33
-        [4.27 3.33 0.37 2.33 0.86 4.69 1.76].
+    Measured (3000 evaluations; pycma's best within its first 3000, though fmin2 passes
+    the budget by < 1 generation):
+      6-D Rastrigin (optimum 0 at x ≈ 0.373): ours median 3.00
+        [2.00 3.98 3.00 2.00 4.98 6.01 3.00], pycma fmin2 median 2.99
+        [5.00 2.99 7.36 3.99 2.00 2.00 2.99].
+      10-D Rosenbrock (optimum 0 at x = 0.75): ours median 1.52
+        [0.77 4.58 1.76 0.79 1.21 2.92 1.52], pycma median 2.37
+        [4.28 3.40 0.37 2.37 0.86 4.70 1.88].
     Asserted: our median ≤ 1.5 · pycma's median + 1.0 (Rastrigin) or + 0.5 (Rosenbrock);
     the seed-to-seed spread of either is larger than the difference of the medians.
     """
