@@ -164,7 +164,6 @@ def main(out_dir: Path) -> dict[str, Any]:
               f"{r['checkpoint_ms_per_generation']:12.2f} {r['checkpoint_kb']:9.1f}")
     table = [compare(name, DIMENSION, 3000, 3, SEEDS) for name in FUNCTIONS]
     table += [compare(name, DIMENSION, 2500, 9, SEEDS) for name in ("rastrigin", "plateau")]
-    print("(stuck: seeds whose best is still the plateau's penalty, ours/pycma)")
     print_table(table)
     figures = {"overhead": rows, "comparison": table}
     write(out_dir, "strategy", figures)
