@@ -22,8 +22,8 @@ distribution as the budget still affords (fewer than λ; never told to pycma), s
 the last evaluations of a budget are not left unused. Ids are content-derived:
 ``r{run:03d}.{regime}.g{generation:04d}.c{index:03d}``. A generation is told exactly once,
 all candidates together; ``ask()`` while a generation is pending returns it again (so a
-resumed coordinator can re-dispatch it). Values told must be finite: map failed
-evaluations with :func:`penalize` first.
+resumed coordinator can re-dispatch it). Values told must be finite: a failed
+evaluation is told its penalty (legbots_core.scores, :func:`~legbots_core.scores.penalty`).
 
 Plateaus: every failed evaluation scores the same penalty, so a run started among
 failures sees generations of equal values, on which pycma stops at once (``tolfun``:
@@ -64,21 +64,19 @@ from legbots_core.strategy_bipop import (
     random_x0,
 )
 from legbots_core.strategy_settings import (
-    PENALTY_BASE,
     Candidate,
     StrategyError,
     StrategySettings,
     StrategyStatus,
     TellError,
-    penalize,
 )
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message="Could not import matplotlib")
     import cma
 
-__all__ = ["PENALTY_BASE", "Candidate", "Strategy", "StrategyError", "StrategySettings",
-           "StrategyStatus", "TellError", "penalize"]
+__all__ = ["Candidate", "Strategy", "StrategyError", "StrategySettings", "StrategyStatus",
+           "TellError"]
 
 CHECKPOINT_MAGIC: Final = b"LEGBOTS-STRATEGY"
 CHECKPOINT_VERSION: Final = 2  # 2: flat-generation state and the final-mean generation
@@ -329,7 +327,7 @@ class Strategy:
             if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
                 raise TellError(f"value of {k} is not a number: {v!r}")
             if not math.isfinite(float(v)):
-                raise TellError(f"value of {k} is {v}: map failures with penalize() first")
+                raise TellError(f"value of {k} is {v}: tell a failure its penalty (scores.penalty)")
         return pending
 
     def _already_told(self, key: str) -> bool:

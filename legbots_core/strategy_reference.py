@@ -16,9 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from legbots_core.scores import PENALTIES, Status
 from legbots_core.strategy import Randn, Strategy
 from legbots_core.strategy_bipop import run_seed
-from legbots_core.strategy_settings import PENALTY_BASE, StrategySettings
+from legbots_core.strategy_settings import StrategySettings
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message="Could not import matplotlib")
@@ -65,15 +66,20 @@ def ellipsoid01(x: ArrayLike) -> float:
     return float(np.sum(scales * z * z))
 
 
+PLATEAU_VALUE = PENALTIES[Status.FAILED]
+"""The flat penalty of :func:`plateau01` (a failure's: one value for all)."""
+
+
 def plateau01(x: ArrayLike) -> float:
     """A flat penalty on a third of the box, a sphere elsewhere; min 0 at x = 0.7.
 
-    f = PENALTY_BASE for x_0 < 1/3 (what every unstable robot scores: one value, no
-    slope), else Σ (x_i − 0.7)². A start with x_0 < 1/3 lies on the plateau.
+    f = PLATEAU_VALUE for x_0 < 1/3 (one value, no slope: what every unstable robot
+    scored before penalties were graded; timeouts and failures still do), else
+    Σ (x_i − 0.7)². A start with x_0 < 1/3 lies on the plateau.
     """
     z = np.asarray(x, dtype=np.float64)
     if z[0] < PLATEAU_EDGE:
-        return PENALTY_BASE
+        return PLATEAU_VALUE
     return float(np.sum((z - PLATEAU_OPTIMUM) ** 2))
 
 

@@ -7,16 +7,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Final
 
 from legbots_core.errors import LegbotsError
 from legbots_core.strategy_bipop import Regime, default_popsize
-
-PENALTY_BASE: Final = 1e10
-"""Value told for an evaluation that did not produce a score (FACTS: 1e10 + violation)."""
-
-STATUSES: Final = ("ok", "unstable", "timeout", "failed")
-"""Evaluation statuses (STYLE rule 5); every one but "ok" is mapped to a penalty."""
 
 
 class StrategyError(LegbotsError):
@@ -159,25 +152,3 @@ class StrategyStatus:
     flat: bool = False
     sigma_boost: float = 1.0
 
-
-def penalize(status: str, value: float | None = None, violation: float = 0.0) -> float:
-    """The value to tell for an evaluation: its own if "ok", else PENALTY_BASE + violation.
-
-    Args:
-        status: one of :data:`STATUSES`.
-        value: the minimized value of an "ok" evaluation (finite).
-        violation: ≥ 0, added to the penalty so that failures still rank (a generation of
-            equal values would stop pycma at once: ECOSYSTEM, flat fitness).
-
-    Raises:
-        ValueError: unknown status, an "ok" without a finite value, a bad violation.
-    """
-    if status not in STATUSES:
-        raise ValueError(f"unknown evaluation status {status!r}; expected one of {STATUSES}")
-    if not (math.isfinite(violation) and violation >= 0):
-        raise ValueError(f"violation must be finite and ≥ 0, got {violation!r}")
-    if status == "ok":
-        if value is None or not math.isfinite(value):
-            raise ValueError(f"an 'ok' evaluation needs a finite value, got {value!r}")
-        return float(value)
-    return PENALTY_BASE + float(violation)

@@ -38,6 +38,7 @@ import numpy as np
 from legbots_core.strategy import Strategy
 from legbots_core.strategy_reference import (
     PLATEAU_EDGE,
+    PLATEAU_VALUE,
     Objective,
     ellipsoid01,
     plateau01,
@@ -47,7 +48,7 @@ from legbots_core.strategy_reference import (
     run_pycma,
     sphere01,
 )
-from legbots_core.strategy_settings import PENALTY_BASE, StrategySettings
+from legbots_core.strategy_settings import StrategySettings
 from tests.benchmarks.common import write
 
 DIMENSION = 16
@@ -121,7 +122,7 @@ def compare(name: str, d: int, budget: int, restarts: int, seeds: range) -> dict
     row: dict[str, Any] = {"function": name, "dimension": d, "budget": budget,
                            "restarts": restarts, "seeds": len(seeds),
                            "ours_median": statistics.median(ours_best),
-                           "ours_stuck": sum(v >= PENALTY_BASE for v in ours_best),
+                           "ours_stuck": sum(v >= PLATEAU_VALUE for v in ours_best),
                            "ours_best": ours_best, "ours_runs": [o.runs for o in ours],
                            "ours_evals": [o.evaluations for o in ours]}
     for key, outs in (("pycma", theirs), ("paired", paired)):
@@ -129,7 +130,7 @@ def compare(name: str, d: int, budget: int, restarts: int, seeds: range) -> dict
         row.update({f"{key}_median": statistics.median(best),
                     f"{key}_ours_wins": sum(a <= b for a, b in zip(ours_best, best,
                                                                    strict=True)),
-                    f"{key}_stuck": sum(v >= PENALTY_BASE for v in best),
+                    f"{key}_stuck": sum(v >= PLATEAU_VALUE for v in best),
                     f"{key}_best": best, f"{key}_best_all_evaluations":
                         [o.best_f_all for o in outs],
                     f"{key}_runs": [o.runs for o in outs],

@@ -26,11 +26,11 @@ from legbots_core.strategy import (
     TellError,
     flat_sigma_factor,
     is_flat,
-    penalize,
 )
 from legbots_core.strategy_bipop import small_popsize, small_sigma
 from legbots_core.strategy_reference import (
     PLATEAU_EDGE,
+    PLATEAU_VALUE,
     plateau01,
     pycma_default_popsize,
     rastrigin01,
@@ -38,7 +38,6 @@ from legbots_core.strategy_reference import (
     run_ours,
     run_pycma,
 )
-from legbots_core.strategy_settings import PENALTY_BASE
 
 ID = re.compile(r"^r(\d{3})\.(default|large|small)\.g(\d{4})\.(x0|mean|c\d{3})$")
 
@@ -202,7 +201,7 @@ def test_tell_rejects_missing_unknown_repeated_and_non_finite_values() -> None:
     with pytest.raises(TellError, match="unknown"):
         s.tell({**good, "bogus": 1.0})
     for bad in (math.nan, math.inf, -math.inf):
-        with pytest.raises(TellError, match="penalize"):
+        with pytest.raises(TellError, match="penalty"):
             s.tell({**good, cands[1].id: bad})
     with pytest.raises(TellError, match="not a number"):
         s.tell({**good, cands[1].id: "1.0"})  # type: ignore[dict-item]
@@ -236,22 +235,10 @@ def test_failed_tells_do_not_change_the_run() -> None:
     assert trace == clean
 
 
-def test_penalize_maps_failures_to_explicit_finite_values() -> None:
-    assert penalize("ok", -12.5) == -12.5
-    assert penalize("failed") == PENALTY_BASE
-    assert penalize("unstable", violation=3.0) == PENALTY_BASE + 3.0
-    assert penalize("timeout", 7.0) == PENALTY_BASE
-    for args in (("ok", None), ("ok", math.nan), ("crashed", 1.0)):
-        with pytest.raises(ValueError):
-            penalize(*args)
-    with pytest.raises(ValueError):
-        penalize("failed", violation=-1.0)
-
-
 def test_all_failed_generations_still_end_the_strategy() -> None:
     """σ grows on flat generations until the samples cover the box, then the run ends."""
     s = Strategy(settings(max_evaluations=None, restarts=2))
-    run_to_end(s, lambda x: penalize("failed"))
+    run_to_end(s, lambda x: PLATEAU_VALUE)
     assert s.finished and len(s.runs) >= 3
     for r in s.runs:  # a small run's own budget may end it first
         assert r.stop == ("flat",) or (r.plan.regime == "small" and r.stop == ("budget",))
@@ -273,7 +260,7 @@ def test_a_flat_generation_grows_sigma_and_does_not_end_the_run() -> None:
     s = Strategy(settings(dimension=16, sigma0=1 / 16, max_evaluations=3000))
     sigmas = [s.status.sigma]
     for generation in range(1, 6):
-        step(s, lambda x: PENALTY_BASE)
+        step(s, lambda x: PLATEAU_VALUE)
         st = s.status
         assert (st.run, st.generation, s.runs) == (0, generation, ())
         assert st.flat and st.sigma_boost > 1.4
@@ -291,7 +278,7 @@ def test_a_generation_that_is_not_flat_is_not_boosted() -> None:
 def plateau_settings(**kw: object) -> StrategySettings:
     """d = 16, the paper's 3 restarts and σ0 = 1/d, x0 deep inside the plateau x_0 < 1/3."""
     x0 = (0.1, *(0.5,) * 15)
-    assert plateau01(x0) == PENALTY_BASE and x0[0] + 3 / 16 < PLATEAU_EDGE
+    assert plateau01(x0) == PLATEAU_VALUE and x0[0] + 3 / 16 < PLATEAU_EDGE
     base: dict[str, object] = {"dimension": 16, "x0": x0, "seed": 3, "restarts": 3,
                                "max_evaluations": 3000}
     base.update(kw)
