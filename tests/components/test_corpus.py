@@ -92,8 +92,12 @@ def test_legs_are_counter_clockwise_from_front_left(rid):
     for leg in r.legs:
         measured = math.atan2(tips[leg.tip, 1], tips[leg.tip, 0])
         assert math.cos(measured - leg.angle_rad) == pytest.approx(1.0, abs=1e-12)
+    # Leg 1 is the front-left leg: on the left (+Y), and the most forward of the legs
+    # there (r09's hips turn its legs sideways into a pinwheel: its leg 1 is 15 mm
+    # behind the body's centre, its other left leg 135 mm).
+    left = [tips[leg.tip, :2] for leg in r.legs if tips[leg.tip, 1] > 0]
     x, y = tips[r.legs[0].tip, :2]
-    assert x > 0 and y > 0, "leg 1 is the front-left leg"
+    assert y > 0 and x == max(p[0] for p in left), "leg 1 is the front-left leg"
     for leg in r.legs:
         assert r.joints[leg.joints[0]].parent == 0
         assert r.joints[leg.joints[-1]].child == r.tips[leg.tip].link

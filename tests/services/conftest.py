@@ -50,7 +50,8 @@ count = 2
 [streaming]
 enabled = false
 """
-"""Four gait parameters on a fixed r01, 0.3 s episodes: three generations of five."""
+"""Four gait parameters on a fixed r01, 0.3 s episodes: generations of 5, 4 and 4 (x0
+re-injected into the first), then a closing generation spends the last 2 of the 15."""
 
 
 @pytest.fixture(scope="session")

@@ -26,18 +26,18 @@ def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path) -> N
     store = str(tmp_path / "store")
     code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
     assert code == 0, out
-    assert "13 evaluations" in out and "legbots best tiny-" in out
+    assert "15 evaluations" in out and "legbots best tiny-" in out
     rid = out.split("legbots best ")[1].split()[0]
     code, out = run("runs", "--store", store)
     assert code == 0 and rid in out and "finished" in out and "r01" in out
     code, out = run("status", rid, "--store", store)
-    assert code == 0 and "13 evaluations" in out
+    assert code == 0 and "15 evaluations" in out
     code, out = run("best", rid, "--store", store)
     assert code == 0
     assert "legbots evaluate r01" in out and "--gait-set" in out and "--set" in out
     # Submitting again resumes the finished run: nothing is evaluated twice.
     code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
-    assert code == 0 and "(resumed)" in out and "13 evaluations" in out
+    assert code == 0 and "(resumed)" in out and "15 evaluations" in out
 
 
 @pytest.mark.parametrize(("args", "needle"), [

@@ -69,7 +69,7 @@ def test_a_submission_runs_as_a_ray_job_on_a_started_cluster(tmp_path: Path) -> 
                 break
             time.sleep(2)
         assert "finished" in runs, runs
-        assert " 13 " in runs, "the job ran the whole experiment"
+        assert " 15 " in runs, "the job ran the whole experiment"
     finally:
         # Not `ray stop`: it would stop every cluster of the machine, the session's too.
         # Every process of this cluster carries its temp dir in its command line.

@@ -103,7 +103,8 @@ def test_a_run_resumed_without_its_checkpoint_ends_like_an_uninterrupted_one(
     assert got.fault is None  # the chain goes on through the resume
     evals = [r for r in got.records if r["type"] == "evaluation"]
     assert by_id(evals) == ref and len(evals) == len(ref)  # nothing evaluated twice
-    assert [r["generation"] for r in got.records if r["type"] == "generation"] == [1, 2, 3]
+    # 5 + 4 + 4 evaluations, then the closing generation spends the last 2 of the 15
+    assert [r["generation"] for r in got.records if r["type"] == "generation"] == [1, 2, 3, 4]
     assert coord.progress.best_score == status.best_f
     final = Strategy.restore(ledgers.load_checkpoint(tmp_path, rid, "strategy") or b"")
     assert final.status.best_f == status.best_f and final.status.best_x == status.best_x

@@ -277,7 +277,7 @@ def test_a_busy_default_dashboard_port_gives_the_dashboard_another(
     url = re.search(r"Ray dashboard: http://127\.0\.0\.1:(\d+)", out)
     assert url is not None, out
     assert int(url.group(1)) != 8265
-    assert "13 evaluations" in out
+    assert "15 evaluations" in out
 
 
 def test_an_explicit_busy_dashboard_port_is_one_line_and_exit_2(

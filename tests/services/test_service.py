@@ -58,7 +58,7 @@ def test_a_tiny_experiment_runs_end_to_end_and_is_recorded(ray_cluster: Any,
                                                            tmp_path: Path) -> None:
     status, evals = run_to_end(tmp_path, 2)
     # 5 (λ=4 and the re-injected x0) + 4 + 4: a fourth generation would pass the budget of 15.
-    assert status.finished and status.evaluations == len(evals) == 13
+    assert status.finished and status.evaluations == len(evals) == 15
     assert all(e["status"] == "ok" for e in evals)
     assert len(by_id(evals)) == len(evals), "every candidate recorded once"
     # every evaluation names the robot record it ran, a valid artifact in the run's store
@@ -90,7 +90,7 @@ def test_a_run_on_an_s3_store_keeps_its_robots_and_its_ledger_there(
     finally:
         pool.close()
     evals = [x for x in ledgers.read(root, rid).records if x["type"] == "evaluation"]
-    assert strategy.status.finished and len(evals) == strategy.status.evaluations == 13
+    assert strategy.status.finished and len(evals) == strategy.status.evaluations == 15
     assert ledgers.runs(root) == [rid] and not ledgers.writer_active(root, rid)
     store = Store(root)
     assert {e["robot_address"] for e in evals} == {e.address for e in store.entries("robot")}
@@ -234,7 +234,7 @@ def test_a_killed_and_resumed_coordinator_ends_like_an_uninterrupted_one(
     finally:
         child.wait(timeout=30)
     before = sum(1 for r in ledgers.read(root, rid).records if r["type"] == "evaluation")
-    assert 7 <= before < 13, "killed mid-run (the whole run makes 13)"
+    assert 7 <= before < 15, "killed mid-run (the whole run makes 15)"
     resumed, evals = run_to_end(root, 2, rid)
     assert resumed.best_f == reference.best_f and resumed.best_x == reference.best_x
     assert by_id(evals) == by_id(ref_evals)
@@ -270,7 +270,7 @@ def test_evaluation_metrics_reach_rays_metrics_endpoint(ray_cluster: Any,
             "ray_legbots_best_score", "ray_legbots_coordinator_evaluations_total"} <= exported, \
         sorted(exported)
     lines = [ln for ln in text.splitlines() if ln.startswith(counter) and f'run="{rid}"' in ln]
-    assert sum(float(ln.rsplit(" ", 1)[1]) for ln in lines) >= 13, lines
+    assert sum(float(ln.rsplit(" ", 1)[1]) for ln in lines) >= 15, lines
 
 
 def test_the_run_summary_names_the_best(tmp_path: Path) -> None:
