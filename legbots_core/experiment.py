@@ -32,6 +32,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal, cast
 
+from legbots_core import inputs
 from legbots_core.experiment_model import (
     BudgetSection,
     Experiment,
@@ -81,7 +82,7 @@ def _experiment(doc: Table, out: dict[str, Any]) -> None:
     t = doc.table("experiment", ("name", "seed", "description"), required=True)
     out["name"] = t.string("name", pattern=NAME_PATTERN,
                            hint="letters, digits, '.', '_' or '-' (at most 100)")
-    out["seed"] = t.integer("seed", 1, low=1, high=2**63 - 1)
+    out["seed"] = t.integer("seed", 1, low=1, high=inputs.MAX_SEED)
     out["description"] = t.string("description", "")
 
 
@@ -181,7 +182,14 @@ def _task(doc: Table) -> TaskSection:
     t = doc.table("task", ("name", "duration_s", "score"), required=True)
     name = t.string("name", choices=list(TASKS))
     base = TASKS[name]
-    duration = t.number("duration_s", base.duration_s, low=0.0, high=3600.0, low_open=True)
+    limit = inputs.max_duration_s()
+    try:
+        duration = t.number("duration_s", base.duration_s, low=0.0, high=limit, low_open=True)
+    except OutOfRangeError as e:
+        if t.data["duration_s"] > limit:  # too long, not nonsense: say how to allow it
+            raise OutOfRangeError(e.source, e.key, f"{e.reason} (set ${inputs.ENV_MAX_DURATION}"
+                                  " to allow longer episodes)", e.line) from None
+        raise
     family = [s for s in SCORES if _score_family(s) == base.name]
     score = t.string("score", base.score, choices=family)
     return TaskSection(name, duration, score)
@@ -324,6 +332,9 @@ def _streaming(doc: Table) -> StreamingSection:
     m = re.fullmatch(ENDPOINT_PATTERN, endpoint)
     if m and not 0 < int(m.group(2)) < 65536:
         raise t.error(OutOfRangeError, "endpoint", f"port {m.group(2)} is not in [1, 65535]")
+    refusal = inputs.listen_refusal(endpoint)
+    if refusal is not None:
+        raise t.error(InvalidValueError, "endpoint", f"refused: {refusal}")
     return StreamingSection(t.boolean("enabled", d.enabled), endpoint,
                             t.number("rate_hz", d.rate_hz, low=0.0, high=1000.0),
                             t.number("max_wall_hz", d.max_wall_hz, low=0.0, high=1000.0))
@@ -348,7 +359,9 @@ def parse_mapping(data: Mapping[str, Any], ctx: Context | None = None,
     robot = _robot(doc, base_dir)
     the_task = _task(doc)
     gait = _gait(doc, TASKS[the_task.name].name == "checkpoints")
-    store = doc.table("store", ("root",)).opt_string("root")
+    store_t = doc.table("store", ("root",))
+    store = store_t.string("root", pattern=r".*\S.*", hint="a directory or an fsspec URL") \
+        if store_t.has("root") else None
     return Experiment(name=head["name"], seed=head["seed"], description=head["description"],
                       robot=robot, task=the_task, gait=gait, simulation=_simulation(doc),
                       optimizer=_optimizer(doc), budget=_budget(doc), workers=_workers(doc),
@@ -377,9 +390,9 @@ def read_text(path: str | Path) -> str:
         ExperimentError: the file cannot be read or is not UTF-8.
     """
     try:
-        return Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise InvalidValueError(str(path), "", f"cannot read the file: {e}") from None
+        return inputs.read_text(path)
+    except inputs.InputFileError as e:
+        raise InvalidValueError(e.source, "", e.reason, e.line) from None
 
 
 def load_experiment(path: str | Path) -> Experiment:

@@ -12,11 +12,11 @@ from __future__ import annotations
 import difflib
 import math
 import re
-import tomllib
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from legbots_core import inputs
 from legbots_core.errors import LegbotsError
 
 
@@ -123,18 +123,16 @@ class Locator:
 
 
 def parse_toml(text: str, source: str) -> dict[str, Any]:
-    """Parse TOML text.
+    """Parse TOML text (:func:`legbots_core.inputs.parse_toml`: nested at most 32 levels).
 
     Raises:
-        ExperimentSyntaxError: invalid TOML (with tomllib's line when it gives one).
+        ExperimentSyntaxError: invalid TOML (with tomllib's line when it gives one) or
+            nested too deeply.
     """
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        msg = str(e)
-        m = re.search(r"\(at line (\d+), column \d+\)", msg)
-        raise ExperimentSyntaxError(source, "", f"invalid TOML: {msg}",
-                                    int(m.group(1)) if m else None) from None
+        return inputs.parse_toml(text, source)
+    except inputs.InputFileError as e:
+        raise ExperimentSyntaxError(source, "", e.reason, e.line) from None
 
 
 def no_lines(path: str) -> int | None:

@@ -73,7 +73,8 @@ def check_robot(spec: RobotSpec, registry: Registry) -> None:
     Raises:
         RobotFileError: unknown component, parameter or anchor; a robot
             parameter range the component cannot take; two male or two female
-            anchors joined; mismatched connectors; a build that fails.
+            anchors joined; mismatched connectors; a build that fails; no leg (no
+            component ends in a foot tip).
     """
     values = spec.defaults()
     builds: dict[str, Build] = {}
@@ -102,6 +103,10 @@ def check_robot(spec: RobotSpec, registry: Registry) -> None:
         if pa.connector != ca.connector:
             raise RobotFileError(spec.source, f"{node.key}.anchor",
                                  f"connector {ca.connector!r} does not fit {pa.connector!r}")
+    if not any(b.tips() for b in builds.values()):
+        raise RobotFileError(spec.source, "chain", "a robot needs at least one leg, and no "
+                             "component of this one ends in a foot (add a [[chain]] whose last "
+                             "node is a leg component)")
 
 
 def load_robot(path: str | Path, registry: Registry) -> RobotSpec:

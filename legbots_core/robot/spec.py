@@ -42,12 +42,12 @@ against a component registry.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from legbots_core import inputs
 from legbots_core.component import UNITS, Param, Unit
 from legbots_core.errors import LegbotsError
 
@@ -376,13 +376,9 @@ def load_robot_file(path: str | Path) -> RobotSpec:
     Raises:
         RobotFileError: unreadable file, TOML syntax error, or invalid structure.
     """
-    p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as e:
-        raise RobotFileError(str(p), "", f"cannot read: {e.strerror or e}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise RobotFileError(str(p), "", f"TOML syntax error: {e}") from None
-    return parse_robot(data, str(p))
+        _, data = inputs.load_toml(path)
+    except inputs.InputFileError as e:
+        line = f" (line {e.line})" if e.line and "line" not in e.reason else ""
+        raise RobotFileError(e.source, "", e.reason + line) from None
+    return parse_robot(data, str(path))

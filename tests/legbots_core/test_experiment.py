@@ -202,7 +202,7 @@ BAD = [  # (edit of MINIMAL, error class, key path named, text of the message)
     (("gait", "search = { z = [10, 400] }"), OutOfRangeError, "gait.search.z", "[0, 300] mm"),
     (("gait", "search = 3"), WrongTypeError, "gait.search", "an array of parameter names"),
     (("task", 'score = "checkpoints"'), InvalidValueError, "task.score", "'distance'"),
-    (("task", "duration_s = -6"), OutOfRangeError, "task.duration_s", "(0, 3600]"),
+    (("task", "duration_s = -6"), OutOfRangeError, "task.duration_s", "(0, 600]"),
     (("robot", 'path = "x.toml"'), InvalidValueError, "robot", "exactly one"),
     (("workers", "count = 0"), OutOfRangeError, "workers.count", "[1, 4096]"),
     (("workers", 'count = "four"'), InvalidValueError, "workers.count", '"auto"'),

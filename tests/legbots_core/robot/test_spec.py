@@ -133,7 +133,7 @@ def test_structure_errors_need_no_registry(case: str):
 def test_toml_syntax_error_and_missing_file(tmp_path: Path):
     bad = tmp_path / "broken.toml"
     bad.write_text("name = \n")
-    with pytest.raises(RobotFileError, match=r"broken\.toml: TOML syntax error"):
+    with pytest.raises(RobotFileError, match=r"broken\.toml: invalid TOML"):
         load_robot_file(bad)
     with pytest.raises(RobotFileError, match="cannot read"):
         load_robot_file(tmp_path / "absent.toml")
