@@ -38,6 +38,7 @@ import zenoh
 from numpy.typing import NDArray
 
 from legbots_core.experiment_model import DEFAULT_ENDPOINT
+from legbots_core.inputs import ENV_OPEN, is_loopback, listen_refusal
 from legbots_core.robot import CompiledRobot
 from services.evaluation import WorkerContext
 from services.live_codecs import (
@@ -77,12 +78,12 @@ def endpoint(configured: str | None = None) -> str:
 
 
 __all__ = [  # the codecs and keys are part of this module's interface too
-    "FRAME_HEADER", "FRAME_MAGIC", "FRAME_VERSION", "GEOMETRY_MAGIC", "GEOMETRY_VERSION",
-    "Event", "Frame", "FramePublisher", "Geometry", "GeometryServer", "RunStream",
-    "StreamError", "StreamSubscriber", "WorkerStream", "alive", "chunk", "client_config",
-    "decode_frame", "decode_geometry", "encode_frame", "encode_geometry", "endpoint",
-    "eval_key", "fetch_geometry", "geometry_key", "hub_config", "is_loopback", "open_client",
-    "open_hub", "open_run_stream", "progress_dict", "progress_key", "run_token",
+    "ENV_OPEN", "FRAME_HEADER", "FRAME_MAGIC", "FRAME_VERSION", "GEOMETRY_MAGIC",
+    "GEOMETRY_VERSION", "Event", "Frame", "FramePublisher", "Geometry", "GeometryServer",
+    "RunStream", "StreamError", "StreamSubscriber", "WorkerStream", "alive", "chunk",
+    "client_config", "decode_frame", "decode_geometry", "encode_frame", "encode_geometry",
+    "endpoint", "eval_key", "fetch_geometry", "geometry_key", "hub_config", "is_loopback",
+    "open_client", "open_hub", "open_run_stream", "progress_dict", "progress_key", "run_token",
     "worker_token",
 ]
 
@@ -118,16 +119,6 @@ def open_client(ep: str) -> zenoh.Session:
         raise StreamError(f"no zenoh hub at {ep}: {e}") from None
 
 
-ENV_OPEN = "LEGBOTS_ZENOH_OPEN"
-"""Set to 1 to let a hub listen beyond loopback (a deploy configuration opens it on purpose)."""
-
-
-def is_loopback(ep: str) -> bool:
-    """True for ``tcp/127.x.x.x:PORT``, ``tcp/localhost:PORT`` and ``tcp/[::1]:PORT``."""
-    host = ep.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
-    return host == "localhost" or host == "::1" or host.startswith("127.")
-
-
 def open_hub(ep: str) -> tuple[zenoh.Session, str]:
     """Listen on ``ep``; if another hub already does, become its client.
 
@@ -138,9 +129,9 @@ def open_hub(ep: str) -> tuple[zenoh.Session, str]:
         StreamError: neither works (a bad endpoint), or ``ep`` is not on loopback
             and ``LEGBOTS_ZENOH_OPEN=1`` is not set (secure by default).
     """
-    if not is_loopback(ep) and os.environ.get(ENV_OPEN) != "1":
-        raise StreamError(f"refusing to listen on {ep}: not a loopback address (set "
-                          f"{ENV_OPEN}=1 to open the stream to other machines on purpose)")
+    refusal = listen_refusal(ep)  # the rule `legbots validate` applies to [streaming]
+    if refusal is not None:
+        raise StreamError(f"refusing to listen on {refusal}")
     try:
         return zenoh.open(hub_config(ep)), "hub"
     except zenoh.ZError as e:
