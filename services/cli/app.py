@@ -17,6 +17,7 @@ from services.cli import (
     submit_cmd,
     validate_cmd,
 )
+from services.cli.common import OneLineErrors
 
 app = typer.Typer(
     name="legbots",
@@ -24,6 +25,7 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
+    cls=OneLineErrors,
 )
 app.add_typer(components_cmd.app, name="components")
 app.add_typer(store_cmd.app, name="store")

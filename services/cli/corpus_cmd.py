@@ -11,6 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from components import corpus
+from legbots_core.inputs import check_pitch
 from legbots_core.robot import CompiledRobot, RobotSpec
 from legbots_core.robot.export import export_robot
 from legbots_core.solid import CompileSettings
@@ -59,8 +60,9 @@ def _tree(spec: RobotSpec, robot: CompiledRobot) -> Table:
 @user_errors
 def show(robot: RobotArg, set_: SetOpt = None, pitch: PitchOpt = 1.0) -> None:
     """Tree, per-link and total mass, leg order and joint ranges of a robot."""
+    settings = CompileSettings(voxel_pitch_mm=check_pitch(pitch))
     spec = corpus.load(robot)
-    r = corpus.compile(spec, parse_assignments(set_), CompileSettings(voxel_pitch_mm=pitch))
+    r = corpus.compile(spec, parse_assignments(set_), settings)
     console.print(f"[bold]{escape(spec.name)}[/] — {escape(spec.doc)}")
     t = Table("parameter", "value", "default", "min", "max", "unit")
     for p in spec.params:
@@ -98,8 +100,9 @@ def export(robot: RobotArg,
            out: Annotated[Path, typer.Option("--out", help="Output directory.")],
            set_: SetOpt = None, pitch: PitchOpt = 1.0) -> None:
     """STL per printable part, a bill of materials, the whole-robot mesh and the URDF."""
+    settings = CompileSettings(voxel_pitch_mm=check_pitch(pitch))
     spec = corpus.load(robot)
-    r = corpus.compile(spec, parse_assignments(set_), CompileSettings(voxel_pitch_mm=pitch))
+    r = corpus.compile(spec, parse_assignments(set_), settings)
     res = export_robot(r, out)
     t = Table("kind", "item", "count", "unit mass g", "file")
     for ln in res.lines:

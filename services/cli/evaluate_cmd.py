@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -11,41 +10,23 @@ import typer
 from rich.table import Table
 
 from components import REGISTRY, corpus
-from legbots_core.errors import LegbotsError
+from legbots_core.inputs import check_duration, check_seed, load_gait_file
 from legbots_core.robot import compile_cached
 from legbots_core.scores import Status
 from legbots_core.sim.episode import SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings
-from services.cli.common import StoreOpt, console, parse_assignments, user_errors
-from store.artifacts import open_store
+from services.cli.common import (
+    StoreOpt,
+    console,
+    open_store,
+    output_path,
+    parse_assignments,
+    user_errors,
+)
 from store.cache import StoreCache
 from store.recording import write_recording
 
 RobotArg = Annotated[str, typer.Argument(help="Corpus id (r01) or path to a robot file.")]
-
-
-def read_gait_file(path: Path) -> dict[str, float]:
-    """Gait parameters from a TOML file: ``name = value`` at the top or under ``[gait]``.
-
-    Raises:
-        LegbotsError: unreadable file, invalid TOML, or a value that is not a number
-            (the message names the file and the key).
-    """
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise LegbotsError(f"{path}: cannot read the gait file ({e.strerror})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise LegbotsError(f"{path}: invalid TOML ({e})") from None
-    table = data["gait"] if isinstance(data.get("gait"), dict) else data
-    prefix = "gait." if table is not data else ""
-    out: dict[str, float] = {}
-    for key, value in table.items():
-        where = prefix + key
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise LegbotsError(f"{path}: {where}: expected a number, got {value!r}")
-        out[key] = float(value)
-    return out
 
 
 def verdict(terms: dict[str, float], status: Status, score: float) -> str:
@@ -85,7 +66,11 @@ def evaluate(
 ) -> None:
     """Simulate one robot with one gait and print the score terms and a verdict."""
     the_task = task(task_name, duration)
-    gait_values = read_gait_file(gait) if gait is not None else {}
+    check_duration(the_task.duration_s, "--duration")
+    check_seed(seed, "--seed")
+    if record is not None:
+        output_path(record, "--record")
+    gait_values = load_gait_file(gait) if gait is not None else {}
     gait_values.update(parse_assignments(gait_set, "--gait-set"))
     spec = corpus.load(robot)
     values = parse_assignments(set_)

@@ -10,9 +10,8 @@ import typer
 from rich.table import Column, Table
 
 from legbots_core.errors import LegbotsError
-from services.cli.common import StoreOpt, console, user_errors
+from services.cli.common import StoreOpt, console, existing_root, user_errors
 from services.runs import RunSummary, all_runs, summarize
-from store.roots import open_root
 
 RunArg = Annotated[str, typer.Argument(help="Run id (see `legbots runs`).")]
 
@@ -37,7 +36,7 @@ def runs(store: StoreOpt = None) -> None:
     """Every run in the store with its status and best score."""
     t = Table("status", "robot", "task", "evaluations", "best score", "best")
     t.columns.insert(0, Column("run", no_wrap=True))
-    for s in all_runs(open_root(store)):
+    for s in all_runs(existing_root(store)):
         best = _fmt(s.best["score"]) if s.best else "—"
         t.add_row(s.run_id, s.status, str(s.meta.get("robot", "?")),
                   str(s.meta.get("task", "?")), str(s.evaluations), best, _distance(s))
@@ -47,7 +46,7 @@ def runs(store: StoreOpt = None) -> None:
 @user_errors
 def status(run: RunArg, store: StoreOpt = None) -> None:
     """A run's progress: generations, best score over time, failures."""
-    s = summarize(open_root(store), run)
+    s = summarize(existing_root(store), run)
     console.print(f"[bold]{s.run_id}[/]: {s.status}, {s.evaluations} evaluations in "
                   f"{s.generations} generations, {s.failures} not ok", highlight=False)
     t = Table("generation", "run", "regime", "λ", "σ", "best so far", "generation best",
@@ -85,7 +84,7 @@ def best(run: RunArg, store: StoreOpt = None,
          as_json: Annotated[bool, typer.Option("--json", help="Machine-readable.")] = False,
          ) -> None:
     """The best evaluation of a run: parameters, score terms, commands to replay and export."""
-    s = summarize(open_root(store), run)
+    s = summarize(existing_root(store), run)
     if s.best is None:
         raise LegbotsError(f"run {run!r} has no scored evaluation yet")
     b = s.best

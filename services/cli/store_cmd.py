@@ -10,12 +10,21 @@ from rich.markup import escape
 
 from components import REGISTRY, corpus
 from legbots_core.component import lookup
+from legbots_core.inputs import check_pitch
 from legbots_core.robot import compile_cached
 from legbots_core.solid import CompileSettings
-from services.cli.common import StoreOpt, console, fail, parse_assignments, user_errors
+from services.cli.common import (
+    StoreOpt,
+    console,
+    existing_store,
+    fail,
+    open_store,
+    parse_assignments,
+    user_errors,
+)
 from store import address as addr
 from store import maintenance
-from store.artifacts import Store, open_store
+from store.artifacts import Store
 from store.cache import StoreCache
 
 app = typer.Typer(help="Inspect and maintain the content-addressed artifact store.",
@@ -32,7 +41,7 @@ def _mb(n: int) -> str:
 @user_errors
 def info(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
     """Root, artifact counts and sizes by kind, quarantine, runs, summed hit/miss counters."""
-    s = maintenance.summary(open_store(store))
+    s = maintenance.summary(existing_store(store))
     data = {"root": s.url, "counts": s.counts, "bytes": s.bytes, "quarantined": s.quarantined,
             "runs": s.runs, "counters": s.stats.as_dict()}
     if as_json:
@@ -57,7 +66,7 @@ def ls(store: StoreOpt = None,
     """Every artifact (of one kind): address, kind, bytes, references (--json: more)."""
     if kind is not None and kind not in addr.KINDS:
         raise fail(f"--kind {kind!r}: expected one of {', '.join(addr.KINDS)}")
-    entries = list(open_store(store).entries(kind))
+    entries = list(existing_store(store).entries(kind))
     if as_json:
         typer.echo(json.dumps([{"address": e.address, "kind": e.kind, "size": e.size,
                                 "created_unix": e.created_unix, "refs": list(e.refs)}
@@ -92,7 +101,7 @@ def show(address: Annotated[str, typer.Argument(help="64 lowercase hex digits.")
          store: StoreOpt = None, as_json: JsonOpt = False) -> None:
     """One artifact, verified: its inputs, references and contents."""
     addr.validate(address)
-    st = open_store(store)
+    st = existing_store(store)
     art = st.get(address)
     if art is None:
         raise fail(f"{address}: not in the store {st.url} (or corrupt: see `legbots store verify`)")
@@ -114,7 +123,7 @@ def verify(store: StoreOpt = None,
                "--repair", help="Quarantine bad artifacts (the next compile rebuilds them).")
            ] = False) -> None:
     """Check every artifact's digests; exit 1 if any is bad."""
-    st = open_store(store)
+    st = existing_store(store)
     problems = maintenance.verify_all(st, repair=repair)
     n = len(st.addresses())
     for p in problems:
@@ -141,7 +150,7 @@ def gc(store: StoreOpt = None,
         raise fail("--older-than must be non-negative")
     if max_size_mb is not None and max_size_mb < 0:
         raise fail("--max-size must be non-negative")
-    r = maintenance.gc(open_store(store),
+    r = maintenance.gc(existing_store(store),
                        older_than_s=None if older_than_days is None else older_than_days * 86400,
                        max_bytes=None if max_size_mb is None else int(max_size_mb * 1e6),
                        dry_run=dry_run)
@@ -160,8 +169,8 @@ def compile_(name: Annotated[str, typer.Argument(
              pitch: Annotated[float, typer.Option("--pitch", help="Voxel pitch, mm.")] = 1.0,
              store: StoreOpt = None) -> None:
     """Compile a component's solids, or a whole robot, through the store; print addresses."""
+    settings = CompileSettings(voxel_pitch_mm=check_pitch(pitch))
     values = parse_assignments(set_)
-    settings = CompileSettings(voxel_pitch_mm=pitch)
     st: Store = open_store(store)
     cache = StoreCache(st)
     if (name not in REGISTRY and name in corpus.ids()) or name.endswith(".toml"):

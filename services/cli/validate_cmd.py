@@ -17,7 +17,7 @@ from legbots_core.experiment_model import BudgetSection, digest, run_id, to_dict
 from legbots_core.experiment_reader import ExperimentError, InvalidValueError
 from legbots_core.robot import RobotSpec
 from legbots_core.strategy_bipop import default_popsize
-from services.cli.common import USER_ERROR, console, err_console
+from services.cli.common import USER_ERROR, console, print_error
 
 FilesArg = Annotated[list[Path], typer.Argument(
     help="Experiment or campaign files (TOML).", show_default=False)]
@@ -108,8 +108,7 @@ def validate(
             runs = load_runs(path)
             rows = [(run, *check_run(run, robots)) for run in runs]
         except LegbotsError as e:
-            err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False,
-                              soft_wrap=True)
+            print_error(str(e))
             failed += 1
             continue
         if as_json:

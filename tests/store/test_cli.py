@@ -67,6 +67,7 @@ def test_show_rejects_a_bad_address_with_status_2_and_no_traceback(root: Path, b
 
 
 def test_show_of_an_absent_address_is_a_user_error(root: Path) -> None:
+    root.mkdir(parents=True, exist_ok=True)
     code, out = _run("show", "0" * 64, "--store", str(root))
     assert code == 2 and "not in the store" in out
 
