@@ -55,7 +55,8 @@ def evaluate(
     task_name: Annotated[str, typer.Option(
         "--task", help="walk, walk-energy, checkpoints or checkpoints-energy.")] = "walk",
     duration: Annotated[float | None, typer.Option(
-        "--duration", help="Episode length, s (default: 6 walk, 15 checkpoints).")] = None,
+        "--duration", help="Episode length, s (default: 6 walk, 15 checkpoints; at most "
+                           "600 unless $LEGBOTS_MAX_DURATION_S allows more).")] = None,
     no_backlash: Annotated[bool, typer.Option(
         "--no-backlash", help="Rigid joints (no free play).")] = False,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the evaluation.")] = 1,
