@@ -15,7 +15,13 @@ from pathlib import Path
 from legbots_core.component import Build, Component, Registry
 from legbots_core.errors import ComponentError
 from legbots_core.geometry import csg
-from legbots_core.robot.spec import NodeSpec, RobotFileError, RobotSpec, load_robot_file
+from legbots_core.robot.spec import (
+    NodeSpec,
+    RobotFileError,
+    RobotSpec,
+    check_gait,
+    load_robot_file,
+)
 
 
 def node_values(node: NodeSpec, robot_values: Mapping[str, float]) -> dict[str, float]:
@@ -74,7 +80,8 @@ def check_robot(spec: RobotSpec, registry: Registry) -> None:
         RobotFileError: unknown component, parameter or anchor; a robot
             parameter range the component cannot take; two male or two female
             anchors joined; mismatched connectors; a build that fails; no leg (no
-            component ends in a foot tip).
+            component ends in a foot tip); a ``[gait]`` phase for a leg the robot
+            does not have.
     """
     values = spec.defaults()
     builds: dict[str, Build] = {}
@@ -107,6 +114,7 @@ def check_robot(spec: RobotSpec, registry: Registry) -> None:
         raise RobotFileError(spec.source, "chain", "a robot needs at least one leg, and no "
                              "component of this one ends in a foot (add a [[chain]] whose last "
                              "node is a leg component)")
+    check_gait(spec.source, spec.gait, sum(len(b.tips()) for b in builds.values()))
 
 
 def load_robot(path: str | Path, registry: Registry) -> RobotSpec:

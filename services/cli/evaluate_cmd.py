@@ -71,9 +71,10 @@ def evaluate(
     check_seed(seed, "--seed")
     if record is not None:
         output_path(record, "--record")
-    gait_values = load_gait_file(gait) if gait is not None else {}
-    gait_values.update(parse_assignments(gait_set, "--gait-set"))
     spec = corpus.load(robot)
+    gait_values = dict(spec.gait)  # the robot file's default gait, then --gait, --gait-set
+    gait_values.update(load_gait_file(gait) if gait is not None else {})
+    gait_values.update(parse_assignments(gait_set, "--gait-set"))
     values = parse_assignments(set_)
     _, compiled = compile_cached(spec, REGISTRY, StoreCache(open_store(store)), values)
     settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))

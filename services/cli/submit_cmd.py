@@ -10,13 +10,14 @@ from typing import Annotated, Any
 
 import typer
 from rich.live import Live
+from rich.markup import escape
 
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment_bind import strategy_settings
 from legbots_core.experiment_campaign import Run, load_runs
 from legbots_core.experiment_model import Experiment, run_id, simulation_dict, to_dict
 from services import actors, streaming
-from services.cli.common import StoreOpt, console, user_errors
+from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.progress import Display
@@ -41,24 +42,64 @@ def _workers(exp: Experiment, override: int | None) -> int:
     return int(exp.workers)
 
 
+def check_ledger(root: LocalRoot | FsspecRoot, rid: str, repair: bool) -> None:
+    """Resume only from a ledger whose chain holds: refuse, or (``repair``) cut it back.
+
+    Repairing copies the whole ledger aside and keeps the records before the first one
+    that does not verify; the run goes on from there (what was cut is evaluated again).
+
+    Raises:
+        LegbotsError: the chain does not hold and ``repair`` is false (one line: the
+            ledger file and line, what is wrong, how to go on).
+    """
+    fault = ledgers.verify(root, rid).fault
+    if fault is None:
+        return
+    if not repair:
+        raise LegbotsError(f"run {rid}: ledger {fault}; resubmit with --repair-ledger to "
+                           f"resume from the {fault.seq} records before it (the ledger is "
+                           "kept aside), or with --restart")
+    with ledgers.LedgerWriter(root, rid, repair=True) as w:
+        fault, aside = w.repaired or (fault, "")
+    console.print(escape(f"warning: run {rid}: ledger {fault}; resuming from the {fault.seq} "
+                         f"records before it (the whole ledger was kept as {aside})"),
+                  highlight=False)
+
+
+class StartupInterrupted(Exception):
+    """Ctrl-C before the run started (while Ray was starting): nothing was evaluated."""
+
+
 def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
-              dashboard: bool, quiet: bool, stream: str | None = None) -> dict[str, Any]:
-    """Run one experiment to its end on an embedded (or the job's) Ray; returns a summary."""
+              dashboard: bool, quiet: bool, stream: str | None = None,
+              dashboard_port: int | None = None, repair_ledger: bool = False
+              ) -> dict[str, Any]:
+    """Run one experiment to its end on an embedded (or the job's) Ray; returns a summary.
+
+    Raises:
+        StartupInterrupted: Ctrl-C before the run started (what had started is stopped);
+            a Ctrl-C during the run stops it at a resumable point instead.
+    """
     exp = run.experiment
-    space, _ = check_run(run, {})
-    settings = strategy_settings(exp, space)
-    rid = run_id(exp)
-    root = store_root(store, exp)
-    run_path = ledgers.describe(root, rid)
-    if restart and ledgers.exists(root, rid):
-        if run_status(root, rid) == "running":
-            raise LegbotsError(f"run {rid} is running (its ledger is locked): stop it before "
-                               "--restart")
-        ledgers.remove(root, rid)
-    resumed = ledgers.exists(root, rid)
-    problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
-                      _simulation_table(exp), exp.seed)
-    rt = actors.connect(num_cpus=None, dashboard=dashboard)
+    try:
+        space, _ = check_run(run, {})
+        settings = strategy_settings(exp, space)
+        rid = run_id(exp)
+        root = store_root(store, exp)
+        run_path = ledgers.describe(root, rid)
+        if restart and ledgers.exists(root, rid):
+            if run_status(root, rid) == "running":
+                raise LegbotsError(f"run {rid} is running (its ledger is locked): stop it "
+                                   "before --restart")
+            ledgers.remove(root, rid)
+        resumed = ledgers.exists(root, rid)
+        if resumed:
+            check_ledger(root, rid, repair_ledger)
+        problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
+                          _simulation_table(exp), exp.seed)
+        rt = actors.connect(num_cpus=None, dashboard=dashboard, dashboard_port=dashboard_port)
+    except KeyboardInterrupt:
+        raise StartupInterrupted() from None
     try:
         return _run_connected(run, rt, root, rid, run_path, resumed, problem, settings, space,
                               _workers(exp, workers), quiet, stream)
@@ -116,6 +157,9 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
         if live is not None:
             live.close()
     st = coord.progress
+    if coord.rebuilt is not None:
+        console.print(f"note: {coord.rebuilt}: the strategy was rebuilt from the ledger",
+                      highlight=False)
     if interrupted:
         console.print(f"stopped at a resumable point: run `legbots submit {exp.source}` again "
                       "to resume", highlight=False)
@@ -138,11 +182,19 @@ def submit(
     ] = None,
     restart: Annotated[bool, typer.Option(
         "--restart", help="Start afresh instead of resuming.")] = False,
+    repair_ledger: Annotated[bool, typer.Option(
+        "--repair-ledger", help="Resume a run whose ledger does not verify from the records "
+        "before the first bad one (the ledger is kept aside as ledger.jsonl.corrupt-N).")
+    ] = False,
     workers: Annotated[int | None, typer.Option(
         "--workers", help="Evaluator actors (default: the experiment's).")] = None,
     store: StoreOpt = None,
     no_dashboard: Annotated[bool, typer.Option(
         "--no-dashboard", help="Do not start the Ray dashboard.")] = False,
+    dashboard_port: Annotated[int, typer.Option(
+        "--dashboard-port", min=0, max=65535,
+        help="Port of the embedded Ray's dashboard on 127.0.0.1 (0: 8265 when free, else "
+        "a free one; a port in use is an error).")] = 0,
     quiet: Annotated[bool, typer.Option("--quiet", help="No live display.")] = False,
     stream: Annotated[str | None, typer.Option(
         "--stream", help="zenoh endpoint to listen on for viewers (default: $LEGBOTS_ZENOH, "
@@ -158,6 +210,8 @@ def submit(
         args = ["legbots", "submit", file.name, "--quiet"]
         if restart:
             args.append("--restart")
+        if repair_ledger:
+            args.append("--repair-ledger")
         if store:
             args += ["--store", store]
         if workers is not None:
@@ -169,7 +223,13 @@ def submit(
                       f"  legbots runs", highlight=False)
         return
     for run in runs:
-        s = run_local(run, store, restart, workers, not no_dashboard, quiet, stream)
+        try:
+            s = run_local(run, store, restart, workers, not no_dashboard, quiet, stream,
+                          dashboard_port or None, repair_ledger)
+        except StartupInterrupted:
+            err_console.print(f"interrupted while starting Ray: run {run_id(run.experiment)} "
+                              "did not start, nothing was evaluated", highlight=False)
+            raise typer.Exit(130) from None
         if s["interrupted"]:
             raise typer.Exit(130)
         best = s["best_terms"]
