@@ -266,7 +266,7 @@ def _values(t: Table, rows: Mapping[str, tuple[type, float, float, bool]],
 
 def _simulation(doc: Table) -> SimSettings:
     base = SimSettings()
-    t = doc.table("simulation", [*_PHYSICS, *_CONTROL, "ik", "start", "servo"])
+    t = doc.table("simulation", [*_PHYSICS, *_CONTROL, "ik", "start", OVERLAP_KEY, "servo"])
     physics = PhysicsSettings(**_values(t, _PHYSICS, base.physics))
     servo_t = t.table("servo", list(_SERVO))
     servo = dataclasses.replace(base.servo, dt_s=physics.dt_s,
@@ -279,7 +279,23 @@ def _simulation(doc: Table) -> SimSettings:
     if abs(round(1.0 / steps) * steps - 1.0) > 1e-9:
         raise t.error(InvalidValueError, "control_hz", f"{control['control_hz']:g} Hz is not a "
                       f"whole number of {physics.dt_s:g} s physics steps")
-    return SimSettings(physics=physics, servo=servo, ik=ik, start=start, **control)
+    return SimSettings(physics=physics, servo=servo, ik=ik, start=start,
+                       max_start_overlap_mm=_max_overlap(t, base.max_start_overlap_mm),
+                       **control)
+
+
+OVERLAP_KEY = "max_start_overlap_mm"
+
+
+def _max_overlap(t: Table, default: float | None) -> float | None:
+    """``max_start_overlap_mm``: a depth in [0, 1000] mm, or ``false`` (no check: None)."""
+    if t.data.get(OVERLAP_KEY) is False:
+        return None
+    if isinstance(t.data.get(OVERLAP_KEY), bool):
+        raise t.error(InvalidValueError, OVERLAP_KEY,
+                      "expected a depth in mm, or false to turn the check off")
+    return t.opt_number(OVERLAP_KEY, low=0.0, high=1000.0) if OVERLAP_KEY in t.data \
+        else default
 
 
 def _optimizer(doc: Table) -> OptimizerSection:

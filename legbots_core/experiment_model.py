@@ -199,6 +199,9 @@ def simulation_dict(s: SimSettings) -> dict[str, Any]:
         "fixed_base": p.fixed_base, "control_hz": s.control_hz, "ik": s.ik,
         "start": s.start, "max_height_m": s.max_height_m, "max_speed_m_s": s.max_speed_m_s,
         "max_contact_n": s.max_contact_n,
+        # JSON-native and the file's own spelling: false turns the check off.
+        "max_start_overlap_mm": False if s.max_start_overlap_mm is None
+        else s.max_start_overlap_mm,
         "servo": {"gain_per_s": v.gain_per_s, "omega_max_rad_s": v.omega_max_rad_s,
                   "tau_max_nm": v.tau_max_nm, "kd_nm_s_rad": v.kd_nm_s_rad,
                   "filter_keep": v.filter_keep, "brake_on_torque": v.brake_on_torque},

@@ -10,12 +10,13 @@ from dataclasses import dataclass
 from typing import Final
 
 from legbots_core.errors import LegbotsError
+from legbots_core.scores import Status
 from legbots_core.strategy_bipop import Regime, default_popsize
 
 PENALTY_BASE: Final = 1e10
 """Value told for an evaluation that did not produce a score (FACTS: 1e10 + violation)."""
 
-STATUSES: Final = ("ok", "unstable", "timeout", "failed")
+STATUSES: Final = tuple(s.value for s in Status)
 """Evaluation statuses (STYLE rule 5); every one but "ok" is mapped to a penalty."""
 
 

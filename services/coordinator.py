@@ -131,6 +131,7 @@ class Progress:
     max_evaluations: int | None = None
     finished: bool = False
     failures: int = 0
+    not_ok: dict[str, int] = field(default_factory=dict)  # failures by status
     robot_hits: int = 0
     robot_lookups: int = 0
     last_worker: int = -1
@@ -269,6 +270,7 @@ class Coordinator:
         p = self.progress
         if rec["status"] != "ok":
             p.failures += 1
+            p.not_ok[rec["status"]] = p.not_ok.get(rec["status"], 0) + 1
         if _penalized_value(rec) < p.best_score:
             p.best_score = _penalized_value(rec)
             p.best_terms = dict(rec.get("terms", {}))

@@ -197,6 +197,9 @@ def sim_settings(table: Mapping[str, Any]) -> SimSettings:
     phys = {f.name for f in fields(PhysicsSettings)}
     ctrl = {f.name for f in fields(SimSettings)} - {"physics", "servo"}
     servo = {f.name for f in fields(ServoParams)}
+    table = dict(table)
+    if table.get("max_start_overlap_mm") is False:  # the table's spelling of "no check"
+        table["max_start_overlap_mm"] = None
     return SimSettings(
         physics=PhysicsSettings(**{k: v for k, v in table.items() if k in phys}),
         servo=ServoParams(**{k: v for k, v in dict(table.get("servo", {})).items()

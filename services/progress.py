@@ -18,6 +18,14 @@ def _fmt_eta(eta: float | None) -> str:
     return f"{m}m{s:02d}s"
 
 
+def _by_status(counts: dict[str, int]) -> str:
+    """`` (3 infeasible, 1 unstable)``: failures by status, most frequent first."""
+    if not counts:
+        return ""
+    ranked = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+    return " (" + ", ".join(f"{n} {status}" for status, n in ranked) + ")"
+
+
 class Display:
     """A progress bar over the evaluation budget and a table of the run's state."""
 
@@ -53,5 +61,5 @@ class Display:
         t.add_row("σ", f"{p.sigma:.4g}")
         t.add_row("rate", f"{p.evals_per_s:.2f} evaluations/s, ETA {_fmt_eta(p.eta_s)}")
         t.add_row("cache", f"{hit_rate:.0%} robot hits, {p.reused} reused from the ledger, "
-                           f"{p.failures} failed/unstable")
+                           f"{p.failures} not ok{_by_status(p.not_ok)}")
         return Group(self.bar, t)

@@ -10,7 +10,11 @@ of non-foot links) are sampled at 50 Hz and scored by a pure score function
 
 A simulation that explodes (NaN, bodies flying off, exploding contact forces)
 stops early with status ``unstable`` and the scores module's penalty, graded by
-how early it blew up; it never raises. Everything is deterministic given its inputs: a
+how early it blew up; it never raises. A candidate whose links interpenetrate at
+the start or at the posture (deeper than ``SimSettings.max_start_overlap_mm``) is
+caught before the first step by closest-point queries in the world the episode
+builds anyway (a few ms): status ``infeasible``, the penalty graded by the depth,
+nothing stepped. Everything is deterministic given its inputs: a
 fresh PyBullet world per evaluation (ECOSYSTEM §6: fresh worlds are
 bit-deterministic), a seeded generator for the stochastic IK.
 """
@@ -49,7 +53,7 @@ from legbots_core.scores import (
 )
 from legbots_core.servo import ServoBank, ServoParams
 from legbots_core.sim.legs import group_legs, ik_batch
-from legbots_core.sim.world import PhysicsSettings, World
+from legbots_core.sim.world import PhysicsSettings, World, collision_pairs
 
 Array = NDArray[np.float64]
 FrameCallback = Callable[[float, Array], None]
@@ -123,6 +127,18 @@ class SimSettings:
             above the ground, at rest; the servos then bring it to the controller's
             posture. ``posture``: built at the controller's first joint targets instead
             (the lowest point at the same clearance).
+        max_start_overlap_mm: a candidate whose collided links interpenetrate deeper
+            than this (mm) at the start state or at the posture is ``infeasible``: it
+            scores the penalty graded by the deepest overlap and is not stepped.
+            ``None`` (or ∞) turns the check off. The default, 5 mm, rejects legs
+            inside the body (r21 before its fix: 13.1 mm; r22 before its fix:
+            14.6 mm) and no candidate seen walking: no corpus robot at its defaults overlaps at
+            all, and from the zero pose the servos stop a shallow posture overlap at
+            contact. Sampled postures of r01, r03, r06 and r12 (x, y in [0.2, 1.5],
+            z in [0, 120] mm, 2 s walks) overlapping by 0.6-6.7 mm crawled
+            (C 4.9-242 N·s) but one: r03 at 4.7 mm walked 187 mm with C = 0, so a
+            1-2 mm threshold would reject candidates that simulate fine, and the
+            crawl factor already grades the shallow ones.
     """
 
     physics: PhysicsSettings = field(default_factory=PhysicsSettings)
@@ -133,8 +149,12 @@ class SimSettings:
     max_speed_m_s: float = 20.0
     max_contact_n: float = 1e4
     start: Literal["zero-pose", "posture"] = "zero-pose"
+    max_start_overlap_mm: float | None = 5.0
 
     def __post_init__(self) -> None:
+        if self.max_start_overlap_mm is not None and not self.max_start_overlap_mm >= 0.0:
+            raise LegbotsError(f"max_start_overlap_mm must be >= 0 or None, got "
+                               f"{self.max_start_overlap_mm!r}")
         if self.start not in START_STATES:
             raise LegbotsError(f"unknown start state {self.start!r} "
                                f"({', '.join(START_STATES)})")
@@ -177,7 +197,7 @@ class EvalResult:
 
     Attributes:
         score: value to minimize (a penalty unless ``status`` is ok).
-        status: ok, unstable, timeout or failed.
+        status: ok, unstable, infeasible (nothing stepped), timeout or failed.
         terms: every score term plus episode figures (sim_time_s, steps, ...).
         timings: wall seconds (``setup_s``, ``sim_s``).
         recording: the trajectory when asked for.
@@ -244,7 +264,10 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
         record: keep the trajectory in the result.
 
     Returns:
-        The result; an explosion gives status ``unstable`` and a penalty.
+        The result; an explosion gives status ``unstable`` and a penalty; links
+        interpenetrating at the start or the posture deeper than
+        ``settings.max_start_overlap_mm`` give ``infeasible``, its penalty graded by the
+        depth and terms ``overlap_depth_mm``, ``overlap_pairs``, with no step taken.
 
     Raises:
         ParameterError: a gait parameter is unknown or out of range (bad input,
@@ -269,6 +292,9 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
     reason = ""
     q_start = np.zeros(len(robot.joints)) if s.start == "zero-pose" else q_target
     with World(robot, s.physics, q_start) as world:
+        overlap = start_overlap(world, s, q_start, q_target)
+        if overlap is not None:
+            status, n_ctrl = Status.INFEASIBLE, 0
         setup = time.perf_counter() - t0
         servo = ServoBank(s.servo, q_start)
         start, _ = world.base_pose()
@@ -324,6 +350,9 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
     if status is Status.OK:
         traj = Trajectory.from_arrays(ts, np.array(xy), energy, impulse)
         res: ScoreResult = get_score(the_task.score)(traj)
+    elif overlap is not None:
+        res = penalized(status, {"overlap_depth_mm": overlap[0], "overlap_pairs": overlap[1]},
+                        depth_mm=overlap[0])
     else:
         res = penalized(status, {"unstable_at_s": step * dt},
                         completed=min(1.0, step * dt / the_task.duration_s))
@@ -338,6 +367,33 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
 
 
 _REASONS = ("nan", "flying", "speed", "contacts")
+
+
+def start_overlap(world: World, s: SimSettings, q_start: Array,
+                  q_posture: Array) -> tuple[float, float] | None:
+    """The infeasibility check of :attr:`SimSettings.max_start_overlap_mm`, before any step.
+
+    Asks the world (built at ``q_start``, (n_joints,) rad) which collided link pairs
+    interpenetrate at its start state and at the controller's posture ``q_posture``
+    (the same pose with ``start = "posture"``), and leaves it in its start state.
+
+    Returns:
+        None when the check is off or no pair overlaps deeper than the threshold,
+        else (deepest overlap mm, number of pairs deeper than the threshold at the
+        worse of the two poses).
+    """
+    limit = s.max_start_overlap_mm
+    if limit is None or not math.isfinite(limit):
+        return None
+    pairs = collision_pairs(world.robot, s.physics)
+    poses = [q_start] if np.array_equal(q_start, q_posture) else [q_start, q_posture]
+    worst: tuple[float, float] | None = None
+    for q in poses:
+        found = world.interpenetrations_at(q, pairs, limit)
+        if found:
+            got = (max(d for _, _, d in found), float(len(found)))
+            worst = got if worst is None or got > worst else worst
+    return worst
 
 
 def _instability(pos: Array, v: Array, contact_n: float, s: SimSettings) -> str:

@@ -219,9 +219,10 @@ class World:
                  q0: Array | None = None) -> None:
         self.robot, self.settings = robot, settings
         self.n_joints = len(robot.joints)
+        self._q0 = np.zeros(self.n_joints) if q0 is None else np.asarray(q0, dtype=np.float64)
         self._c: int = pb.connect(pb.DIRECT)
         try:
-            self._build(np.zeros(self.n_joints) if q0 is None else np.asarray(q0, float))
+            self._build(self._q0)
         except BaseException:
             self.close()
             raise
@@ -430,6 +431,29 @@ class World:
             if depth_mm > min_depth_mm:
                 out.append((a, b, depth_mm))
         return out
+
+    def interpenetrations_at(self, q_rad: Array, pairs: list[tuple[int, int]],
+                             min_depth_mm: float = 0.0) -> list[tuple[int, int, float]]:
+        """:meth:`interpenetrations` with the joints at ``q_rad``, then the start state again.
+
+        For a check before the first step: the joints are set to ``q_rad`` (n_joints,),
+        rad, the pairs queried, and every joint put back to the angles the world was
+        built with, at rest (backlash play at 0, as built). The base does not move.
+        Nothing is stepped, and Bullet keeps no state from closest-point queries, so
+        an episode stepped afterwards is the one it would have been without the check.
+        """
+        self._set_joints(np.asarray(q_rad, dtype=np.float64))
+        try:
+            return self.interpenetrations(pairs, min_depth_mm)
+        finally:
+            self._set_joints(self._q0)
+
+    def _set_joints(self, q_rad: Array) -> None:
+        c, b = self._c, self.body
+        for k, q in zip(self._actuated, q_rad, strict=True):
+            pb.resetJointState(b, k, float(q), 0.0, physicsClientId=c)
+        for k in self._layout.passive:
+            pb.resetJointState(b, k, 0.0, 0.0, physicsClientId=c)
 
     def base_velocity(self) -> tuple[Array, Array]:
         """Base linear (m/s) and angular (rad/s) velocity."""

@@ -50,6 +50,10 @@ def read_gait_file(path: Path) -> dict[str, float]:
 
 def verdict(terms: dict[str, float], status: Status, score: float) -> str:
     """One line: distance, speed, energy, penalty."""
+    if status is Status.INFEASIBLE:
+        return (f"infeasible: {terms['overlap_pairs']:.0f} link pairs interpenetrate at the "
+                f"start or the posture, {terms['overlap_depth_mm']:.1f} mm deep; not simulated, "
+                f"penalty {score:.4g}")
     if status is not Status.OK:
         return f"{status.value}: stopped at {terms.get('sim_time_s', 0):.2f} s, penalty {score:.3g}"
     if "x_mm" in terms:

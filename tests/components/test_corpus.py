@@ -21,6 +21,8 @@ from legbots_core.geometry import csg
 from legbots_core.robot import CompiledRobot, assembled_csg
 from legbots_core.robot import kinematics as kin
 from legbots_core.robot.urdf import write_urdf
+from legbots_core.scores import Status
+from legbots_core.sim.episode import simulate, task
 from legbots_core.sim.selfcheck import self_check
 from legbots_core.solid import CompileSettings
 from tests.legbots_core.robot.test_urdf import check_round_trip
@@ -138,6 +140,14 @@ def test_no_two_links_interpenetrate_in_the_simulated_world(rid):
     """
     res = self_check(compiled(rid), corpus.load(rid).gait)
     assert [o.describe() for o in res.overlaps] == []
+
+
+@pytest.mark.parametrize("rid", [pytest.param(r, marks=pytest.mark.xfail(
+    reason=OVERLAPPING[r], strict=True)) if r in OVERLAPPING else r for r in IDS])
+def test_no_corpus_robot_is_infeasible_at_its_defaults(rid):
+    """The start check of every evaluation (SimSettings.max_start_overlap_mm) lets it walk."""
+    res = simulate(compiled(rid), corpus.load(rid).gait, task("walk", 0.02))
+    assert res.status is not Status.INFEASIBLE and res.terms["steps"] == 20
 
 
 def golden_row(r: CompiledRobot) -> dict[str, float | int]:

@@ -212,7 +212,21 @@ BAD = [  # (edit of MINIMAL, error class, key path named, text of the message)
      "[1, 65535]"),
     (("streaming", "rate_hz = -1"), OutOfRangeError, "streaming.rate_hz", "[0, 1000]"),
     (("streaming", 'max_wall_hz = "fast"'), WrongTypeError, "streaming.max_wall_hz", "a number"),
+    (("simulation", "max_start_overlap_mm = -1"), OutOfRangeError,
+     "simulation.max_start_overlap_mm", "[0, 1000]"),
+    (("simulation", "max_start_overlap_mm = true"), InvalidValueError,
+     "simulation.max_start_overlap_mm", "false to turn the check off"),
 ]
+
+
+@pytest.mark.parametrize(("line", "value"), [(None, 5.0), ("max_start_overlap_mm = 2", 2.0),
+                                             ("max_start_overlap_mm = false", None)])
+def test_the_start_overlap_limit_is_a_depth_or_off_and_round_trips(line, value) -> None:
+    source = MINIMAL if line is None else with_lines(MINIMAL, "simulation", line)
+    e = parse_experiment(source, "tiny.toml")
+    assert e.simulation.max_start_overlap_mm == value
+    assert parse_mapping(to_dict(e)) == e
+    assert canonical_json(to_dict(e))  # JSON-native: false, not null or Infinity
 
 
 @pytest.mark.parametrize(("edit", "cls", "key", "text"), BAD, ids=[b[2] for b in BAD])

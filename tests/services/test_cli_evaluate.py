@@ -1,0 +1,35 @@
+"""``legbots evaluate``: an infeasible candidate gets its own verdict; settings carry the limit."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from legbots_core.experiment_model import simulation_dict
+from legbots_core.scores import PENALTIES, Status
+from legbots_core.sim.episode import SimSettings
+from services.cli.app import app
+from services.evaluation import sim_settings
+
+runner = CliRunner()
+
+
+def test_a_posture_inside_the_body_is_reported_infeasible_not_simulated() -> None:
+    res = runner.invoke(app, ["evaluate", "r01", "--gait-set", "x=0.2", "--gait-set", "y=0.2",
+                              "--gait-set", "z=0", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output[res.output.index("{"):])
+    assert out["status"] == "infeasible" and out["terms"]["steps"] == 0
+    assert PENALTIES[Status.INFEASIBLE] < out["score"] < PENALTIES[Status.TIMEOUT]
+    assert out["verdict"].startswith(f"infeasible: {out['terms']['overlap_pairs']:.0f} link "
+                                     f"pairs interpenetrate")
+    assert "not simulated" in out["verdict"]
+
+
+def test_a_request_table_turns_the_check_off_as_the_file_does() -> None:
+    off = SimSettings(max_start_overlap_mm=None)
+    table = simulation_dict(off)
+    assert table["max_start_overlap_mm"] is False
+    assert sim_settings(table) == off
+    assert sim_settings(simulation_dict(SimSettings())).max_start_overlap_mm == 5.0
