@@ -35,6 +35,16 @@ by 0.2 mm (FACTS, Dynamics by voxels), so parts that merely touch stay below it.
 POSES = ("zero pose", "posture")
 """The poses :func:`self_check` tests, in order."""
 
+CHECK_PITCH_MM = 4.0
+"""Voxel pitch to compile a robot at for the check alone: collision shapes and joint
+frames do not depend on the pitch (only mass properties do), and a coarse one
+compiles faster (r01: 0.7 s at 4 mm, 1.2 s at 1 mm)."""
+
+FIX_HINT = ("move the links clear of each other: the anchors, zero angles, offsets or "
+            "joint ranges in the robot file, its parameters, or a posture that clears "
+            "(z, x, y in its [gait] table)")
+"""What a user can do about an overlap (``legbots corpus check`` and ``validate``)."""
+
 
 @dataclass(frozen=True)
 class Overlap:
@@ -79,6 +89,18 @@ class SelfCheck:
     def at(self, pose: str) -> tuple[Overlap, ...]:
         """The overlaps at one pose."""
         return tuple(o for o in self.overlaps if o.pose == pose)
+
+    def deeper_than(self, limit_mm: float | None) -> tuple[Overlap, ...]:
+        """The overlaps deeper than ``limit_mm`` (none when the limit is None)."""
+        return () if limit_mm is None else tuple(o for o in self.overlaps
+                                                 if o.depth_mm > limit_mm)
+
+    def report(self, overlaps: tuple[Overlap, ...] | None = None) -> str:
+        """``r21: 10 link pairs interpenetrate (posture: body / thigh1 13.1 mm, ...)``."""
+        shown = self.overlaps if overlaps is None else overlaps
+        plural = "s" if len(shown) != 1 else ""
+        return (f"{self.robot}: {len(shown)} link pair{plural} interpenetrate ("
+                + "; ".join(o.describe() for o in shown) + ")")
 
 
 def overlaps_at(robot: CompiledRobot, q_rad: np.ndarray, settings: SimSettings,

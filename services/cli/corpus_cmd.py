@@ -13,15 +13,12 @@ from rich.table import Table
 from components import corpus
 from legbots_core.robot import CompiledRobot, RobotSpec
 from legbots_core.robot.export import export_robot
-from legbots_core.sim.selfcheck import POSES, self_check
+from legbots_core.sim.selfcheck import CHECK_PITCH_MM, FIX_HINT, POSES, self_check
 from legbots_core.solid import CompileSettings
 from services.cli.common import console, parse_assignments, user_errors
 
 FOUND = 1
 """Exit status of ``corpus check`` when links interpenetrate (2 stays for bad input)."""
-CHECK_PITCH_MM = 4.0
-"""Voxel pitch of the robots ``corpus check`` compiles: collision shapes and joint
-frames do not depend on it (only mass properties do), so a coarse one is faster."""
 
 app = typer.Typer(help="Browse and export the 22-robot corpus (or any robot file).",
                   no_args_is_help=True)
@@ -146,5 +143,7 @@ def check(
     console.print(t)
     total = len(robots or corpus.ids())
     console.print(f"{bad} of {total} robots with interpenetrating links", highlight=False)
+    if bad:
+        console.print(f"to fix: {FIX_HINT}", highlight=False)
     if bad:
         raise typer.Exit(FOUND)

@@ -13,9 +13,17 @@ from components import corpus
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment_bind import SearchSpace, bind
 from legbots_core.experiment_campaign import Run, load_runs
-from legbots_core.experiment_model import BudgetSection, digest, run_id, to_dict
+from legbots_core.experiment_model import (
+    BudgetSection,
+    digest,
+    run_id,
+    simulation_dict,
+    to_dict,
+)
 from legbots_core.experiment_reader import ExperimentError, InvalidValueError
 from legbots_core.robot import RobotSpec
+from legbots_core.sim.selfcheck import CHECK_PITCH_MM, FIX_HINT, SelfCheck, self_check
+from legbots_core.solid import CompileSettings
 from legbots_core.strategy_bipop import default_popsize
 from services.cli.common import USER_ERROR, console, err_console
 
@@ -52,6 +60,47 @@ def check_run(run: Run, robots: dict[str, tuple[RobotSpec, int]]) -> tuple[Searc
         if not run.robot_key.startswith("campaign."):
             raise
         raise type(e)(e.source, e.key, f"{e.reason} (in run {exp.name})", e.line) from None
+
+
+Checks = dict[str, SelfCheck]
+
+
+def check_start(run: Run, space: SearchSpace, spec: RobotSpec, checks: Checks) -> list[str]:
+    """The run's robot at the experiment's defaults, self-checked (cached in ``checks``).
+
+    Compiles the robot at the decoded defaults (the optimizer's ``x0 = "defaults"``:
+    fixed and default robot values, the gait the experiment and the robot file give)
+    at a coarse voxel pitch, which leaves the collision shapes unchanged, and asks
+    the simulation's own world which links interpenetrate at the zero pose and at the
+    posture (legbots_core.sim.selfcheck).
+
+    Returns:
+        Warnings: overlaps no deeper than ``max_start_overlap_mm`` (the run still runs).
+
+    Raises:
+        ExperimentError: an overlap deeper than ``max_start_overlap_mm``: every
+            evaluation there is infeasible, the optimizer's start point included.
+    """
+    exp = run.experiment
+    robot_values, gait_values = space.decode(space.defaults())
+    key = json.dumps([exp.robot.ref, robot_values, gait_values,
+                      simulation_dict(exp.simulation)], sort_keys=True)
+    if key not in checks:
+        pitch = CompileSettings(voxel_pitch_mm=CHECK_PITCH_MM)
+        compiled = corpus.compile(spec, robot_values, pitch)
+        checks[key] = self_check(compiled, gait_values, exp.simulation)
+    res = checks[key]
+    limit = exp.simulation.max_start_overlap_mm
+    deep = res.deeper_than(limit)
+    if deep:
+        raise run.context.error(InvalidValueError, run.robot_key, (
+            f"at the experiment's defaults {res.report(deep)}, deeper than "
+            f"simulation.max_start_overlap_mm = {limit:g} mm: every such candidate is "
+            f"infeasible; {FIX_HINT}"
+            + ("" if not run.robot_key.startswith("campaign.") else f" (in run {exp.name})")))
+    within = "the check is off" if limit is None else f"within {limit:g} mm"
+    return [f"{escape(exp.name)}: at the defaults {escape(res.report())}, "
+            f"{within} (simulation.max_start_overlap_mm)"] if res.overlaps else []
 
 
 def _names(names: tuple[str, ...], limit: int = 12) -> str:
@@ -94,24 +143,38 @@ def validate(
     as_json: Annotated[bool, typer.Option(
         "--json", help="Print every valid run as JSON (run id, digest, search space, "
                        "the experiment with its defaults).")] = False,
+    no_self_check: Annotated[bool, typer.Option(
+        "--no-self-check", help="Skip compiling each robot to check that its links do not "
+                                "interpenetrate at the defaults (about 1 s a robot).")] = False,
 ) -> None:
     """Check experiment or campaign files without running them.
 
     Prints every run (robot, task, dimension of the search space, budget, run id), or
-    the first error of each file; exits with status 2 if any file is invalid.
+    the first error of each file; exits with status 2 if any file is invalid. Each
+    run's robot is compiled at the experiment's defaults and checked in the
+    simulation's own world: links interpenetrating deeper than
+    ``max_start_overlap_mm`` at the zero pose or the posture are an error (every
+    evaluation there would be infeasible), shallower ones a warning.
     """
     failed = 0
     robots: dict[str, tuple[RobotSpec, int]] = {}
+    checks: Checks = {}
     out: list[dict[str, Any]] = []
     for path in files:
         try:
             runs = load_runs(path)
             rows = [(run, *check_run(run, robots)) for run in runs]
+            warnings = [] if no_self_check else [
+                w for run, space, _ in rows
+                for w in check_start(run, space, robots[run.experiment.robot.ref][0], checks)]
         except LegbotsError as e:
             err_console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False,
                               soft_wrap=True)
             failed += 1
             continue
+        for w in warnings:
+            err_console.print(f"[bold yellow]warning:[/] {escape(str(path))}: {w}",
+                              highlight=False, soft_wrap=True)
         if as_json:
             out += _json_rows(path, rows)
         else:

@@ -84,8 +84,10 @@ endpoint = "tcp/127.0.0.1:7447"
 """
 
 
-def run(*args: str | Path) -> tuple[int, str]:
-    r = runner.invoke(app, ["validate", *map(str, args)])
+def run(*args: str | Path, self_check: bool = False) -> tuple[int, str]:
+    """validate ARGS; without the self-check (a compile per robot) unless asked."""
+    flags = [] if self_check else ["--no-self-check"]
+    r = runner.invoke(app, ["validate", *flags, *map(str, args)])
     assert r.exception is None or isinstance(r.exception, SystemExit), r.exception
     assert "Traceback" not in r.output
     return r.exit_code, " ".join(r.output.split())
@@ -99,8 +101,12 @@ def workdir() -> Iterator[Path]:
 
 
 def test_every_example_is_valid_and_summarized() -> None:
-    code, out = run(*EXAMPLES)
+    # corpus_walk's 22 robots are self-checked by tests/components/test_corpus.py (~1 s each).
+    code, out = run(*(p for p in EXAMPLES if p.name != "corpus_walk.toml"), self_check=True)
     assert code == 0, out
+    assert "warning" not in out
+    code, walk = run(ROOT / "experiments" / "corpus_walk.toml")
+    assert code == 0, walk
     assert "corpus_campaign.toml: 16 runs, valid" in out
     assert "quickstart (run id quickstart-" in out
     assert "r01 (4 legs)" in out and "d = 16: 4 body (BODY, L1, L2, L3) + 12 gait" in out
@@ -349,3 +355,30 @@ def test_garbled_toml_never_gives_a_traceback(workdir: Path, data: st.DataObject
 
 def test_the_toml_writer_round_trips_the_base() -> None:
     assert tomllib.loads(dumps(BASE)) == BASE
+
+
+DEEP_TOML = BASE_TOML.replace(
+    'search = ["x", "y", "z", "dx", "p2"]', 'search = ["dx", "p2"]').replace(
+    "[gait.fixed]\nfreq = 1.0", "[gait.fixed]\nfreq = 1.0\nx = 0.2\ny = 0.2\nz = 0")
+"""r01 with its legs folded into each other at the posture."""
+
+
+def test_a_robot_inside_itself_at_the_defaults_is_an_error_with_pairs_and_depths(
+        workdir: Path) -> None:
+    f = workdir / "deep.toml"
+    f.write_text(DEEP_TOML)
+    assert run(f)[0] == 0
+    code, out = run(f, self_check=True)
+    assert code == 2
+    assert re.search(r"deep.toml:\d+: robot.id: at the experiment's defaults r01: \d+ link", out)
+    assert re.search(r"\(posture: thigh3 / thigh4 \d+\.\d mm; ", out)
+    assert "max_start_overlap_mm = 5 mm" in out and "robot file" in out
+
+
+def test_the_check_follows_the_experiments_limit(workdir: Path) -> None:
+    f = workdir / "off.toml"
+    f.write_text(DEEP_TOML.replace(
+        "[simulation]\n", "[simulation]\nmax_start_overlap_mm = false\n"))
+    code, out = run(f, self_check=True)
+    assert code == 0, out
+    assert "warning:" in out and "interpenetrate" in out
