@@ -124,10 +124,7 @@ def test_fast_ik_agrees_with_the_reference(rid):
         assert np.linalg.norm(kin.fk(ch, q_ref) - kin.fk(ch, q_fast)) < 0.5
 
 
-OVERLAPPING = {  # found by `legbots corpus check`, not fixed yet (reported in issue #12)
-    "r21": "thighs (arm_to_side) inside the body_side plates at every posture tried "
-           "(z 60-200 mm, x = y 1.0-1.7); needs the assembly reworked",
-}
+OVERLAPPING: dict[str, str] = {}  # found by `legbots corpus check`, not fixed yet
 
 
 @pytest.mark.parametrize("rid", [pytest.param(r, marks=pytest.mark.xfail(
