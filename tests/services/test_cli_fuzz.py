@@ -217,20 +217,22 @@ class Report:
     runs: int = 0
     failures: list[str] | None = None
 
-    def check(self, case: Case, args: list[str], must_fail: bool = False) -> tuple[int, str]:
-        """Run ``legbots ARGS`` in-process; record what breaks the contract."""
+    def check(self, case: Case, args: list[str], must_fail: bool = False,
+              statuses: tuple[int, ...] = (0, 2)) -> tuple[int, str]:
+        """Run ``legbots ARGS`` in-process; record what breaks the contract (``statuses``:
+        the exit statuses the command may give; 2 is always bad input)."""
         self.runs += 1
         res = runner.invoke(app, args)
         problems = []
         text = res.output + (res.stderr or "")
-        if res.exit_code not in (0, 2):
+        if res.exit_code not in statuses:
             problems.append(f"exit status {res.exit_code}")
         if res.exception is not None and not isinstance(res.exception, SystemExit):
             problems.append(f"{type(res.exception).__name__}: {res.exception}"[:200])
         if "Traceback" in text:
             problems.append("a traceback in the output")
-        if (case.invalid or must_fail) and res.exit_code == 0:
-            problems.append("accepted an invalid input")
+        if (case.invalid or must_fail) and res.exit_code != 2:
+            problems.append(f"exit status {res.exit_code} for an invalid input")
         lines = res.stderr.splitlines()
         if res.exit_code == 2 and (len(lines) != 1 or not lines[0].startswith("error: ")):
             problems.append(f"{len(lines)} stderr lines, expected one 'error: ...': "
@@ -319,6 +321,25 @@ def test_corpus_show_rejects_every_bad_robot_with_one_line(tmp_path: Path, store
         show.check(Case(" ".join(args), b"", True), ["corpus", "show", "r01", *args])
     assert show.runs > 100
     show.assert_clean()
+
+
+def test_corpus_check_rejects_every_bad_robot_with_one_line(tmp_path: Path, store: Path) -> None:
+    """`corpus check` exits 1 when links interpenetrate (a finding, not bad input)."""
+    check = Report("corpus check")
+    accepted = 0
+    for case in robot_cases():
+        path = _write(tmp_path, case)
+        if _loads(path, case):
+            accepted += 1
+            if accepted > FULL_SHOWS and not case.invalid:
+                continue
+        check.check(case, ["corpus", "check", str(path)], statuses=(0, 1, 2))
+    for args in (["--set", "BODY=nan"], ["--set", "BODY=inf"], ["--set", "BODY=1e300"],
+                 ["--set", "NOPE=3"], ["--set", "BODY"]):
+        check.check(Case(" ".join(args), b"", True), ["corpus", "check", "r01", *args])
+    check.check(Case("missing file", None, True), ["corpus", "check", str(tmp_path / "no.toml")])
+    assert check.runs > 100
+    check.assert_clean()
 
 
 def test_evaluate_rejects_every_bad_robot_gait_and_option_with_one_line(
