@@ -187,7 +187,8 @@ def test_a_burst_of_kills_loses_nothing_and_is_recorded(
         pool.close()
     records = list(ledgers.read(tmp_path / "run", rid).records)
     evals = [r for r in records if r["type"] == "evaluation"]
-    assert [e["candidate_id"] for e in evals if e["status"] != "ok"] == []
+    assert [(e["candidate_id"], e["status"], e.get("error")) for e in evals
+            if e["status"] != "ok"] == []
     assert facts(records) == facts(ref_records)
     assert len(burst.killed) == 8, "the burst ended within the run"
     assert status.best_f == reference.best_f and status.best_x == reference.best_x

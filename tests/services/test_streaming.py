@@ -242,7 +242,10 @@ def test_a_crashing_subscriber_does_not_disturb_the_run(hub: st.RunStream) -> No
                             stdout=subprocess.PIPE, text=True, cwd=os.getcwd())
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
-        with st.WorkerStream(hub.endpoint, "run-a", 0) as ws, ws.evaluation(REQ) as fp:
+        # No wall-clock cap: the frames sent before the kill depend on simulated time
+        # only (30 Hz × 0.5 s), not on how fast this machine simulates.
+        with st.WorkerStream(hub.endpoint, "run-a", 0, max_wall_hz=0) as ws, \
+                ws.evaluation(REQ) as fp:
             wait_for(lambda: _matched(fp))
 
             def on_frame(t: float, poses: np.ndarray) -> None:
