@@ -318,7 +318,10 @@ class EvaluatorPool:
     by ``evaluate()``: a call that fails after its ``pid()`` answered was running
     on the process that died. A candidate whose worker died ``max_attempts`` times
     is recorded as failed (a candidate that crashes its worker every time cannot
-    stall the run). Deaths, restarts and retries are reported to ``on_event``.
+    stall the run); the default, 12, outlasts a burst of kills that all land on one
+    candidate (at the end of a generation only one may be running: the burst test's 8
+    kills in 10 s then hit it each time). Deaths, restarts and retries are reported
+    to ``on_event``.
 
     Args:
         run_id: names the actors ``<run_id>-eval-<k>`` in the legbots namespace.
@@ -337,7 +340,7 @@ class EvaluatorPool:
     """
 
     def __init__(self, run_id: str, workers: int, recycle_after: int = 500,
-                 max_attempts: int = 5, stream_endpoint: str | None = None,
+                 max_attempts: int = 12, stream_endpoint: str | None = None,
                  store_root: str | None = None,
                  stream_rates: Mapping[str, float] | None = None) -> None:
         self.run_id, self.recycle_after, self.max_attempts = run_id, recycle_after, max_attempts
