@@ -302,11 +302,13 @@ def _loads(path: Path, case: Case) -> bool:
 
 
 FULL_SHOWS = 2
-"""Accepted mutants compiled in full by `corpus show` (compiling is the slow part)."""
+"""Accepted mutants compiled in full by `corpus show`/`check` (compiling is the slow part)."""
 
 
-def test_corpus_show_rejects_every_bad_robot_with_one_line(tmp_path: Path, store: Path) -> None:
-    show = Report("corpus show")
+def _robot_files(report: Report, tmp_path: Path, command: list[str], extra: list[str],
+                 statuses: tuple[int, ...] = (0, 2)) -> None:
+    """``legbots COMMAND FILE EXTRA`` over every robot mutant the loader rejects, and the
+    first few it accepts (with every known-invalid one)."""
     accepted = 0
     for case in robot_cases():
         path = _write(tmp_path, case)
@@ -314,7 +316,12 @@ def test_corpus_show_rejects_every_bad_robot_with_one_line(tmp_path: Path, store
             accepted += 1
             if accepted > FULL_SHOWS and not case.invalid:
                 continue
-        show.check(case, ["corpus", "show", str(path), "--pitch", "6"])
+        report.check(case, [*command, str(path), *extra], statuses=statuses)
+
+
+def test_corpus_show_rejects_every_bad_robot_with_one_line(tmp_path: Path, store: Path) -> None:
+    show = Report("corpus show")
+    _robot_files(show, tmp_path, ["corpus", "show"], ["--pitch", "6"])
     for args in (["--pitch", "nan"], ["--pitch", "0"], ["--pitch", "-1"], ["--pitch", "inf"],
                  ["--pitch", "1e-9"], ["--set", "BODY=nan"], ["--set", "BODY=inf"],
                  ["--set", "BODY=1e300"]):
@@ -326,14 +333,7 @@ def test_corpus_show_rejects_every_bad_robot_with_one_line(tmp_path: Path, store
 def test_corpus_check_rejects_every_bad_robot_with_one_line(tmp_path: Path, store: Path) -> None:
     """`corpus check` exits 1 when links interpenetrate (a finding, not bad input)."""
     check = Report("corpus check")
-    accepted = 0
-    for case in robot_cases():
-        path = _write(tmp_path, case)
-        if _loads(path, case):
-            accepted += 1
-            if accepted > FULL_SHOWS and not case.invalid:
-                continue
-        check.check(case, ["corpus", "check", str(path)], statuses=(0, 1, 2))
+    _robot_files(check, tmp_path, ["corpus", "check"], [], statuses=(0, 1, 2))
     for args in (["--set", "BODY=nan"], ["--set", "BODY=inf"], ["--set", "BODY=1e300"],
                  ["--set", "NOPE=3"], ["--set", "BODY"]):
         check.check(Case(" ".join(args), b"", True), ["corpus", "check", "r01", *args])
