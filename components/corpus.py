@@ -1,4 +1,4 @@
-"""The corpus r01..r22 (FACTS, "The corpus"), bound to the component library.
+"""The corpus r01..r22 (docs/facts.md, "The corpus"), bound to the component library.
 
 Robot files live in ``components/robots/<id>.toml`` (package data). Every
 function takes a corpus id (``r01``) or a path to any robot file.

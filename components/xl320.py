@@ -1,6 +1,6 @@
 """The Robotis XL-320 servo model and the horn fixation every bracket uses.
 
-FACTS (Servo model): body 24 × 36 × 24 mm, output shaft 9 mm from one end,
+docs/facts.md (Servo model): body 24 × 36 × 24 mm, output shaft 9 mm from one end,
 16.7 g spread over its volume; horn and counter-horn are Ø 20 × 3 mm discs on
 both sides of the shaft axis (printed density); the collision shape is the
 plain box, so every detail here is tagged visual-only or no-collision.

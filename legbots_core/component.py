@@ -6,7 +6,7 @@ XL-320 servo, with a fixed total mass spread over their volume) and the
 **markers** (anchors and tips) found in their CSG trees. Parameters are
 validated against their ranges and quantized before the build — lengths to
 whole mm, angles to whole degrees, counts to integers — so that every build,
-and later every store address, sees the same rounded values (FACTS,
+and later every store address, sees the same rounded values (docs/facts.md,
 Optimization).
 
 The library itself lives in the ``components`` package; the core receives a

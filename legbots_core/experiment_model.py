@@ -88,7 +88,7 @@ class GaitSection:
 
 @dataclass(frozen=True)
 class OptimizerSection:
-    """BIPOP CMA-ES settings (defaults: the paper's, FACTS "Optimization").
+    """BIPOP CMA-ES settings (defaults: the paper's, docs/facts.md "Optimization").
 
     Attributes:
         restarts: large-population restarts after the first run.

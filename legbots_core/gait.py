@@ -1,4 +1,4 @@
-"""The generic open-loop controller of the paper (§4, Fig. 6; FACTS, Controller).
+"""The generic open-loop controller of the paper (§4, Fig. 6; docs/facts.md, Controller).
 
 Each leg k follows the same periodic foot trajectory, shifted by its phase:
 φ_k = (p_k + f·t) mod 1 with p_1 = 0. Two periodic cubic Hermite splines on
@@ -16,7 +16,7 @@ multipliers, z the body height. Joint angles come from the robot package's IK;
 this module stops at Cartesian targets.
 
 Parameters: the paper counts (n − 1) + 8 (x, y, z, freq, lX, lH, lS, support and
-p2..pn). FACTS and the paper's Fig. 14 ("the speed the controller tries to reach,
+p2..pn). docs/facts.md and the paper's Fig. 14 ("the speed the controller tries to reach,
 frequency · dx") also optimize the forward step dx, so :func:`gait_space` has
 (n − 1) + 9 parameters, dx included; :meth:`ParamSpace.without` drops any of them.
 
@@ -43,7 +43,7 @@ IntArray = NDArray[np.intp]
 SUPPORT_MIN = 0.01
 """Smallest support ratio (and swing ratio) used by the splines."""
 
-# (name, low, high, default, unit, doc): FACTS, Controller.
+# (name, low, high, default, unit, doc): docs/facts.md, Controller.
 _BASE_SPECS: tuple[tuple[str, float, float, float, str, str], ...] = (
     ("x", 0.0, 3.0, 0.8, "1", "posture: multiplier of the tips' rest x"),
     ("y", 0.0, 3.0, 0.8, "1", "posture: multiplier of the tips' rest y"),
@@ -315,7 +315,7 @@ def leg_order(rest_tips_mm: ArrayLike) -> IntArray:
 
 @dataclass(frozen=True)
 class SteeringGains:
-    """Checkpoint steering law parameters (FACTS, Experiments).
+    """Checkpoint steering law parameters (docs/facts.md, Experiments).
 
     Attributes:
         max_turn_rad: bound on |dθ| per stride, rad (maxTurn ∈ [0, 3]).
@@ -348,7 +348,7 @@ def heading_error(pos_xy_mm: ArrayLike, yaw_rad: float, target_xy_mm: ArrayLike)
 
 
 def steer(previous: Steering, error_rad: float, gains: SteeringGains) -> Steering:
-    """One 50 Hz update of the checkpoint steering law (FACTS, Experiments).
+    """One 50 Hz update of the checkpoint steering law (docs/facts.md, Experiments).
 
     turn ← clamp(0.6·turn + 0.4·kt·e, ±maxTurn); dx ← max(0, 0.6·dx + 0.4·dx_max·cos e).
     Start from ``Steering()`` (at rest); dy stays 0. A NaN error (a body pose gone

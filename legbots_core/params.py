@@ -1,7 +1,7 @@
 """Parameter spaces: named, bounded, unit-carrying parameters and their [0, 1] box.
 
 A :class:`ParamSpace` is an ordered tuple of :class:`ParamSpec`. The optimizer works
-on the normalized box [0, 1]^d (FACTS, Optimization: "all parameters normalized to
+on the normalized box [0, 1]^d (docs/facts.md, Optimization: "all parameters normalized to
 [0, 1]"); the simulation works on named physical values. Validation happens here,
 at the edge, never inside the step loop (STYLE rule 12): an unknown name, a missing
 value, NaN or a value outside its range raises :class:`ParameterError` naming the
@@ -188,7 +188,7 @@ class ParamSpace:
     def violation(self, u: ArrayLike) -> float:
         """Distance of a normalized vector outside the unit box (L1; 0 inside).
 
-        FACTS: out-of-range candidates were given 1e10 + violation (no simulation).
+        docs/facts.md: out-of-range candidates were given 1e10 + violation (no simulation).
         NaN entries give ``inf``.
         """
         arr = self._vector(u)

@@ -1,7 +1,7 @@
 """Scores of the paper's experiments (minimized), as pure functions of a trajectory.
 
 Every score returns a :class:`ScoreResult`: the value the optimizer minimizes, a
-status and all its named terms (STYLE rule 10). Notation (FACTS, Experiments):
+status and all its named terms (STYLE rule 10). Notation (docs/facts.md, Experiments):
 x the forward (+X) displacement (mm), T the duration (s), E the energy cost
 Σ|τ|·Δt (N·m·s), C the accumulated contact impulse of self-collisions and of
 ground contacts by non-foot links (N·s), crawl factor 1 + C⁴.
@@ -37,7 +37,7 @@ not flat: an ``unstable`` run scores in [3·10⁹, 4·10⁹), the earlier it ble
 higher; an ``infeasible`` candidate (its starting posture intersects itself, nothing
 simulated) in [4·10⁹, 5·10⁹), the deeper the overlap the higher; ``timeout`` and
 ``failed`` (no figure to grade them by) score 5·10⁹ and 6·10⁹. Candidates outside the
-parameter box score FACTS's 10¹⁰ + violation (:func:`out_of_range_score`), above
+parameter box score docs/facts.md's 10¹⁰ + violation (:func:`out_of_range_score`), above
 every penalty.
 """
 
@@ -208,7 +208,7 @@ def penalized(status: Status, terms: Mapping[str, float] | None = None, *,
 
 
 def out_of_range_score(violation: float) -> float:
-    """FACTS: a candidate outside the box scores 1e10 + violation (not simulated)."""
+    """docs/facts.md: a candidate outside the box scores 1e10 + violation (not simulated)."""
     return OUT_OF_RANGE_BASE + violation
 
 

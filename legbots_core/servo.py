@@ -1,4 +1,4 @@
-"""The XL-320 servo model, vectorized over joints (FACTS, Servo model; paper §5.1).
+"""The XL-320 servo model, vectorized over joints (docs/facts.md, Servo model; paper §5.1).
 
 Every 1 ms physics step, per joint:
 
@@ -15,7 +15,7 @@ m = sign(ω*)·ω, the velocity along the setpoint's direction: the same functio
 ω*·ω ≤ 0; at ω = 0 both branches give τ_max, and at ω* = 0 the command
 −k_d·ω opposes the motion, so the full torque is available.
 
-Braking variants: FACTS states the implementation's rule, full τ_max when the
+Braking variants: docs/facts.md states the implementation's rule, full τ_max when the
 setpoint opposes the measured velocity. A DC motor really brakes whenever the
 *torque* opposes the velocity ((ω* − ω)·ω < 0, which also covers slowing down
 towards a target without reversing); ``brake_on_torque=True`` selects that rule
@@ -50,7 +50,7 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ServoParams:
-    """Servo constants (defaults: Robotis XL-320 as in FACTS).
+    """Servo constants (defaults: Robotis XL-320 as in docs/facts.md).
 
     Attributes:
         gain_per_s: position-to-velocity gain K, s⁻¹.
@@ -60,7 +60,7 @@ class ServoParams:
         filter_keep: weight a of the previous velocity estimate (1 − a on the new
             finite difference).
         dt_s: control period Δt, s (one physics step).
-        brake_on_torque: braking rule (see the module docstring); False is FACTS's.
+        brake_on_torque: braking rule (see the module docstring); False is docs/facts.md's.
     """
 
     gain_per_s: float = 30.0
@@ -120,7 +120,7 @@ def servo_init(theta_rad: ArrayLike) -> ServoState:
 
 
 def torque_limit(params: ServoParams, omega_set: FloatArray, omega: FloatArray) -> FloatArray:
-    """Linear torque-speed limit with braking (step 3), as written in FACTS.
+    """Linear torque-speed limit with braking (step 3), as written in docs/facts.md.
 
     Args:
         params: servo constants.

@@ -1,6 +1,6 @@
 """Ask/tell BIPOP CMA-ES on the normalized box [0, 1]^d (pycma lives here and nowhere else).
 
-Defaults follow the paper (FACTS, Optimization): BIPOP, 3 restarts, initial elitism
+Defaults follow the paper (docs/facts.md, Optimization): BIPOP, 3 restarts, initial elitism
 (x0 re-injected until beaten: pycma's ``CMA_elitist="initial"``), tolfun 1e-6, tolx 1e-3,
 σ0 = 1/d (the paper's implementation), λ from pycma (4 + ⌊3 ln d⌋). The restart schedule
 is :mod:`legbots_core.strategy_bipop`.

@@ -22,7 +22,7 @@ class TellError(StrategyError):
 
 @dataclass(frozen=True)
 class StrategySettings:
-    """Fixed settings of a BIPOP CMA-ES on [0, 1]^d (defaults: FACTS, Optimization).
+    """Fixed settings of a BIPOP CMA-ES on [0, 1]^d (defaults: docs/facts.md, Optimization).
 
     Attributes:
         dimension: d, number of normalized parameters (≥ 1).

@@ -13,7 +13,7 @@ Key space (every key under ``legbots/``; ``<run>`` and ``<eval>`` are plain chun
   (:func:`encode_geometry`), so a viewer that joins late can draw any robot.
 - liveliness tokens ``legbots/alive/runs/<run>`` and ``legbots/alive/workers/<run>/<k>``.
 
-Topology (ECOSYSTEM §1): one hub listens (the ``legbots submit`` or ``legbots replay``
+Topology (docs/ecosystem.md §1): one hub listens (the ``legbots submit`` or ``legbots replay``
 process, on ``tcp/127.0.0.1:7447`` by default); workers and viewers connect to it as
 ``mode: "client"`` (peer leaves of one hub cannot reach each other). Scouting is off.
 Sessions are closed on every exit path: a callback queryable left open hangs the

@@ -3,7 +3,7 @@
 zarr lives only in the ``store`` package. A payload is one zarr group:
 JSON-native metadata in the group's attributes and named numeric arrays, each
 compressed with zstd in a single chunk (small artifacts are dominated by file
-count, ECOSYSTEM §5). Boolean arrays are bit-packed with :func:`numpy.packbits`
+count, docs/ecosystem.md §5). Boolean arrays are bit-packed with :func:`numpy.packbits`
 along their last axis before compression (1 bit per voxel), their shape kept
 in the array's attributes.
 
@@ -41,7 +41,7 @@ _DTYPES = frozenset({"bool", "int8", "int16", "int32", "int64", "uint8", "uint16
 
 
 def _json_native(value: Any, where: str) -> Any:
-    """``value`` converted to JSON-native types (zarr rejects numpy scalars, ECOSYSTEM §5).
+    """``value`` converted to JSON-native types (zarr rejects numpy scalars, docs/ecosystem.md §5).
 
     Raises:
         CacheError: a value JSON cannot hold (NaN, objects, non-string keys).

@@ -24,7 +24,7 @@ from legbots_core.geometry.voxel import ColumnMoments, VoxelGrid
 MM = 1e-3
 """Metres per millimetre."""
 PLA_DENSITY_KG_M3 = 1250.0
-"""Printed-part density (FACTS: 1.25 g/cm³)."""
+"""Printed-part density (docs/facts.md: 1.25 g/cm³)."""
 
 
 @dataclass(frozen=True)

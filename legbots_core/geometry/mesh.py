@@ -1,7 +1,7 @@
 """Evaluate CSG trees to watertight triangle meshes with manifold3d.
 
 This module is manifold3d's only home in legbots. Meshes come back in float64
-(``to_mesh64``), as mass properties need it (ECOSYSTEM §4). Cylinders and
+(``to_mesh64``), as mass properties need it (docs/ecosystem.md §4). Cylinders and
 spheres are polygonised with :attr:`MeshSettings.circular_segments` segments;
 the default 64 keeps a cylinder's volume error at 0.16 % (< 0.5 %), since the
 area of a regular n-gon inscribed in a circle is (n / 2π)·sin(2π / n) of it.

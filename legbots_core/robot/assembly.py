@@ -239,7 +239,7 @@ def compile_robot(spec: RobotSpec, registry: Registry,
 def find_legs(robot: CompiledRobot) -> tuple[Leg, ...]:
     """One leg per tip, ordered counter-clockwise around +Z starting from +X.
 
-    The leg angle is atan2(y, x) of the tip at the zero pose (FACTS,
+    The leg angle is atan2(y, x) of the tip at the zero pose (docs/facts.md,
     Controller), taken in (0, 2π]: the first leg is the first one counter-clockwise
     from +X, the front-left one; a leg exactly on +X comes last.
     """

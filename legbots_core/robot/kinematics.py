@@ -3,9 +3,9 @@
 A leg is the serial chain of revolute joints from the base to one tip (the
 robot's other joints do not move it). Positions are in mm in the base frame,
 angles in rad. Both inverse methods keep every angle ``IK_MARGIN_RAD`` inside
-its joint range (FACTS, Servo model):
+its joint range (docs/facts.md, Servo model):
 
-- :func:`ik_stochastic`, the paper's method (FACTS, Controller): rounds of 30
+- :func:`ik_stochastic`, the paper's method (docs/facts.md, Controller): rounds of 30
   random perturbations of all joints (3 of ±0.1 rad, 27 of ±0.01 rad), each
   kept when it reduces the squared tip error; stop when a round improves
   nothing. The reference (``patience`` > 1 lets it converge further).
@@ -110,7 +110,7 @@ def jacobian(chain: LegChain, q: Array) -> Array:
 
 def ik_stochastic(chain: LegChain, target_mm: Array, q0: Array, rng: np.random.Generator,
                   patience: int = 1, max_rounds: int = 100_000) -> Array:
-    """The paper's stochastic iterative IK (FACTS, Controller), from warm start ``q0``.
+    """The paper's stochastic iterative IK (docs/facts.md, Controller), from warm start ``q0``.
 
     With ``patience=1`` (the paper) a single round without improvement stops
     the search; the tip then lands within the method's resolution (measured on

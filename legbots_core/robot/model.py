@@ -20,11 +20,11 @@ from legbots_core.geometry.massprops import MassProperties
 from legbots_core.geometry.mesh import Mesh
 
 TAU_MAX_NM = 0.5
-"""XL-320 stall torque (FACTS, Servo model), N·m."""
+"""XL-320 stall torque (docs/facts.md, Servo model), N·m."""
 OMEGA_MAX_RAD_S = 4.0 * np.pi
-"""XL-320 no-load speed (FACTS, Servo model), rad/s."""
+"""XL-320 no-load speed (docs/facts.md, Servo model), rad/s."""
 IK_MARGIN_RAD = 0.05
-"""The IK keeps joint angles this far inside their ranges (FACTS, Servo model)."""
+"""The IK keeps joint angles this far inside their ranges (docs/facts.md, Servo model)."""
 
 Pose16 = tuple[float, ...]
 

@@ -3,7 +3,7 @@
 - Inertials are written in principal axes: the origin is the COM and its
   ``rpy`` the principal frame, the tensor diagonal (PyBullet drops off-diagonal
   terms silently and zeroes a tensor that breaks the triangle inequality, so
-  every tensor is validated first; ECOSYSTEM §6).
+  every tensor is validated first; docs/ecosystem.md §6).
 - Collisions are the retracted pure shapes, visuals the solids' meshes
   (exported STL, mm, scaled by 0.001).
 - Joints are revolute about the joint frame's +Z with the file's range and the

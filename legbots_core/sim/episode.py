@@ -1,6 +1,6 @@
 """One evaluation: a compiled robot walking with the generic controller in PyBullet.
 
-The loop (paper §4–5; FACTS, Controller and Servo model): every 1 ms step the
+The loop (paper §4–5; docs/facts.md, Controller and Servo model): every 1 ms step the
 servo model turns position targets into joint torques; at 50 Hz the controller
 computes foot targets (legbots_core.gait) and the per-leg IK turns them into
 joint targets, warm-started from the previous ones. The body trajectory, the
@@ -15,7 +15,7 @@ the start or at the posture (deeper than ``SimSettings.max_start_overlap_mm``) i
 caught before the first step by closest-point queries in the world the episode
 builds anyway (a few ms): status ``infeasible``, the penalty graded by the depth,
 nothing stepped. Everything is deterministic given its inputs: a
-fresh PyBullet world per evaluation (ECOSYSTEM §6: fresh worlds are
+fresh PyBullet world per evaluation (docs/ecosystem.md §6: fresh worlds are
 bit-deterministic), a seeded generator for the stochastic IK.
 """
 
@@ -66,7 +66,7 @@ class TaskError(LegbotsError):
 
 @dataclass(frozen=True)
 class Task:
-    """An experiment (FACTS, Experiments and scores).
+    """An experiment (docs/facts.md, Experiments and scores).
 
     Attributes:
         name: ``walk`` (forward along +X) or ``checkpoints``.
@@ -123,7 +123,7 @@ class SimSettings:
         max_speed_m_s: a base faster than this is unstable.
         max_contact_n: a contact normal-force sum above this is unstable.
         start: the robot's state when the world is built. ``zero-pose`` (the paper's,
-            FACTS Physics): every joint at 0, the lowest point ``physics.clearance_mm``
+            docs/facts.md Physics): every joint at 0, the lowest point ``physics.clearance_mm``
             above the ground, at rest; the servos then bring it to the controller's
             posture. ``posture``: built at the controller's first joint targets instead
             (the lowest point at the same clearance).

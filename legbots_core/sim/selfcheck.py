@@ -8,7 +8,7 @@ an evaluation builds, without stepping it, and asks Bullet's narrow phase which
 of the pairs the simulation collides (:func:`~legbots_core.sim.world.collision_pairs`)
 overlap, at the two poses an episode goes through first:
 
-- ``zero pose``: every joint at 0, the paper's start (FACTS, Physics);
+- ``zero pose``: every joint at 0, the paper's start (docs/facts.md, Physics);
 - ``posture``: the controller's first joint targets (the default gait's, or the
   given one's), where the servos bring the robot in the first tenths of a second.
 
@@ -30,7 +30,7 @@ from legbots_core.sim.world import World, collision_pairs
 
 MIN_DEPTH_MM = 0.1
 """Overlaps shallower than this (mm) are not reported: the primitives are retracted
-by 0.2 mm (FACTS, Dynamics by voxels), so parts that merely touch stay below it."""
+by 0.2 mm (docs/facts.md, Dynamics by voxels), so parts that merely touch stay below it."""
 
 POSES = ("zero pose", "posture")
 """The poses :func:`self_check` tests, in order."""

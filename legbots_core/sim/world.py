@@ -4,7 +4,7 @@ Built from the compiled robot's own data, not from a URDF round trip: one
 multibody whose links carry the voxel mass properties (COM and principal axes
 in the inertial frame, the principal moments set with ``localInertiaDiagonal``,
 since createMultiBody would otherwise derive inertia from the shapes) and the
-retracted collision primitives. The traps of ECOSYSTEM §6 are handled here:
+retracted collision primitives. The traps of docs/ecosystem.md §6 are handled here:
 default velocity motors are disabled, body and joint damping are zero, the step
 is 1 ms with one substep, and Bullet multiplies the two bodies' friction
 coefficients, so the ground gets 1.0 and the robot the effective value.
@@ -35,7 +35,7 @@ Array = NDArray[np.float64]
 REFLECTED_INERTIA_KGM2 = 1.0e-4
 """XL-320 rotor inertia reflected through its 238:1 gear train (≈2e-9 kg·m² × 238²).
 
-ECOSYSTEM §6 measured that a torque-driven rotor needs at least ~1e-4 kg·m²
+docs/ecosystem.md §6 measured that a torque-driven rotor needs at least ~1e-4 kg·m²
 to stay stable at 1 ms; this is also the right order for the real servo."""
 JOINT_LIMIT_FORCE_NM = 50.0
 """Largest torque the backlash limits may apply, N·m (100× the stall torque: a hard stop)."""
@@ -45,7 +45,7 @@ ROTOR_MASS_KG = 1e-5
 
 @dataclass(frozen=True)
 class PhysicsSettings:
-    """Physics settings of one simulation (FACTS, Physics).
+    """Physics settings of one simulation (docs/facts.md, Physics).
 
     Attributes:
         dt_s: time step, s (one substep).

@@ -1,7 +1,7 @@
 """Cost of the servo model per 1 ms step and of the controller per 50 Hz tick.
 
 Issue [sim]: the servo model runs at every physics step, so its cost adds directly
-to PyBullet's (about 50 µs per step for a 12-joint robot, ECOSYSTEM.md). Figures:
+to PyBullet's (about 50 µs per step for a 12-joint robot, docs/ecosystem.md). Figures:
 µs per call of the in-place :class:`ServoBank` and of the allocating reference
 :func:`servo_step` for 12, 18 and 24 joints (4, 6 and 8 legs of 3 joints), and of
 :func:`foot_targets` for 4, 6 and 8 legs; the servo's share of a 50 µs step.
@@ -19,7 +19,7 @@ from legbots_core.servo import ServoBank, ServoParams, servo_init, servo_step
 from tests.benchmarks.common import timeit, write
 
 CALLS = 5000
-BULLET_STEP_US = 50.0  # ECOSYSTEM.md, 12 joints, 1 ms step
+BULLET_STEP_US = 50.0  # docs/ecosystem.md, 12 joints, 1 ms step
 
 
 def servo_row(n: int) -> dict[str, Any]:

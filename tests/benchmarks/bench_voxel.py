@@ -20,7 +20,7 @@ from tests.benchmarks.common import timeit, write
 
 
 def holed_part() -> csg.Node:
-    """The ECOSYSTEM part: 60×40×30 box, two vertical r5 holes, one horizontal r4 hole."""
+    """The docs/ecosystem.md part: 60×40×30 box, two vertical r5 holes, one horizontal r4 hole."""
     hz = csg.Cylinder(5, 40)
     hx = csg.Cylinder(4, 80).rotate((0, 90, 0))
     return csg.Box((60, 40, 30)) - hz.translate((-15, 0, 0)) - hz.translate((15, 0, 0)) - hx

@@ -1,4 +1,4 @@
-"""The shipped corpus: every robot against FACTS.md, its parameter box, its geometry and URDF.
+"""The shipped corpus: every robot against docs/facts.md, its parameter box, its geometry and URDF.
 
 Robots compile once per module (1 mm voxels at defaults, 2 mm at the corners of
 the parameter box, which only checks that they compile and stay physical).
@@ -29,7 +29,7 @@ from tests.legbots_core.robot.test_urdf import check_round_trip
 
 GOLDEN = Path(__file__).parent / "data" / "corpus_golden.json"
 
-FACTS = {  # id: (legs, DOF), FACTS.md "The corpus"
+FACTS = {  # id: (legs, DOF), docs/facts.md "The corpus"
     "r01": (4, 12), "r02": (4, 12), "r03": (4, 8), "r04": (6, 18), "r05": (5, 15),
     "r06": (4, 12), "r07": (4, 12), "r08": (4, 12), "r09": (4, 12), "r10": (4, 12),
     "r11": (4, 12), "r12": (4, 12), "r13": (6, 18), "r14": (4, 12), "r15": (8, 24),

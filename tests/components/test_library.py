@@ -4,7 +4,7 @@ Each component is built and compiled at its defaults and with each parameter
 at its min and at its max (the others at their defaults). The compiled
 solids are checked against independent references: trimesh for
 watertightness and exact mass properties, manifold booleans for overlaps,
-and FACTS.md for anchors and parameter ranges.
+and docs/facts.md for anchors and parameter ranges.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ SLIVER_MM3 = 1.0
 
 BODIES = {"body", "body_arms", "body_side", "square_body", "square_body_side"}
 LEGS = {"arm_leg", "bottom_leg", "bottom_leg_angle", "side_leg", "u_leg", "u_leg_angle", "u_bar"}
-# FACTS.md "Component library": genders of the anchors (bodies: one per leg).
+# docs/facts.md "Component library": genders of the anchors (bodies: one per leg).
 GENDERS: dict[str, dict[str, str]] = {
     "xl320": {"shaft": "male"},
     "arm_u": {"a": "female", "b": "female"},
@@ -47,7 +47,7 @@ GENDERS: dict[str, dict[str, str]] = {
 }
 BODY_GENDER = {"body": "male", "body_arms": "female", "body_side": "male",
                "square_body": "male", "square_body_side": "male"}
-# FACTS.md "The corpus": the parameter boxes each component must accept (min, max).
+# docs/facts.md "The corpus": the parameter boxes each component must accept (min, max).
 CORPUS_BOXES: dict[tuple[str, str], tuple[float, float]] = {
     ("body", "Size"): (20, 150),
     ("body", "Legs"): (4, 8),

@@ -1,4 +1,4 @@
-"""The servo model against the formulas of FACTS.md and an independent scalar version."""
+"""The servo model against the formulas of docs/facts.md and an independent scalar version."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def torque(omega: float, error_rad: float, params: ServoParams = P) -> float:
 def scalar_reference(
     omega0: float, prev: float, theta: float, target: float, brake_on_torque: bool = False
 ) -> tuple[float, float]:
-    """FACTS's control law for one joint, written independently with Python floats."""
+    """docs/facts.md's control law for one joint, written independently with Python floats."""
     omega = 0.8 * omega0 + 0.2 * (theta - prev) / 0.001
     omega_set = max(-W_MAX, min(W_MAX, 30.0 * (target - theta)))
     drive = omega_set - omega if brake_on_torque else omega_set
@@ -91,7 +91,7 @@ def test_motoring_torque_follows_the_linear_torque_speed_limit(fraction: float) 
 
 
 def test_no_motoring_torque_beyond_omega_max() -> None:
-    """Overspeed with the setpoint along ω: τ_lim = 0 under FACTS's braking rule."""
+    """Overspeed with the setpoint along ω: τ_lim = 0 under docs/facts.md's braking rule."""
     assert torque(1.2 * W_MAX, 1.0) == 0.0
     # The torque-braking rule lets the motor slow down: τ = kd·(ω_max − 1.2 ω_max).
     alt = ServoParams(brake_on_torque=True)

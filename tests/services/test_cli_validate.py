@@ -191,7 +191,7 @@ def test_a_campaign_value_outside_one_robots_box_names_the_run(workdir: Path) ->
     f.write_text(text)
     code, out = run(f)
     assert code == 2
-    # BODY 30 fits r01 and r03 ([20, 100]) but not r04 ([40, 100], FACTS)
+    # BODY 30 fits r01 and r03 ([20, 100]) but not r04 ([40, 100], docs/facts.md)
     assert "robot.fixed.BODY: 30 is out of range" in out and "(in run corpus-r04-walk-paper)" in out
 
 
