@@ -207,7 +207,9 @@ class Evaluator:
         else:
             with self.stream.evaluation(request) as frames:
                 rec = evaluate_request(EvalRequest.from_dict(request), self.ctx, frames.on_frame)
-                frames.end({k: rec.get(k) for k in ("score", "status", "robot_address")})
+                # terms and error too: a watcher says what the robot did, or why it failed
+                frames.end({k: rec.get(k) for k in ("score", "status", "robot_address", "terms",
+                                                    "error")})
         self.m_evals.inc()
         self.m_seconds.observe(rec["timings_s"].get("total_s", 0.0))
         if self.ctx.hits > hits:

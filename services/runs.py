@@ -26,6 +26,7 @@ class RunSummary:
         history: every generation's statistics, in order.
         fault: where and why the ledger's digest chain does not hold (None if it does);
             the summary then reads every record as it stands, trusted or not.
+        evals: every evaluation record, in ledger order.
     """
 
     run_id: str
@@ -37,6 +38,26 @@ class RunSummary:
     failures: int = 0
     history: tuple[dict[str, Any], ...] = ()
     fault: str | None = None
+    evals: tuple[dict[str, Any], ...] = ()
+
+    def best_by_generation(self) -> list[dict[str, Any] | None]:
+        """The best evaluation so far after each told generation (index k: after k + 1
+        generations; None while nothing has a score)."""
+        out: list[dict[str, Any] | None] = []
+        best: dict[str, Any] | None = None
+        by_gen: dict[int, list[dict[str, Any]]] = {}
+        for r in self.evals:
+            by_gen.setdefault(int(r.get("generation") or 0), []).append(r)
+        for g in range(self.generations):
+            for r in by_gen.get(g, []):
+                if _scored(r) and (best is None or r["score"] < best["score"]):
+                    best = r
+            out.append(best)
+        return out
+
+
+def _scored(r: dict[str, Any]) -> bool:
+    return isinstance(r.get("score"), int | float) and math.isfinite(r["score"])
 
 
 def run_status(root: LedgerRoot, run_id: str) -> str:
@@ -57,15 +78,14 @@ def summarize(root: LedgerRoot, run_id: str) -> RunSummary:
     meta = next((r for r in recs if r.get("type") == "run"), None) \
         or next((r for r in recs if r.get("type") == "problem"), {})
     finished = any(r.get("type") == "finished" for r in recs)
-    scored = [r for r in evals if isinstance(r.get("score"), int | float)
-              and math.isfinite(r["score"])]
+    scored = [r for r in evals if _scored(r)]
     best = min(scored, key=lambda r: r["score"]) if scored else None
     status = ("finished" if finished else
               "running" if ledgers.writer_active(root, run_id) else "stopped")
     return RunSummary(run_id, status, len(evals), len(gens), best, meta,
                       sum(1 for r in evals if r.get("status") != "ok"),
                       tuple(g.get("stats", {}) for g in gens),
-                      None if got.fault is None else str(got.fault))
+                      None if got.fault is None else str(got.fault), tuple(evals))
 
 
 def all_runs(root: LedgerRoot) -> list[RunSummary]:

@@ -15,6 +15,7 @@ from legbots_core.robot import compile_cached
 from legbots_core.scores import Status
 from legbots_core.sim.episode import SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings
+from services import quantities
 from services.cli.common import (
     StoreOpt,
     console,
@@ -30,21 +31,8 @@ RobotArg = Annotated[str, typer.Argument(help="Corpus id (r01) or path to a robo
 
 
 def verdict(terms: dict[str, float], status: Status, score: float) -> str:
-    """One line: distance, speed, energy, penalty."""
-    if status is Status.INFEASIBLE:
-        return (f"infeasible: {terms['overlap_pairs']:.0f} link pairs interpenetrate at the "
-                f"start or the posture, {terms['overlap_depth_mm']:.1f} mm deep; not simulated, "
-                f"penalty {score:.4g}")
-    if status is not Status.OK:
-        return f"{status.value}: stopped at {terms.get('sim_time_s', 0):.2f} s, penalty {score:.3g}"
-    if "x_mm" in terms:
-        return (f"walked {terms['x_mm']:.0f} mm forward ({terms['speed_mm_s']:.0f} mm/s) and "
-                f"{terms['y_mm']:.0f} mm sideways in {terms['duration_s']:.1f} s, energy "
-                f"{terms['energy_nms']:.2f} N·m·s, contact impulse {terms['impulse_ns']:.3f} N·s "
-                f"(crawl factor {terms['crawl_factor']:.3g}), score {score:.4g}")
-    return (f"reached {terms['reached']:.0f} of 4 checkpoints in {terms['duration_s']:.1f} s, "
-            f"{terms['distance_mm']:.0f} mm from the next, energy {terms['energy_nms']:.2f} N·m·s,"
-            f" score {score:.4g}")
+    """One line: distance, speed, energy, penalty (services.quantities.verdict)."""
+    return quantities.verdict(terms, status.value, score)
 
 
 @user_errors

@@ -12,6 +12,7 @@ from typing import Annotated, Any
 import typer
 
 from legbots_core.errors import LegbotsError
+from legbots_core.scores import OK_SCORE_BOUND
 from legbots_core.sim.episode import simulate, task
 from services import streaming as st
 from services.cli.common import StoreOpt, console, err_console, user_errors
@@ -22,6 +23,7 @@ from services.evaluation import (
     sim_settings,
     single_blas_thread,
 )
+from services.quantities import fmt_score, outcome, physical
 from store import ledger as ledgers
 from store.recording import write_recording
 from store.roots import open_root
@@ -85,6 +87,22 @@ def watch(
         pass
 
 
+def _best(p: Mapping[str, Any]) -> str:
+    """A progress's best in physical units, its score beside them."""
+    score = p.get("best_score")
+    if score is None:
+        return "—"
+    terms = p.get("best_terms") or {}
+    figures = physical(terms) if score < OK_SCORE_BOUND else "no ok evaluation yet"
+    return f"{figures} (score {fmt_score(score)})"
+
+
+def _done(meta: Mapping[str, Any]) -> str:
+    """A finished evaluation: its figures, or why it failed, was unstable or infeasible."""
+    return outcome(str(meta.get("status")), meta.get("terms") or {}, meta.get("score"),
+                   meta.get("error"))
+
+
 def _watch(sub: st.StreamSubscriber, deadline: float) -> None:
     states: dict[str, str] = {}
     while time.monotonic() < deadline:
@@ -93,14 +111,13 @@ def _watch(sub: st.StreamSubscriber, deadline: float) -> None:
                 p = ev.data
                 console.print(f"[bold]{ev.run}[/] generation {p.get('generation')}: "
                               f"{p.get('evaluations')} evaluations, best "
-                              f"{_fmt(p.get('best_score'))} ({_fmt(p.get('evals_per_s'))}/s)",
+                              f"{_best(p)} ({_fmt(p.get('evals_per_s'))}/s)",
                               highlight=False)
             elif ev.kind == "meta" and states.get(ev.ev) != ev.data.get("state"):
                 states[ev.ev] = str(ev.data.get("state"))
                 req = ev.data.get("request", {})
                 if ev.data.get("state") == "done":
-                    console.print(f"  {ev.ev}: {ev.data.get('status')}, score "
-                                  f"{_fmt(ev.data.get('score'))}", highlight=False)
+                    console.print(f"  {ev.ev}: {_done(ev.data)}", highlight=False)
                 else:
                     console.print(f"  {ev.ev}: live on worker {ev.data.get('worker')} "
                                   f"({req.get('robot')}, {req.get('task')})", highlight=False)

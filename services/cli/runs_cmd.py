@@ -9,8 +9,18 @@ from typing import Annotated, Any
 import typer
 from rich.table import Column, Table
 
+from components import corpus
 from legbots_core.errors import LegbotsError
 from services.cli.common import StoreOpt, console, err_console, existing_root, user_errors
+from services.quantities import (
+    fmt_score,
+    headline,
+    param_info,
+    physical,
+    summary_fields,
+    term_unit,
+    why,
+)
 from services.runs import RunSummary, all_runs, summarize
 
 RunArg = Annotated[str, typer.Argument(help="Run id (see `legbots runs`).")]
@@ -26,46 +36,96 @@ def _fmt(v: Any) -> str:
     return f"{v:.5g}" if isinstance(v, float) else str(v)
 
 
-def _distance(s: RunSummary) -> str:
-    if s.best is None:
+JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable.")]
+
+
+def _figures(rec: dict[str, Any] | None) -> str:
+    """An evaluation in the task's physical units, or why it is not ok."""
+    if rec is None:
         return "—"
-    t = s.best.get("terms", {})
-    if "x_mm" in t:
-        return f"{t['x_mm']:.0f} mm"
-    if "reached" in t:
-        return f"{t['reached']:.0f}/4 checkpoints"
-    return "—"
+    status = str(rec.get("status", "?"))
+    if status == "ok":
+        return physical(rec.get("terms") or {})
+    return f"{status}: {why(status, rec.get('terms') or {}, rec.get('error'))}"
+
+
+def _headline(rec: dict[str, Any] | None) -> str:
+    if rec is None or rec.get("status") != "ok":
+        return "—"
+    _, unit, value = headline(rec.get("terms") or {})
+    return "—" if value is None else f"{value:.0f} {unit}"
+
+
+def _run_json(s: RunSummary) -> dict[str, Any]:
+    """A run as ``runs --json`` and ``status --json`` give it."""
+    b = s.best
+    return {"run_id": s.run_id, "status": s.status, "robot": s.meta.get("robot"),
+            "task": s.meta.get("task"), "evaluations": s.evaluations,
+            "generations": s.generations, "not_ok": s.failures,
+            "ledger_fault": s.fault,
+            "best": None if b is None else {
+                "candidate_id": b.get("candidate_id"), "status": b.get("status"),
+                "score": b.get("score"), **summary_fields(b.get("terms") or {}),
+                "summary": _figures(b)}}
 
 
 @user_errors
-def runs(store: StoreOpt = None) -> None:
-    """Every run in the store with its status and best score."""
-    t = Table("status", "robot", "task", "evaluations", "best score", "best")
+def runs(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
+    """Every run in the store with its status and its best in physical units."""
+    summaries = all_runs(existing_root(store))
+    if as_json:
+        typer.echo(json.dumps([_run_json(s) for s in summaries], indent=2))
+        return
+    t = Table("status", "robot", "task", "evaluations", "best", "best score")
     t.columns.insert(0, Column("run", no_wrap=True))
-    for s in all_runs(existing_root(store)):
-        best = _fmt(s.best["score"]) if s.best else "—"
+    for s in summaries:
+        best = fmt_score(s.best["score"]) if s.best else "—"
         t.add_row(s.run_id, s.status, str(s.meta.get("robot", "?")),
-                  str(s.meta.get("task", "?")), str(s.evaluations), best, _distance(s))
+                  str(s.meta.get("task", "?")), str(s.evaluations), _figures(s.best), best)
     console.print(t)
 
 
 @user_errors
-def status(run: RunArg, store: StoreOpt = None) -> None:
-    """A run's progress: generations, best score over time, failures."""
+def status(run: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> None:
+    """A run's progress: generations, the best so far in physical units, failures."""
     s = summarize(existing_root(store), run)
     _warn_fault(s)
+    so_far = s.best_by_generation()
+    if as_json:
+        gens = [{"generation": k, **g, "best_so_far": None if b is None else {
+                    "candidate_id": b.get("candidate_id"), "score": b.get("score"),
+                    **summary_fields(b.get("terms") or {})}}
+                for k, (g, b) in enumerate(zip(s.history, so_far, strict=True), start=1)]
+        typer.echo(json.dumps({**_run_json(s), "generations": gens}, indent=2, default=str))
+        return
     console.print(f"[bold]{s.run_id}[/]: {s.status}, {s.evaluations} evaluations in "
                   f"{s.generations} generations, {s.failures} not ok", highlight=False)
-    t = Table("generation", "run", "regime", "λ", "σ", "best so far", "generation best",
-              "median")
-    for k, g in enumerate(s.history[-15:], start=max(1, s.generations - 14)):
+    label = headline((s.best or {}).get("terms") or {})
+    t = Table("generation", "run", "regime", "λ", "σ", f"best so far ({label[0]}, {label[1]})",
+              "best so far score", "generation best", "median")
+    first = max(1, s.generations - 14)
+    for k in range(first, s.generations + 1):
+        g, b = s.history[k - 1], so_far[k - 1]
         t.add_row(str(k), _fmt(g.get("run")), str(g.get("regime")), _fmt(g.get("popsize")),
-                  _fmt(g.get("sigma")), _fmt(g.get("best_f")), _fmt(g.get("generation_best")),
-                  _fmt(g.get("generation_median")))
+                  _fmt(g.get("sigma")), _headline(b), _fmt(g.get("best_f")),
+                  _fmt(g.get("generation_best")), _fmt(g.get("generation_median")))
     console.print(t)
     if s.best is not None:
-        console.print(f"best: {s.best['candidate_id']} score {_fmt(s.best['score'])} "
-                      f"({_distance(s)})", highlight=False)
+        console.print(f"best: {s.best['candidate_id']}: {_figures(s.best)} (score "
+                      f"{fmt_score(s.best['score'])})", highlight=False)
+
+
+def parameter_rows(s: RunSummary) -> list[tuple[str, float, str, str]]:
+    """(name, value, unit, meaning) of every parameter of the run's best."""
+    assert s.best is not None
+    params = dict(s.best.get("params", {}))
+    robot: dict[str, Any] = {}
+    try:
+        robot = {p.name: p for p in corpus.load(str(s.meta.get("robot"))).params}
+    except LegbotsError:
+        pass  # a robot file that moved: gait parameters still have their units
+    n_legs = 1 + sum(1 for k in params if k[:1] == "p" and k[1:].isdigit())
+    return [(k, float(v), *param_info(k, robot, n_legs)) for k, v in params.items()]
 
 
 def replay_command(s: RunSummary) -> list[str]:
@@ -88,8 +148,7 @@ def replay_command(s: RunSummary) -> list[str]:
 
 @user_errors
 def best(run: RunArg, store: StoreOpt = None,
-         as_json: Annotated[bool, typer.Option("--json", help="Machine-readable.")] = False,
-         ) -> None:
+         as_json: JsonOpt = False) -> None:
     """The best evaluation of a run: parameters, score terms, commands to replay and export."""
     s = summarize(existing_root(store), run)
     _warn_fault(s)
@@ -103,19 +162,22 @@ def best(run: RunArg, store: StoreOpt = None,
               f"{run}-best"] + [a for k, v in robot_vals.items()
                                 for a in ("--set", f"{k}={v:g}")]
     if as_json:
+        units = {k: {"unit": u, "meaning": d} for k, _, u, d in parameter_rows(s)}
         typer.echo(json.dumps({"run_id": run, "status": s.status, "best": b,
+                               "summary": _figures(b), "parameters": units,
                                "replay": shlex.join(cmd), "export": shlex.join(export)},
                               indent=2))
         return
     console.print(f"[bold]{run}[/] best evaluation {b['candidate_id']}: score "
                   f"{_fmt(b['score'])} ({b.get('status')})", highlight=False)
-    t = Table("parameter", "value")
-    for k, v in b.get("params", {}).items():
-        t.add_row(k + (" (robot)" if k in robot_names else ""), f"{v:.6g}")
+    console.print(f"  {_figures(b)}", highlight=False)
+    t = Table("parameter", "value", "unit", "meaning")
+    for k, v, unit, doc in parameter_rows(s):
+        t.add_row(k + (" (robot)" if k in robot_names else ""), f"{v:.6g}", unit, doc)
     console.print(t)
-    t = Table("term", "value")
+    t = Table("term", "value", "unit")
     for k, v in b.get("terms", {}).items():
-        t.add_row(k, _fmt(v))
+        t.add_row(k, _fmt(v), term_unit(k))
     console.print(t)
     console.print("replay it:  " + shlex.join(cmd), highlight=False, soft_wrap=True)
     console.print("export it:  " + shlex.join(export), highlight=False, soft_wrap=True)

@@ -20,7 +20,8 @@ from services import actors, streaming
 from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
-from services.progress import Display
+from services.progress import Display, PlainProgress
+from services.quantities import physical
 from services.runs import run_status
 from store import ledger as ledgers
 from store.roots import FsspecRoot, LocalRoot, open_root
@@ -130,10 +131,16 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
                                 store_root=root.url,
                                 stream_rates={"rate_hz": exp.streaming.rate_hz,
                                               "max_wall_hz": exp.streaming.max_wall_hz})
-    display = Display(rid, exp.budget.max_evaluations)
+    # a terminal gets the live display; a log or a pipe gets one plain line per generation
+    live_display = not quiet and console.is_terminal
+    display: Display | PlainProgress = (
+        Display(rid, exp.budget.max_evaluations) if live_display else PlainProgress(
+            rid, exp.budget.max_evaluations,
+            lambda line: console.print(line, markup=False, highlight=False, soft_wrap=True)))
 
     def on_progress(p: Any) -> None:
-        display.update(p)
+        if not quiet:
+            display.update(p)
         if live is not None:
             live.progress(p)
 
@@ -144,11 +151,11 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
                               + [n for n, _ in space.morphology_fixed]})
     interrupted = False
     try:
-        if quiet:
-            strategy = coord.run()
-        else:
+        if live_display:
             with Live(display, console=console, refresh_per_second=4, transient=False):
                 strategy = coord.run()
+        else:
+            strategy = coord.run()
     except KeyboardInterrupt:
         interrupted = True
         strategy = None
@@ -238,7 +245,10 @@ def submit(
         if "x_mm" in best:
             console.print(f"  best walk: {best['x_mm']:.0f} mm forward in "
                           f"{best['duration_s']:.0f} s ({best['speed_mm_s']:.0f} mm/s), energy "
-                          f"{best['energy_nms']:.2f} N·m·s", highlight=False)
+                          f"{best['energy_nms']:.2f} N·m·s, contact impulse "
+                          f"{best['impulse_ns']:.2f} N·s", highlight=False)
+        elif "reached" in best:
+            console.print(f"  best: {physical(best)}", highlight=False)
         console.print(f"  results: {s['run_dir']}\n  next: legbots best {s['run_id']}   "
                       f"(parameters, and the commands to replay or export it)",
                       highlight=False)
