@@ -17,6 +17,7 @@ from services.quantities import (
     headline,
     param_info,
     physical,
+    short,
     summary_fields,
     term_unit,
     why,
@@ -33,7 +34,7 @@ def _warn_fault(s: RunSummary) -> None:
 
 
 def _fmt(v: Any) -> str:
-    return f"{v:.5g}" if isinstance(v, float) else str(v)
+    return f"{v:.5g}" if isinstance(v, float) else "—" if v is None else str(v)
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable.")]
@@ -76,12 +77,17 @@ def runs(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
     if as_json:
         typer.echo(json.dumps([_run_json(s) for s in summaries], indent=2))
         return
-    t = Table("status", "robot", "task", "evaluations", "best", "best score")
+    t = Table("status", "robot", "task", "evals", "best", "energy N·m·s", "C N·s", "score")
     t.columns.insert(0, Column("run", no_wrap=True))
     for s in summaries:
-        best = fmt_score(s.best["score"]) if s.best else "—"
+        b = s.best or {}
+        terms = b.get("terms") or {}
+        ok = b.get("status") == "ok"
         t.add_row(s.run_id, s.status, str(s.meta.get("robot", "?")),
-                  str(s.meta.get("task", "?")), str(s.evaluations), _figures(s.best), best)
+                  str(s.meta.get("task", "?")), str(s.evaluations),
+                  short(str(b.get("status")), terms) if s.best else "—",
+                  f"{terms.get('energy_nms', 0):.3g}" if ok else "—",
+                  f"{terms.get('impulse_ns', 0):.2f}" if ok else "—", fmt_score(b.get("score")))
     console.print(t)
 
 
