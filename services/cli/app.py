@@ -8,6 +8,7 @@ import typer
 
 from legbots_core import __version__
 from services.cli import (
+    analyze_cmd,
     components_cmd,
     corpus_cmd,
     evaluate_cmd,
@@ -39,6 +40,7 @@ app.command("best")(runs_cmd.best)
 app.command("view")(live_cmd.view)
 app.command("watch")(live_cmd.watch)
 app.command("replay")(live_cmd.replay)
+app.command("analyze")(analyze_cmd.analyze)
 
 
 def _version(value: bool) -> None:
