@@ -145,13 +145,15 @@ def _paired(key: str, title: str, paper: str, name_a: str, name_b: str, unit: st
     word = "above" if expect > 0 else "below"
     rule = (f"at least {min_pairs} robots with both runs; reproduced when {name_b} is {word} "
             f"{name_a} for more than half of them and the median difference has that sign")
-    if len(rows) < min_pairs:
-        return Claim(key, title, paper, rule, f"{len(rows)} robot(s) with both runs", TOO_FEW,
-                     table)
+    robots = len({r[0] for r in rows})
+    if robots < min_pairs:
+        return Claim(key, title, paper, rule, f"{robots} robot(s) with both runs "
+                     f"({len(rows)} pair(s))", TOO_FEW, table)
     diffs = [d for *_, d in rows]
     agree = sum(1 for d in diffs if d * expect > 0)
     med = statistics.median(diffs)
-    measured = (f"{len(rows)} robots: {name_b} {word} {name_a} for {agree}; median "
+    measured = (f"{len(rows)} pairs of {robots} robots: {name_b} {word} {name_a} for {agree}; "
+                f"median "
                 f"{name_a} {statistics.median(r[3] for r in rows):.4g} {unit}, {name_b} "
                 f"{statistics.median(r[4] for r in rows):.4g} {unit}, median difference "
                 f"{med:+.4g} {unit}")

@@ -348,21 +348,27 @@ def test_evaluator_actors_stream_and_close_their_sessions(
     assert sum(e.kind == "frame" for e in events) >= 25 and geo is not None and gone
 
 
-def test_watch_prints_progress_and_live_evaluations(hub: st.RunStream) -> None:
+def test_watch_prints_progress_and_live_evaluations_in_physical_units_and_why_they_failed(
+        hub: st.RunStream) -> None:
     from typer.testing import CliRunner
 
     from services.cli.app import app
     from services.coordinator import Progress
 
     stop = threading.Event()
+    walk = {"x_mm": 2359.0, "speed_mm_s": 393.2, "energy_nms": 3.26, "impulse_ns": 0.25}
+    blew_up = {"unstable_at_s": 1.24, "unstable_code": 1.0}
 
     def publish() -> None:
         with st.WorkerStream(hub.endpoint, "run-a", 1) as ws:
             k = 0
             while not stop.is_set():
                 with ws.evaluation({**REQ, "candidate_id": f"e{k}"}) as fp:
-                    fp.end({"score": 0.5, "status": "ok"})
-                hub.progress(Progress(generation=k, evaluations=k + 1, best_score=0.5))
+                    fp.end({"score": 0.5, "status": "ok", "terms": walk})
+                with ws.evaluation({**REQ, "candidate_id": f"u{k}"}) as fp:
+                    fp.end({"score": 3.2e9, "status": "unstable", "terms": blew_up})
+                hub.progress(Progress(generation=k, evaluations=k + 1, best_score=0.5,
+                                      best_terms=walk))
                 k += 1
                 stop.wait(0.1)
 
@@ -375,8 +381,11 @@ def test_watch_prints_progress_and_live_evaluations(hub: st.RunStream) -> None:
         stop.set()
         th.join(10)
     assert res.exit_code == 0, res.output
-    assert "run-a generation" in res.output and "best 0.5" in res.output
-    assert ": ok, score 0.5" in res.output and "+ legbots/alive/runs/run-a" in res.output
+    out = " ".join(res.output.split())
+    assert "run-a generation" in out and "best x 2359 mm, 393 mm/s" in out
+    assert "(score 0.5)" in out and "+ legbots/alive/runs/run-a" in out
+    assert "ok: x 2359 mm, 393 mm/s, E 3.26 N·m·s, C 0.25 N·s (score 0.5)" in out
+    assert "unstable: the body flew off at 1.24 s; stopped (score 3.2e+09)" in out
 
 
 def test_a_viewer_compiles_a_robot_no_worker_holds_any_more(hub: st.RunStream) -> None:
