@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from legbots_core.experiment_model import DEFAULT_ENDPOINT
 from legbots_core.inputs import ENV_OPEN, is_loopback, listen_refusal
 from legbots_core.robot import CompiledRobot
+from legbots_core.scores import OK_SCORE_BOUND
 from services.evaluation import WorkerContext
 from services.live_codecs import (
     FRAME_HEADER,
@@ -61,6 +62,7 @@ from services.live_codecs import (
     run_token,
     worker_token,
 )
+from services.quantities import headline
 
 log = logging.getLogger("legbots.streaming")
 
@@ -323,14 +325,18 @@ class RunStream:
         except BaseException:
             self.session.close()
             raise
-        self.history: list[tuple[int, float]] = []
+        self.history: list[tuple[int, float, float | None]] = []
 
     def progress(self, p: Any) -> None:
-        """Publish the progress ``p`` (with the best-score history, for late joiners)."""
+        """Publish the progress ``p`` (with the best's history, for late joiners: each
+        entry [evaluations, best score, the best's distance mm or waypoints reached],
+        the last None while the best is not ok)."""
         d = progress_dict(p)
         if d["best_score"] is not None and (not self.history
                                             or self.history[-1][1] != d["best_score"]):
-            self.history.append((int(d["evaluations"]), float(d["best_score"])))
+            ok = d["best_score"] < OK_SCORE_BOUND
+            value = headline(d.get("best_terms") or {})[2] if ok else None
+            self.history.append((int(d["evaluations"]), float(d["best_score"]), value))
         d["history"] = self.history[-500:]
         try:
             self._pub.put(json.dumps(d, default=float))

@@ -13,6 +13,13 @@ picked from the list. The geometry of a robot comes from the workers' queryable
 by robot address; when no worker has it, the viewer compiles the robot itself
 from the evaluation's meta (robot id and values), so a viewer that joins late can
 draw any robot.
+
+The camera follows the robot's base (``camera follows the robot``, on by default),
+keeping the distance and angle the user gave it, and the ground grid moves with the
+robot in whole sections so that it stays under it. A replayed best can be paused,
+scrubbed (``time``) and played slower or faster (``speed``); a live evaluation can be
+paused. The chart plots every run the hub serves: the best's distance (mm; waypoints
+reached for checkpoints) or its score on a log scale against evaluations.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ import zenoh
 from legbots_core.sim.episode import simulate, task
 from services import streaming as st
 from services.evaluation import EvalRequest, WorkerContext, sim_settings
+from services.quantities import headline
 
 log = logging.getLogger("legbots.viewer")
 
@@ -41,6 +49,16 @@ MODEL_RGB = (50, 50, 60)
 """Bought models (XL-320 servos)."""
 FOLLOW_BEST = "follow best"
 FOLLOW_NEWEST = "follow newest"
+CHART_QUANTITY = "best: distance (mm) or waypoints"
+CHART_SCORE = "best: score (log)"
+SPEEDS = ("0.1", "0.25", "0.5", "1", "2", "4")
+"""Playback speeds of a replay, × real time."""
+CAMERA_OFFSET_M = np.array([0.45, -0.55, 0.32])
+"""Where a new browser's camera sits relative to the point it looks at, m."""
+GRID_M = 4.0
+SECTION_M = 0.5
+RUN_COLOURS = ("#c0189f", "#2a9d8f", "#e76f51", "#264653", "#e9c46a", "#8d99ae", "#6a4c93",
+               "#1982c4")
 
 
 @dataclass
@@ -104,6 +122,16 @@ class Replay:
     poses: np.ndarray
     geometry: st.Geometry
     started: float
+
+    @property
+    def duration_s(self) -> float:
+        """Simulated length of the replay, s."""
+        return float(self.times[-1])
+
+    def frame(self, t_s: float) -> tuple[float, np.ndarray]:
+        """The (sim time, poses) of the last frame at or before ``t_s``."""
+        k = max(int(np.searchsorted(self.times, t_s, side="right")) - 1, 0)
+        return float(self.times[k]), self.poses[k]
 
     def at(self, now: float) -> tuple[float, np.ndarray]:
         """The (sim time, poses) shown at monotonic time ``now``: the last frame at or
@@ -187,19 +215,38 @@ class Viewer:
         self.replay_failed: set[tuple[str, str]] = set()  # (run, candidate)
         sc, gui = self.server.scene, self.server.gui
         sc.set_up_direction("+z")
-        sc.add_grid("/ground", width=4.0, height=4.0, cell_size=0.1, section_size=0.5)
-        self.server.initial_camera.position = (0.45, -0.55, 0.35)
-        self.server.initial_camera.look_at = (0.0, 0.0, 0.03)
+        self.grid = sc.add_grid("/ground", width=GRID_M, height=GRID_M, cell_size=0.1,
+                                section_size=SECTION_M)
+        start = np.array([0.0, 0.0, 0.03])  # the robot's base at the start, m
+        self.server.initial_camera.position = tuple(float(v) for v in start + CAMERA_OFFSET_M)
+        self.server.initial_camera.look_at = tuple(float(v) for v in start)
+        self.camera_target: tuple[float, float, float] | None = None  # the base followed
+        self._framed: set[int] = set()  # clients whose camera was put on the robot
         self.status = gui.add_markdown("connecting...")
         self.pick = gui.add_dropdown("evaluation", (FOLLOW_BEST, FOLLOW_NEWEST),
                                      initial_value=FOLLOW_BEST)
+        self.follow = gui.add_checkbox("camera follows the robot", True)
+        self.paused = gui.add_checkbox("pause", False)
+        self.scrub = gui.add_slider("time (s)", 0.0, 6.0, 0.02, 0.0,
+                                    hint="scrub the replayed best")
+        self.speed = gui.add_dropdown("speed (× real time)", SPEEDS, initial_value="1")
         self.sim_time = gui.add_number("sim time (s)", initial_value=0.0, disabled=True)
+        self.play_t = 0.0  # the replay's clock, simulated s
+        self._tick: float | None = None
+        self._scrub_to: float | None = None  # where the user asked the replay to go
+        # only the user writes the slider: a value the server wrote could come back from
+        # the browser as if the user had moved it, and hold the replay at the start
+        self.scrub.on_update(lambda event: self.scrub_to(float(event.target.value)))
+        self.chart = gui.add_dropdown("chart", (CHART_QUANTITY, CHART_SCORE),
+                                      initial_value=CHART_QUANTITY)
+        self._chart_key: tuple[Any, ...] = ()
         self.plot = gui.add_uplot(
             data=(np.zeros(1), np.zeros(1)),
             series=(uplot.Series(label="evaluations"),
-                    uplot.Series(label="best score", stroke="#c0189f", width=2)),
+                    uplot.Series(label="best", stroke=RUN_COLOURS[0], width=2)),
             scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
-            title="best score", aspect=1.4)
+            axes=(uplot.Axis(label="evaluations"), uplot.Axis(label="best")),
+            title="best so far", aspect=1.4)
 
     # --- geometry ---------------------------------------------------------------------
 
@@ -270,7 +317,48 @@ class Viewer:
                 h.position = (float(p[0]), float(p[1]), float(p[2]))
                 h.wxyz = (float(p[6]), float(p[3]), float(p[4]), float(p[5]))
             self.sim_time.value = round(t_s, 2)
+            self._follow(poses[0, :3])
         self.frames_drawn += 1
+
+    def scrub_to(self, t_s: float) -> None:
+        """Take the replay to simulated time ``t_s`` (the time slider's callback)."""
+        self._scrub_to = t_s
+
+    def _clock(self, best: Replay, now: float) -> float:
+        """Advance the replay's clock (paused, scrubbed, at the chosen speed); returns it."""
+        period = best.duration_s + 0.5  # half a second of rest between laps
+        if abs(self.scrub.max - round(best.duration_s, 2)) > 1e-9:
+            self.scrub.max = round(best.duration_s, 2)
+        if self._scrub_to is not None:
+            self.play_t, self._scrub_to = min(self._scrub_to, best.duration_s), None
+        elif self._tick is not None and not self.paused.value:
+            self.play_t = (self.play_t + (now - self._tick) * float(self.speed.value)) % period
+        self._tick = now
+        return self.play_t
+
+    def _follow(self, base: np.ndarray) -> None:
+        """Keep the camera on the robot's base (same offset) and the ground under it."""
+        if not self.follow.value or not np.all(np.isfinite(base)):
+            return
+        target = (float(base[0]), float(base[1]), float(base[2]))
+        g = self.grid.position
+        snap = (round(target[0] / SECTION_M) * SECTION_M, round(target[1] / SECTION_M)
+                * SECTION_M, 0.0)
+        if (float(g[0]), float(g[1])) != snap[:2]:
+            self.grid.position = snap
+        prev = self.camera_target
+        self.camera_target = target
+        if prev is not None and max(abs(a - b) for a, b in zip(prev, target, strict=True)) < 1e-3:
+            return
+        for cid, client in self.server.get_clients().items():
+            cam = client.camera  # setting its position moves its look_at point along
+            if cid not in self._framed:  # a new browser: the initial view, on the robot
+                self._framed.add(cid)
+                cam.position = tuple(float(v) for v in np.asarray(target) + CAMERA_OFFSET_M)
+                cam.look_at = target
+                continue
+            shift = np.asarray(target) - np.asarray(cam.look_at)
+            cam.position = tuple(float(v) for v in np.asarray(cam.position) + shift)
 
     def _step(self, session: zenoh.Session, sub: st.StreamSubscriber) -> None:
         now = time.monotonic()
@@ -287,8 +375,12 @@ class Viewer:
         if best is not None:
             self.shown = f"best {best.candidate}"
             self._progress()
-            t_s, poses = best.at(now)
+            t_s, poses = best.frame(self._clock(best, now))
             self._pose(best.address, best.geometry, poses, t_s)
+            return
+        self._tick = None
+        if self.paused.value:
+            self._progress()
             return
         live = self.shown if self.shown in self.state.last_frame else None
         self.shown = (self.state.newest(live, now)
@@ -326,11 +418,35 @@ class Viewer:
         text = "\n\n".join(lines)
         if self.status.content != text:
             self.status.content = text
-        if runs:
-            hist = self.state.progress[runs[-1]].get("history") or []
-            if len(hist) >= 1 and len(hist) != len(self.plot.data[0]):
-                h = np.asarray(hist, dtype=np.float64).reshape(-1, 2)
-                self.plot.data = (h[:, 0], h[:, 1])
+        self._chart(runs)
+
+    def _chart(self, runs: list[str]) -> None:
+        """Every run's best so far against evaluations: its distance (mm; waypoints
+        reached for checkpoints) or its score on a log scale."""
+        score = self.chart.value == CHART_SCORE
+        hists = {r: chart_history(self.state.progress[r].get("history") or [], score)
+                 for r in sorted(runs)}
+        hists = {r: h for r, h in hists.items() if len(h)}
+        key = (score, tuple((r, len(h)) for r, h in hists.items()))
+        if not hists or key == self._chart_key:
+            return
+        self._chart_key = key
+        x, ys = chart_data(hists)
+        terms = [self.state.progress[r].get("best_terms") or {} for r in hists]
+        label = "best score (minimized, log)" if score else " / ".join(sorted(
+            {f"best {lab} ({unit})" for lab, unit, _ in map(headline, terms)}))
+        series = (uplot.Series(label="evaluations"), *(
+            uplot.Series(label=r, stroke=RUN_COLOURS[k % len(RUN_COLOURS)], width=2)
+            for k, r in enumerate(hists)))
+        with self.server.atomic():
+            self.plot.series = series
+            self.plot.scales = {"x": uplot.Scale(time=False, auto=True),
+                                "y": uplot.Scale(distr=3, log=10) if score
+                                else uplot.Scale(auto=True)}
+            self.plot.axes = (uplot.Axis(label="evaluations"), uplot.Axis(label=label,
+                                                                          size=70))
+            self.plot.title = "best so far, every run"
+            self.plot.data = (x, *ys)
 
     def serve(self, stop: threading.Event | None = None, hz: float = 60.0) -> None:
         """Run until ``stop`` is set (or Ctrl-C); connects (and reconnects) to the hub."""
@@ -355,3 +471,28 @@ class Viewer:
                     session.close()
         finally:
             self.server.stop()
+
+
+def chart_history(history: list[Any], score: bool) -> np.ndarray:
+    """(n, 2) [evaluations, value] of a progress history: its score (``score``) or its
+    physical quantity (the third element; histories without one have none)."""
+    rows = []
+    for h in history:
+        if not isinstance(h, list | tuple) or len(h) < 2:
+            continue
+        v = h[1] if score else (h[2] if len(h) > 2 else None)
+        if isinstance(v, int | float) and math.isfinite(v) and (v > 0 or not score):
+            rows.append((float(h[0]), float(v)))
+    return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
+
+
+def chart_data(hists: dict[str, np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """One x (every evaluation count any run reports) and, per run, its best so far at
+    each x (NaN before its first point and after its last)."""
+    x = np.unique(np.concatenate([h[:, 0] for h in hists.values()]))
+    ys = []
+    for h in hists.values():
+        k = np.searchsorted(h[:, 0], x, side="right") - 1
+        y = np.where(k >= 0, h[np.clip(k, 0, None), 1], np.nan)
+        ys.append(np.where(x <= h[-1, 0], y, np.nan))
+    return x, ys
