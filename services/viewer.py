@@ -36,10 +36,11 @@ import viser
 import viser.uplot as uplot
 import zenoh
 
+from legbots_core.scores import OK_SCORE_BOUND
 from legbots_core.sim.episode import simulate, task
 from services import streaming as st
 from services.evaluation import EvalRequest, WorkerContext, sim_settings
-from services.quantities import headline
+from services.quantities import headline, physical
 
 log = logging.getLogger("legbots.viewer")
 
@@ -405,9 +406,12 @@ class Viewer:
             p = self.state.progress[r]
             alive = st.run_token(r) in self.state.alive
             best = p.get("best_score")
+            figures = "—" if best is None else (
+                f"{physical(p.get('best_terms') or {})} (score {best:.4g})"
+                if best < OK_SCORE_BOUND else f"no ok evaluation yet (score {best:.4g})")
             lines.append(f"**{r}** ({'live' if alive else 'ended'}): generation "
                          f"{p.get('generation')}, {p.get('evaluations')} evaluations, best "
-                         f"{'—' if best is None else f'{best:.4g}'}")
+                         f"{figures}")
         lines.append(f"showing: `{self.shown or 'waiting for frames'}`")
         b = self.best
         if b is not None and self.shown == f"best {b.candidate}":
