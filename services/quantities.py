@@ -107,8 +107,9 @@ def why(status: str, terms: Mapping[str, Any], error: str | None = None) -> str:
         d, n = _num(terms, "overlap_depth_mm"), _num(terms, "overlap_pairs")
         if d is None:
             return "the starting posture intersects itself; not simulated"
-        return (f"{n or 0:.0f} link pair(s) interpenetrate {d:.1f} mm deep at the start or "
-                "the posture; not simulated")
+        pairs = int(n or 0)
+        return (f"{pairs} link pair{'' if pairs == 1 else 's'} interpenetrate {d:.1f} mm deep "
+                "at the start or the posture; not simulated")
     if status == "unstable":
         at = _num(terms, "unstable_at_s")
         if at is None:
@@ -186,17 +187,3 @@ def term_unit(name: str) -> str:
             return unit
     return {"reached": f"of {len(WAYPOINTS_MM)} waypoints", "left": "waypoints"}.get(name, "1")
 
-
-def short(status: str, terms: Mapping[str, Any]) -> str:
-    """The task's headline of an evaluation in a few characters: ``1284 mm, 214 mm/s``,
-    ``4/4 in 9.80 s``, ``2/4, 230 mm off``, or its status when it is not ok."""
-    if status != "ok":
-        return status
-    n = len(WAYPOINTS_MM)
-    if is_checkpoints(terms):
-        reached, t, d = (_num(terms, k) for k in ("reached", "duration_s", "distance_mm"))
-        if reached is not None and reached >= n and t is not None:
-            return f"{n}/{n} in {t:.2f} s"
-        return f"{reached or 0:.0f}/{n}, {d or 0:.0f} mm off"
-    x, v = _num(terms, "x_mm"), _num(terms, "speed_mm_s")
-    return "—" if x is None else f"{x:.0f} mm, {v or 0:.0f} mm/s"

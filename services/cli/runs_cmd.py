@@ -17,7 +17,6 @@ from services.quantities import (
     headline,
     param_info,
     physical,
-    short,
     summary_fields,
     term_unit,
     why,
@@ -77,17 +76,23 @@ def runs(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
     if as_json:
         typer.echo(json.dumps([_run_json(s) for s in summaries], indent=2))
         return
-    t = Table("status", "robot", "task", "evals", "best", "energy N·m·s", "C N·s", "score")
-    t.columns.insert(0, Column("run", no_wrap=True))
+    width = max((len(s.run_id) for s in summaries), default=0) + 110
+    if console.width < width:  # a table this narrow wraps every cell: one line per run
+        for s in summaries:
+            b = s.best or {}
+            console.print(f"{s.run_id}  {s.status}  {s.meta.get('robot', '?')} "
+                          f"{s.meta.get('task', '?')}  {s.evaluations} evaluations  best "
+                          f"{_figures(s.best) if s.best else '—'} (score "
+                          f"{fmt_score(b.get('score'))})", highlight=False, markup=False,
+                          soft_wrap=True)
+        return
+    t = Table(Column("run", no_wrap=True), Column("status", no_wrap=True), "robot", "task",
+              "evals", Column("best", ratio=1), Column("score", no_wrap=True))
     for s in summaries:
         b = s.best or {}
-        terms = b.get("terms") or {}
-        ok = b.get("status") == "ok"
         t.add_row(s.run_id, s.status, str(s.meta.get("robot", "?")),
                   str(s.meta.get("task", "?")), str(s.evaluations),
-                  short(str(b.get("status")), terms) if s.best else "—",
-                  f"{terms.get('energy_nms', 0):.3g}" if ok else "—",
-                  f"{terms.get('impulse_ns', 0):.2f}" if ok else "—", fmt_score(b.get("score")))
+                  _figures(s.best) if s.best else "—", fmt_score(b.get("score")))
     console.print(t)
 
 

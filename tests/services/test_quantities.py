@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from services.coordinator import Progress
 from services.progress import PlainProgress
-from services.quantities import outcome, param_info, physical, short, why
+from services.quantities import outcome, param_info, physical, why
 
 WALK = {"x_mm": 2359.4, "y_mm": 12.0, "speed_mm_s": 393.2, "energy_nms": 3.2617,
         "impulse_ns": 0.2518, "duration_s": 6.0}
@@ -13,7 +13,6 @@ WALK = {"x_mm": 2359.4, "y_mm": 12.0, "speed_mm_s": 393.2, "energy_nms": 3.2617,
 def test_a_walk_reads_in_mm_mm_per_s_n_m_s_and_n_s_with_the_score_beside() -> None:
     assert outcome("ok", WALK, 7.0652e-05) == (
         "ok: x 2359 mm, 393 mm/s, E 3.26 N·m·s, C 0.25 N·s (score 7.0652e-05)")
-    assert short("ok", WALK) == "2359 mm, 393 mm/s"
 
 
 def test_checkpoints_read_as_waypoints_and_the_time_to_the_last() -> None:
@@ -22,13 +21,12 @@ def test_checkpoints_read_as_waypoints_and_the_time_to_the_last() -> None:
     assert physical(done) == "4/4 waypoints, the last at 9.84 s, E 12.1 N·m·s, C 0.10 N·s"
     part = {**done, "reached": 2.0, "distance_mm": 231.0}
     assert physical(part).startswith("2/4 waypoints, 231 mm from the next")
-    assert short("ok", done) == "4/4 in 9.84 s" and short("ok", part) == "2/4, 231 mm off"
 
 
 def test_why_names_the_reason_of_every_status_that_is_not_ok() -> None:
     assert why("unstable", {"unstable_at_s": 0.5, "unstable_code": 3.0}) == (
         "contact forces exploded (max_contact_n) at 0.50 s; stopped")
-    assert "2 link pair(s) interpenetrate 7.1 mm deep" in why(
+    assert "2 link pairs interpenetrate 7.1 mm deep" in why(
         "infeasible", {"overlap_depth_mm": 7.06, "overlap_pairs": 2.0})
     assert why("failed", {}, "RobotFileError: r99") == "RobotFileError: r99"
     assert why("timeout", {}) == "the evaluation ran out of wall time"
