@@ -33,7 +33,11 @@ from services import actors
 from services.cli.app import app
 
 ROOT = Path(__file__).resolve().parents[2]
-EXPERIMENTS = sorted((ROOT / "experiments").glob("*.toml"))
+# paper.toml and paper_quadrupeds.toml are corpus_walk.toml's sections with more robots,
+# tasks and variants: their mutants test nothing corpus_walk's do not, and each valid one
+# would self-check 132 (30) runs, 3 min (40 s) on 2 cores.
+EXPERIMENTS = sorted(p for p in (ROOT / "experiments").glob("*.toml")
+                     if not p.name.startswith("paper"))
 ROBOTS = sorted((ROOT / "components" / "robots").glob("r*.toml"))
 GAIT = b"""# a gait file for r01 (legbots evaluate --gait)
 [gait]

@@ -101,12 +101,16 @@ def workdir() -> Iterator[Path]:
 
 
 def test_every_example_is_valid_and_summarized() -> None:
-    # corpus_walk's 22 robots are self-checked by tests/components/test_corpus.py (~1 s each).
-    code, out = run(*(p for p in EXAMPLES if p.name != "corpus_walk.toml"), self_check=True)
+    # The whole-corpus campaigns' 22 robots are self-checked by tests/components/test_corpus.py
+    # (~1 s each; paper.toml's 132 runs self-checked take 3 min on 2 cores).
+    corpus_wide = ("corpus_walk.toml", "paper.toml", "paper_quadrupeds.toml")
+    code, out = run(*(p for p in EXAMPLES if p.name not in corpus_wide), self_check=True)
     assert code == 0, out
     assert "warning" not in out
-    code, walk = run(ROOT / "experiments" / "corpus_walk.toml")
+    code, walk = run(*(ROOT / "experiments" / name for name in corpus_wide))
     assert code == 0, walk
+    assert "paper.toml: 132 runs, valid" in walk and "paper_quadrupeds.toml: 30 runs, valid" in walk
+    assert "paper-r15-checkpoints-lowfreq" in walk and "paper4-r22-walk-energy-free" in walk
     assert "corpus_campaign.toml: 16 runs, valid" in out
     assert "quickstart (run id quickstart-" in out
     assert "r01 (4 legs)" in out and "d = 16: 4 body (BODY, L1, L2, L3) + 12 gait" in out
