@@ -235,8 +235,8 @@ class Viewer:
         self.play_t = 0.0  # the replay's clock, simulated s
         self._tick: float | None = None
         self._scrub_to: float | None = None  # where the user asked the replay to go
-        # only the user writes the slider: a value the server wrote could come back from
-        # the browser as if the user had moved it, and hold the replay at the start
+        # only the user writes the slider: a value the server wrote comes back from the
+        # browser as if the user had moved it (docs/ecosystem.md §7)
         self.scrub.on_update(lambda event: self.scrub_to(float(event.target.value)))
         self.chart = gui.add_dropdown("chart", (CHART_QUANTITY, CHART_SCORE),
                                       initial_value=CHART_QUANTITY)
@@ -352,7 +352,7 @@ class Viewer:
         if prev is not None and max(abs(a - b) for a, b in zip(prev, target, strict=True)) < 1e-3:
             return
         for cid, client in self.server.get_clients().items():
-            cam = client.camera  # setting its position moves its look_at point along
+            cam = client.camera  # its position moves its look_at along (docs/ecosystem.md §7)
             if cid not in self._framed:  # a new browser: the initial view, on the robot
                 self._framed.add(cid)
                 cam.position = tuple(float(v) for v in np.asarray(target) + CAMERA_OFFSET_M)

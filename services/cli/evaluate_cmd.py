@@ -85,8 +85,8 @@ def evaluate(
                                "timings": dict(res.timings), "verdict": line}
         typer.echo(json.dumps(out, indent=2))
         return
-    t = Table("term", "value")
+    t = Table("term", "value", "unit")
     for k, v in terms.items():
-        t.add_row(k, f"{v:.6g}")
+        t.add_row(k, f"{v:.6g}", quantities.term_unit(k))
     console.print(t)
     console.print(f"[bold]{spec.name}[/] {line}", highlight=False)
