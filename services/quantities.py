@@ -18,6 +18,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from components import corpus
+from legbots_core.errors import LegbotsError
 from legbots_core.gait import gait_space
 from legbots_core.scores import WAYPOINTS_MM
 
@@ -108,8 +110,8 @@ def why(status: str, terms: Mapping[str, Any], error: str | None = None) -> str:
         if d is None:
             return "the starting posture intersects itself; not simulated"
         pairs = int(n or 0)
-        return (f"{pairs} link pair{'' if pairs == 1 else 's'} interpenetrate {d:.1f} mm deep "
-                "at the start or the posture; not simulated")
+        them = "link pair interpenetrates" if pairs == 1 else "link pairs interpenetrate"
+        return f"{pairs} {them} {d:.1f} mm deep at the start or the posture; not simulated"
     if status == "unstable":
         at = _num(terms, "unstable_at_s")
         if at is None:
@@ -187,3 +189,19 @@ def term_unit(name: str) -> str:
             return unit
     return {"reached": f"of {len(WAYPOINTS_MM)} waypoints", "left": "waypoints"}.get(name, "1")
 
+
+
+def parameter_table(robot: str, params: Mapping[str, Any]) -> list[tuple[str, float, str, str]]:
+    """(name, value, unit, one-line meaning) of an evaluation's parameters.
+
+    Args:
+        robot: the run's robot (corpus id or file), for its morphology's units.
+        params: the evaluation's parameters by name.
+    """
+    specs: dict[str, Any] = {}
+    try:
+        specs = {p.name: p for p in corpus.load(robot).params}
+    except LegbotsError:
+        pass  # a robot file that moved: the gait parameters still have their units
+    n_legs = 1 + sum(1 for k in params if k[:1] == "p" and k[1:].isdigit())
+    return [(k, float(v), *param_info(k, specs, n_legs)) for k, v in params.items()]

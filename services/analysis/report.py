@@ -31,7 +31,7 @@ from services.analysis.tables import (
     run_info,
     top_evaluations,
 )
-from services.quantities import fmt_score, outcome
+from services.quantities import fmt_score, outcome, parameter_table
 from services.runs import summarize
 from store import ledger as ledgers
 from store.ledger import LedgerRoot
@@ -226,6 +226,11 @@ def _page(title: str, infos: list[RunInfo], claims: list[Claim], sections: list[
                      f"{i.summary.status}, {i.summary.evaluations} evaluations in "
                      f"{i.summary.generations} generations, {i.summary.failures} not ok; best: "
                      f"{_esc(best)}</p><p>{_esc(s.note)}</p>")
+        if b is not None and b.get("params"):
+            rows = tuple(parameter_table(i.robot, b["params"]))
+            parts.append("<details><summary>the best's parameters</summary>" + _table_html(
+                DataTable("parameters", ("parameter", "value", "unit", "meaning"), rows))
+                + "</details>")
         for title, caption, png, table in s.figures:
             csv = None if table is None else f"data/{i.run_id}/{table.name}.csv"
             parts.append(_fig(title, caption, png, csv))

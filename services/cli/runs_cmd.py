@@ -9,13 +9,12 @@ from typing import Annotated, Any
 import typer
 from rich.table import Column, Table
 
-from components import corpus
 from legbots_core.errors import LegbotsError
 from services.cli.common import StoreOpt, console, err_console, existing_root, user_errors
 from services.quantities import (
     fmt_score,
     headline,
-    param_info,
+    parameter_table,
     physical,
     summary_fields,
     term_unit,
@@ -129,14 +128,7 @@ def status(run: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> Non
 def parameter_rows(s: RunSummary) -> list[tuple[str, float, str, str]]:
     """(name, value, unit, meaning) of every parameter of the run's best."""
     assert s.best is not None
-    params = dict(s.best.get("params", {}))
-    robot: dict[str, Any] = {}
-    try:
-        robot = {p.name: p for p in corpus.load(str(s.meta.get("robot"))).params}
-    except LegbotsError:
-        pass  # a robot file that moved: gait parameters still have their units
-    n_legs = 1 + sum(1 for k in params if k[:1] == "p" and k[1:].isdigit())
-    return [(k, float(v), *param_info(k, robot, n_legs)) for k, v in params.items()]
+    return parameter_table(str(s.meta.get("robot")), s.best.get("params", {}))
 
 
 def replay_command(s: RunSummary) -> list[str]:

@@ -162,6 +162,16 @@ def test_the_report_data_files_hold_the_ledger_numbers(campaign: dict[str, Any])
     page = (out / "index.html").read_text()
     assert page.count("its score is the ledger&#x27;s, bit for bit") == 6
     assert "DIFFERS" not in page
+    assert "<td>lH</td><td>" in page and "raised locus: height" in page  # units, meanings
+
+
+@pytest.mark.slow
+def test_a_campaign_file_names_its_runs(campaign: dict[str, Any], tmp_path: Path) -> None:
+    code, out = cli("analyze", str(campaign["file"]), "--store", campaign["store"], "--out",
+                    str(tmp_path / "r"), "--no-simulate")
+    assert code == 0, out
+    page = (tmp_path / "r" / "index.html").read_text()
+    assert page.count("<h2 id='tinyc-r01-") == 6 and "--no-simulate" in page
 
 
 @pytest.mark.slow
@@ -213,3 +223,34 @@ def test_analyze_refuses_an_unknown_run_and_a_missing_recording(tmp_path: Path) 
     code, out = cli("analyze", "x", "--recording", str(tmp_path / "none.zarr"), "--store",
                     str(tmp_path / "store"))
     assert code == 2 and "none.zarr" in out and "Traceback" not in out
+
+
+def test_a_run_with_no_ok_evaluation_is_reported_not_fatal(tmp_path: Path) -> None:
+    """An all-infeasible run (its ledger as the coordinator writes it): every figure of
+    the run that has data, the best 'not drawn', the claims too few runs but the last."""
+    from store.ledger import LedgerWriter
+
+    store = tmp_path / "store"
+    with LedgerWriter(store, "bad-000000000000") as log:
+        log.append("run", {"run_id": "bad-000000000000", "robot": "r01", "task": "walk",
+                           "experiment": {"gait": {}}})
+        log.append("problem", {"robot": "r01", "task": "walk", "duration_s": 0.3,
+                               "simulation": {}, "seed": 1})
+        for k in range(3):
+            log.append("evaluation", {
+                "candidate_id": f"r000.default.g0000.c00{k}", "generation": 0,
+                "params": {"z": 10.0 * k, "freq": 1.0}, "score": 4.1e9 + k,
+                "terms": {"overlap_depth_mm": 6.0 + k, "overlap_pairs": 1.0},
+                "status": "infeasible", "error": None})
+        log.generation(1, {"run": 0, "regime": "default", "popsize": 3, "sigma": 0.2,
+                           "evaluations": 3, "best_f": 4.1e9, "generation_best": 4.1e9,
+                           "generation_median": 4.1e9 + 1})
+    code, out = cli("analyze", "bad", "--store", str(store), "--out", str(tmp_path / "r"))
+    assert code == 0, out
+    page = (tmp_path / "r" / "index.html").read_text()
+    assert "best evaluation not drawn" in page and "no successful evaluation" in page
+    assert "infeasible: 1 link pair interpenetrates 6.0 mm deep" in page  # why, in words
+    assert page.count("too few runs</span>") == 5  # and r01 did not walk:
+    assert "0 of 1 robots with a walk run walk" in page and "not reproduced</span>" in page
+    rows = _csv(tmp_path / "r" / "data" / "bad-000000000000" / "generations.csv")
+    assert rows[0]["n_infeasible"] == "3" and float(rows[0]["failure_rate"]) == 1.0
