@@ -214,7 +214,7 @@ def submit(
             check_run(run, {})
         rid = run_id(runs[0].experiment) if len(runs) == 1 else \
             f"{file.stem}-{hashlib.sha256(file.read_bytes()).hexdigest()[:12]}"
-        args = ["legbots", "submit", file.name, "--quiet"]
+        args = ["legbots", "submit", file.name]  # the job's log: one line per generation
         if restart:
             args.append("--restart")
         if repair_ledger:
