@@ -231,7 +231,8 @@ class Viewer:
         self.scrub = gui.add_slider("time (s)", 0.0, 6.0, 0.02, 0.0,
                                     hint="scrub the replayed best")
         self.speed = gui.add_dropdown("speed (× real time)", SPEEDS, initial_value="1")
-        self.sim_time = gui.add_number("sim time (s)", initial_value=0.0, disabled=True)
+        self.sim_time = gui.add_number("sim time (s)", initial_value=0.0, step=0.01,
+                                       disabled=True)
         self.play_t = 0.0  # the replay's clock, simulated s
         self._tick: float | None = None
         self._scrub_to: float | None = None  # where the user asked the replay to go
@@ -349,10 +350,14 @@ class Viewer:
             self.grid.position = snap
         prev = self.camera_target
         self.camera_target = target
-        if prev is not None and max(abs(a - b) for a, b in zip(prev, target, strict=True)) < 1e-3:
+        new = set(self.server.get_clients()) - self._framed
+        if prev is not None and not new and max(
+                abs(a - b) for a, b in zip(prev, target, strict=True)) < 1e-3:
             return
         for cid, client in self.server.get_clients().items():
             cam = client.camera  # its position moves its look_at along (docs/ecosystem.md §7)
+            if cam.update_timestamp == 0.0:  # the browser has not told its camera yet
+                continue
             if cid not in self._framed:  # a new browser: the initial view, on the robot
                 self._framed.add(cid)
                 cam.position = tuple(float(v) for v in np.asarray(target) + CAMERA_OFFSET_M)
