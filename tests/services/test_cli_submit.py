@@ -32,9 +32,13 @@ def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path) -> N
     assert code == 0 and rid in out and "finished" in out and "r01" in out
     code, out = run("status", rid, "--store", store)
     assert code == 0 and "15 evaluations" in out
+    assert " mm/s, E " in out and " N·s (score " in out  # the best in physical units
     code, out = run("best", rid, "--store", store)
     assert code == 0
     assert "legbots evaluate r01" in out and "--gait-set" in out and "--set" in out
+    # every parameter with its unit and meaning, the best in physical units first
+    assert "Hz" in out and "stride frequency" in out and "raised locus: height" in out
+    assert " x " in out and " mm/s, E " in out and " N·s" in out
     # Submitting again resumes the finished run: nothing is evaluated twice.
     code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
     assert code == 0 and "(resumed)" in out and "15 evaluations" in out
