@@ -254,3 +254,23 @@ def test_a_run_with_no_ok_evaluation_is_reported_not_fatal(tmp_path: Path) -> No
     assert "0 of 1 robots with a walk run walk" in page and "not reproduced</span>" in page
     rows = _csv(tmp_path / "r" / "data" / "bad-000000000000" / "generations.csv")
     assert rows[0]["n_infeasible"] == "3" and float(rows[0]["failure_rate"]) == 1.0
+
+
+@pytest.mark.slow
+def test_a_recording_of_the_best_is_drawn_instead_of_simulating_again(
+        campaign: dict[str, Any], tmp_path: Path) -> None:
+    store = campaign["store"]
+    run = next(r for r in ledgers.runs(Path(store)) if "-walk-free-" in r)
+    rec = tmp_path / "best.zarr"
+    code, out = cli("replay", run, "--fast", "--no-stream", "--record", str(rec), "--store",
+                    store)
+    assert code == 0 and rec.exists(), out
+    code, out = cli("analyze", run, "--recording", str(rec), "--store", store, "--out",
+                    str(tmp_path / "r"))
+    assert code == 0, out
+    page = (tmp_path / "r" / "index.html").read_text()
+    assert f"({rec}): its score is the ledger&#x27;s, bit for bit" in page
+    assert not (tmp_path / "r" / "data" / run / "best.zarr").exists()  # not simulated here
+    ours = _csv(tmp_path / "r" / "data" / run / "path.csv")
+    theirs = _csv(campaign["out"] / "data" / run / "path.csv")
+    assert ours == theirs  # the same trajectory, read back
