@@ -97,9 +97,15 @@ def phases(runs: Sequence[RunInfo], min_runs: int = 6) -> Claim:
     trot_z = float(abs((np.array(TROT) - centre) @ v[:, 0]) / math.sqrt(w[0])) if w[0] > 0 \
         else math.inf
     ok = ratio[0] + ratio[1] >= 0.9 and trot_z <= 1.5
+    from_trot = float(np.median(np.linalg.norm(x - np.array(TROT), axis=1)))
+    started = sum(1 for r in runs if r.n_legs == 4 and _ok_best(r) is not None
+                  and ((r.summary.meta.get("experiment") or {}).get("optimizer") or {}).get(
+                      "x0", "defaults") == "defaults")
     measured = (f"{len(rows)} quadruped runs: PCA explains {100 * ratio[0]:.0f} %, "
                 f"{100 * ratio[1]:.0f} % and {100 * ratio[2]:.0f} %; the trot is "
-                f"{trot_z:.2f} standard deviations from the centre along the first component")
+                f"{trot_z:.2f} standard deviations from the centre along the first component; "
+                f"the bests lie a median {from_trot:.2f} from the trot, and {started} of the "
+                "runs started from their default gait (x0 = defaults)")
     return Claim(table.name, "quadruped phases", paper, rule, measured,
                  REPRODUCED if ok else NOT_REPRODUCED, table,
                  {"centre": centre.tolist(), "axes": v.T.tolist(),
