@@ -56,6 +56,8 @@ SPEEDS = ("0.1", "0.25", "0.5", "1", "2", "4")
 """Playback speeds of a replay, × real time."""
 CAMERA_OFFSET_M = np.array([0.45, -0.55, 0.32])
 """Where a new browser's camera sits relative to the point it looks at, m."""
+FRAMING_S = 3.0
+"""For this long after a browser connects its camera is put on the robot at every frame."""
 GRID_M = 4.0
 SECTION_M = 0.5
 RUN_COLOURS = ("#c0189f", "#2a9d8f", "#e76f51", "#264653", "#e9c46a", "#8d99ae", "#6a4c93",
@@ -222,7 +224,7 @@ class Viewer:
         self.server.initial_camera.position = tuple(float(v) for v in start + CAMERA_OFFSET_M)
         self.server.initial_camera.look_at = tuple(float(v) for v in start)
         self.camera_target: tuple[float, float, float] | None = None  # the base followed
-        self._framed: set[int] = set()  # clients whose camera was put on the robot
+        self._framed: dict[int, float] = {}  # client -> when its camera was first framed
         self.status = gui.add_markdown("connecting...")
         self.pick = gui.add_dropdown("evaluation", (FOLLOW_BEST, FOLLOW_NEWEST),
                                      initial_value=FOLLOW_BEST)
@@ -350,16 +352,19 @@ class Viewer:
             self.grid.position = snap
         prev = self.camera_target
         self.camera_target = target
-        new = set(self.server.get_clients()) - self._framed
-        if prev is not None and not new and max(
-                abs(a - b) for a, b in zip(prev, target, strict=True)) < 1e-3:
+        now = time.monotonic()
+        framing = [c for c, t in self._framed.items() if now - t < FRAMING_S]
+        if prev is not None and not framing and set(self.server.get_clients()) <= set(
+                self._framed) and max(abs(a - b) for a, b in zip(prev, target,
+                                                                   strict=True)) < 1e-3:
             return
         for cid, client in self.server.get_clients().items():
             cam = client.camera  # its position moves its look_at along (docs/ecosystem.md §7)
             if cam.update_timestamp == 0.0:  # the browser has not told its camera yet
                 continue
-            if cid not in self._framed:  # a new browser: the initial view, on the robot
-                self._framed.add(cid)
+            if now - self._framed.setdefault(cid, now) < FRAMING_S:
+                # a new browser: the initial view, on the robot, again and again for a
+                # moment (a browser still setting up its scene drops what it is sent)
                 cam.position = tuple(float(v) for v in np.asarray(target) + CAMERA_OFFSET_M)
                 cam.look_at = target
                 continue
