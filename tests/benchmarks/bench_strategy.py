@@ -11,10 +11,14 @@ settings (paper §4: 3 restarts, initial elitism, tolfun 1e-6, tolx 1e-3, σ0 = 
 Rosenbrock, Rastrigin and a flat plateau (a constant penalty on x_0 < 1/3, the start
 inside it, a sphere elsewhere: what a robot that falls from its first gaits looks like to
 the strategy); same x0 (uniform random per seed, x_0 scaled into the plateau for it), σ0,
-popsize, tolerances and budget; medians over 15 seeds. pycma's best counts only its
-first 3000 evaluations (it passes ``maxfevals`` by up to a generation, then evaluates
-the final mean); ours never passes the budget. Then the same at 9 restarts and 2500
-evaluations, where pycma's restarts on the plateau all end after one generation.
+popsize, tolerances and budget; medians over 15 seeds. The target, our median ≤ fmin2's,
+is judged against fmin2 on common random numbers ("paired": each of its runs samples
+from the generator our run of the same index uses), since with independent streams two
+equal algorithms differ by sampling luck alone; the independent fmin2 is shown beside.
+pycma's best counts only its first 3000 evaluations (it passes ``maxfevals`` by up to a
+generation, then evaluates the final mean); ours never passes the budget. Then the
+same at 9 restarts and 2500 evaluations, where pycma's restarts on the plateau all end
+after one generation.
 
 The overhead is measured twice, in child processes: with OpenBLAS's default threads and
 with ``OPENBLAS_NUM_THREADS=1``. On this shared 2-core machine pycma's per-generation
@@ -135,13 +139,18 @@ def compare(name: str, d: int, budget: int, restarts: int, seeds: range) -> dict
                         [o.best_f_all for o in outs],
                     f"{key}_runs": [o.runs for o in outs],
                     f"{key}_evals": [o.evaluations for o in outs]})
+    # The target (issue [corpus-walks]): median best ≤ fmin2's at the same budget. Judged
+    # on common random numbers: with independent streams two equal algorithms differ by
+    # sampling luck alone (15 seeds: their medians scatter by about 1.5x on the sphere).
+    row["target_met"] = row["ours_median"] <= row["paired_median"]
     return row
 
 
 def print_table(table: list[dict[str, Any]]) -> None:
     print("medians of the best f; pycma = fmin2 seeded by its own seed, paired = fmin2 "
           "sampling each run from our run's generator;\n'≤' = seeds where ours ≤ it; "
-          "stuck = seeds still on the plateau's penalty (ours/pycma/paired)")
+          "stuck = seeds still on the plateau's penalty (ours/pycma/paired);\n"
+          "target = ours' median ≤ paired fmin2's (same budget, same random numbers)")
     print(f"{'function':11} {'d':>3} {'budget':>6} {'restarts':>8} {'seeds':>5} "
           f"{'ours':>10} {'pycma':>10} {'≤':>3} {'paired':>10} {'≤':>3} {'stuck':>8}")
     for t in table:
@@ -149,7 +158,8 @@ def print_table(table: list[dict[str, Any]]) -> None:
               f"{t['seeds']:5d} {t['ours_median']:10.4g} {t['pycma_median']:10.4g} "
               f"{t['pycma_ours_wins']:3d} {t['paired_median']:10.4g} "
               f"{t['paired_ours_wins']:3d} "
-              f"{t['ours_stuck']:>2d}/{t['pycma_stuck']}/{t['paired_stuck']}")
+              f"{t['ours_stuck']:>2d}/{t['pycma_stuck']}/{t['paired_stuck']:<3} "
+              f"{'met' if t['target_met'] else 'missed':>6}")
         for key in ("ours", "pycma", "paired"):
             print(f"  {key:6} " + " ".join(f"{v:.3g}" for v in t[f"{key}_best"]))
 
@@ -166,6 +176,9 @@ def main(out_dir: Path) -> dict[str, Any]:
     table = [compare(name, DIMENSION, 3000, 3, SEEDS) for name in FUNCTIONS]
     table += [compare(name, DIMENSION, 2500, 9, SEEDS) for name in ("rastrigin", "plateau")]
     print_table(table)
+    missed = [t["function"] for t in table if not t["target_met"]]
+    print(f"target (median ≤ fmin2, paired): met on {len(table) - len(missed)} of {len(table)}"
+          + (f"; missed: {', '.join(missed)}" if missed else ""))
     figures = {"overhead": rows, "comparison": table}
     write(out_dir, "strategy", figures)
     return figures
