@@ -101,12 +101,17 @@ def workdir() -> Iterator[Path]:
 
 
 def test_every_example_is_valid_and_summarized() -> None:
-    # corpus_walk's 22 robots are self-checked by tests/components/test_corpus.py (~1 s each).
-    code, out = run(*(p for p in EXAMPLES if p.name != "corpus_walk.toml"), self_check=True)
+    # The corpus campaigns' 22 robots are self-checked by tests/components/test_corpus.py
+    # (~1 s each).
+    corpus = {"corpus_walk.toml", "corpus_checkpoints.toml"}
+    code, out = run(*(p for p in EXAMPLES if p.name not in corpus), self_check=True)
     assert code == 0, out
     assert "warning" not in out
-    code, walk = run(ROOT / "experiments" / "corpus_walk.toml")
-    assert code == 0, walk
+    for name, runs in (("corpus_walk.toml", "corpus_walk-r22-walk-paper"),
+                       ("corpus_checkpoints.toml", "corpus_checkpoints-r22-checkpoints-paper")):
+        code, text = run(ROOT / "experiments" / name)
+        assert code == 0, text
+        assert f"{name}: 22 runs, valid" in text and runs in text
     assert "corpus_campaign.toml: 16 runs, valid" in out
     assert "quickstart (run id quickstart-" in out
     assert "r01 (4 legs)" in out and "d = 16: 4 body (BODY, L1, L2, L3) + 12 gait" in out
