@@ -55,13 +55,19 @@ def group_legs(chains: Sequence[LegChain]) -> list[LegGroup]:
 
 def fk_batch(g: LegGroup, q: Array) -> tuple[Array, Array, Array]:
     """Joint axes (L, n, 3), joint origins (L, n, 3) and tips (L, 3), base frame, mm."""
+    return _fk(g.origins, g.tip, q)
+
+
+def _fk(origins: Array, tip: Array, q: Array) -> tuple[Array, Array, Array]:
+    """:func:`fk_batch` on stacked origins (L, n, 4, 4) and tips (L, 3), any subset of legs."""
     n_legs, n = q.shape
     c, s = np.cos(q), np.sin(q)
-    t = np.broadcast_to(np.eye(4), (n_legs, 4, 4))
     axes = np.empty((n_legs, n, 3))
     orig = np.empty((n_legs, n, 3))
+    t = origins[:, 0].copy()  # the identity times the first origin, exactly
     for k in range(n):
-        t = t @ g.origins[:, k]  # a new array: safe to edit in place below
+        if k:
+            t = t @ origins[:, k]  # a new array: safe to edit in place below
         # Right-multiplying by Rz(q): columns 0 and 1 turn, the rest stays.
         c0 = t[:, :, 0].copy()
         c1 = t[:, :, 1].copy()
@@ -69,8 +75,19 @@ def fk_batch(g: LegGroup, q: Array) -> tuple[Array, Array, Array]:
         t[:, :, 1] = c1 * c[:, k, None] - c0 * s[:, k, None]
         axes[:, k] = t[:, :3, 2]
         orig[:, k] = t[:, :3, 3]
-    tips = np.einsum("lij,lj->li", t[:, :3, :3], g.tip) + t[:, :3, 3]
+    tips = np.einsum("lij,lj->li", t[:, :3, :3], tip) + t[:, :3, 3]
     return axes, orig, tips
+
+
+def _cross(a: Array, b: Array) -> Array:
+    """a × b over the last axis (3), as ``np.cross`` computes it (a₁b₂ − a₂b₁, ...)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
@@ -100,7 +117,7 @@ def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
     for _ in range(max_iter):
         if float(err.max()) <= tol_mm**2:
             break
-        jac = np.cross(axes, (tips[:, None, :] - orig))          # (L, n, 3) rows = J columns
+        jac = _cross(axes, (tips[:, None, :] - orig))            # (L, n, 3) rows = J columns
         jtj = np.einsum("lki,lmi->lkm", jac, jac) + lam
         jte = np.einsum("lki,li->lk", jac, e)
         step = np.linalg.solve(jtj, jte[..., None])[..., 0]
@@ -110,25 +127,25 @@ def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
         err2 = np.einsum("li,li->l", e2, e2)
         better = err2 < err
         if not better.all():
-            half = np.clip(q + 0.5 * step, g.lower, g.upper)
-            a3, o3, t3 = fk_batch(g, half)
-            e3 = targets_mm - t3
+            # The legs whose full step did not help try half of it (only those: every
+            # leg's arithmetic is its own, so a subset computes the same numbers).
+            worse = np.flatnonzero(~better)
+            half = np.clip(q[worse] + 0.5 * step[worse], g.lower[worse], g.upper[worse])
+            a3, o3, t3 = _fk(g.origins[worse], g.tip[worse], half)
+            e3 = targets_mm[worse] - t3
             err3 = np.einsum("li,li->l", e3, e3)
-            use3 = ~better & (err3 < err)
-            cand = np.where(use3[:, None], half, cand)
-            a2 = np.where(use3[:, None, None], a3, a2)
-            o2 = np.where(use3[:, None, None], o3, o2)
-            t2 = np.where(use3[:, None], t3, t2)
-            e2 = np.where(use3[:, None], e3, e2)
-            err2 = np.where(use3, err3, err2)
-            better = better | use3
+            ok3 = err3 < err[worse]
+            if ok3.any():
+                use = worse[ok3]
+                cand[use], a2[use], o2[use] = half[ok3], a3[ok3], o3[ok3]
+                t2[use], e2[use], err2[use] = t3[ok3], e3[ok3], err3[ok3]
+                better[use] = True
         if not better.any() or bool(np.all(err - err2 <= stall * err)):
-            q = np.where(better[:, None], cand, q)
+            q[better] = cand[better]
             break
-        q = np.where(better[:, None], cand, q)
-        axes = np.where(better[:, None, None], a2, axes)
-        orig = np.where(better[:, None, None], o2, orig)
-        tips = np.where(better[:, None], t2, tips)
-        e = np.where(better[:, None], e2, e)
-        err = np.where(better, err2, err)
+        if better.all():
+            q, axes, orig, tips, e, err = cand, a2, o2, t2, e2, err2
+        else:
+            q[better], axes[better], orig[better] = cand[better], a2[better], o2[better]
+            tips[better], e[better], err[better] = t2[better], e2[better], err2[better]
     return q
