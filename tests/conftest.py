@@ -3,6 +3,65 @@
 ``services`` is imported first, before any test module can import ray or numpy: it
 fixes the environment Ray reads once at import (loopback only) and the one BLAS
 thread, exactly as the CLI does (see services/__init__.py).
+
+Hermetic store: no test reads or writes the user's store. For the whole session
+``LEGBOTS_STORE`` names a temporary store (so ``WorkerContext()``, ``open_store()``
+and the Ray workers, which inherit the environment, all use it; compiled robots are
+shared between tests, as a user's store would share them), and ``XDG_CACHE_HOME``
+points the last fallback (``store.roots.default_root``) into the session's
+temporary directory too. After every test, that fallback must still not exist: a
+test that reaches it (by clearing ``LEGBOTS_STORE`` and opening the default root)
+fails, naming itself (tests/test_hermetic.py shows it).
 """
 
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
 import services  # noqa: F401  (for its environment, before ray is imported)
+from store.roots import ENV_ROOT, default_root
+from tests.support import TINY
+
+_HERMETIC = ("LEGBOTS_STORE", "LEGBOTS_STORE_OPTIONS", "XDG_CACHE_HOME")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def hermetic_store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The session's store (``LEGBOTS_STORE``), with the default root moved into tmp."""
+    base = tmp_path_factory.mktemp("hermetic")
+    saved = {k: os.environ.get(k) for k in _HERMETIC}
+    os.environ.pop("LEGBOTS_STORE_OPTIONS", None)  # a user's S3 credentials: not ours
+    os.environ["XDG_CACHE_HOME"] = str(base / "xdg-cache")
+    os.environ[ENV_ROOT] = str(base / "store")
+    try:
+        yield base / "store"
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@pytest.fixture(autouse=True)
+def no_default_store(hermetic_store: Path) -> Iterator[None]:
+    """Fail the test that wrote under the default root (the user's store outside tests)."""
+    yield
+    fallback = default_root()
+    if fallback.exists():
+        shutil.rmtree(fallback, ignore_errors=True)  # so the next test is judged on its own
+        pytest.fail(f"this test wrote under the default store root {fallback} "
+                    f"(outside tests: the user's store); pass a store or use LEGBOTS_STORE")
+
+
+@pytest.fixture
+def tiny_experiment(tmp_path: Path) -> Path:
+    """The tiny experiment (tests.support.TINY) written to ``tmp_path/tiny.toml``."""
+    f = tmp_path / "tiny.toml"
+    f.write_text(TINY)
+    return f

@@ -1,4 +1,5 @@
-"""Fixtures for the service tests: one real local Ray (2 CPUs) for the whole session."""
+"""Fixtures for the service tests: one real local Ray (2 CPUs) for the whole session, a
+zenoh hub on a free loopback endpoint and a client session connected to it."""
 
 from __future__ import annotations
 
@@ -9,49 +10,13 @@ import time
 from collections.abc import Iterator
 
 import pytest
+import zenoh
 from ray._private import state as ray_state
 
 from services import actors
+from services import streaming as st
 from tests.store.conftest import s3_endpoint  # noqa: F401  (the moto S3 server fixture)
-
-TINY = """
-[experiment]
-name = "tiny"
-seed = 5
-
-[robot]
-id = "r01"
-[robot.fixed]
-BODY = 20
-L1 = 45
-L2 = 65
-L3 = 75
-
-[task]
-name = "walk"
-duration_s = 0.3
-
-[gait]
-search = ["z", "freq", "dx", "lH"]
-
-[simulation]
-backlash = false
-
-[optimizer]
-restarts = 0
-popsize = 4
-
-[budget]
-max_evaluations = 15
-
-[workers]
-count = 2
-
-[streaming]
-enabled = false
-"""
-"""Four gait parameters on a fixed r01, 0.3 s episodes: generations of 5, 4 and 4 (x0
-re-injected into the first), then a closing generation spends the last 2 of the 15."""
+from tests.support import free_endpoint
 
 
 @pytest.fixture(scope="session")
@@ -60,6 +25,23 @@ def ray_cluster() -> Iterator[actors.Runtime]:
     rt = actors.connect(num_cpus=2, dashboard=False)
     yield rt
     actors.shutdown(rt)
+
+
+@pytest.fixture
+def hub() -> Iterator[st.RunStream]:
+    """The hub of run ``run-a`` on a free loopback endpoint."""
+    with st.RunStream("run-a", free_endpoint()) as run:
+        yield run
+
+
+@pytest.fixture
+def zenoh_pair(hub: st.RunStream) -> Iterator[tuple[st.RunStream, zenoh.Session]]:
+    """The hub and a client session connected to it (closed after the test)."""
+    s = st.open_client(hub.endpoint)
+    try:
+        yield hub, s
+    finally:
+        s.close()
 
 
 def busy_evaluators(names: list[str]) -> dict[str, int]:

@@ -13,7 +13,6 @@ from services.evaluation import EvalRequest, WorkerContext, evaluate_request, si
 from store import ledger as ledgers
 from store.ledger import LedgerWriter
 from store.ledger_chain import seal
-from tests.services.conftest import TINY
 from tests.services.test_service import setup
 
 runner = CliRunner()
@@ -87,10 +86,10 @@ def test_replay_fails_when_the_ledger_score_differs(replayable: Path, tmp_path: 
         assert "ledger.jsonl line 2 (record 1): digest mismatch" in out
 
 
-def test_submit_refuses_a_ledger_edited_by_hand_naming_the_line(tmp_path: Path) -> None:
+def test_submit_refuses_a_ledger_edited_by_hand_naming_the_line(tmp_path: Path,
+                                                                tiny_experiment: Path) -> None:
     """Refused before anything runs (no Ray is needed to find out)."""
-    exp = tmp_path / "tiny.toml"
-    exp.write_text(TINY)
+    exp = tiny_experiment
     store = tmp_path / "store"
     rid = setup()[0]
     with LedgerWriter(store, rid) as log:

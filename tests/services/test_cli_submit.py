@@ -9,7 +9,6 @@ import pytest
 from typer.testing import CliRunner
 
 from services.cli.app import app
-from tests.services.conftest import TINY
 
 runner = CliRunner()
 
@@ -20,9 +19,9 @@ def run(*args: str) -> tuple[int, str]:
 
 
 @pytest.mark.slow
-def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path) -> None:
-    exp = tmp_path / "tiny.toml"
-    exp.write_text(TINY)
+def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path,
+                                          tiny_experiment: Path) -> None:
+    exp = tiny_experiment
     store = str(tmp_path / "store")
     code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
     assert code == 0, out
@@ -52,9 +51,8 @@ def test_bad_input_exits_2_without_traceback(tmp_path: Path, args: list[str],
     assert needle in out and "Traceback" not in out
 
 
-def test_an_unreachable_cluster_address_exits_2(tmp_path: Path) -> None:
-    exp = tmp_path / "tiny.toml"
-    exp.write_text(TINY)
+def test_an_unreachable_cluster_address_exits_2(tiny_experiment: Path) -> None:
+    exp = tiny_experiment
     code, out = run("submit", str(exp), "--address", "http://127.0.0.1:9")
     assert code == 2, out
     assert "127.0.0.1:9" in out and "Traceback" not in out

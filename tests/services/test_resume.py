@@ -16,7 +16,6 @@ from services.cli.app import app
 from services.coordinator import Coordinator, Progress, rebuild_strategy
 from store import ledger as ledgers
 from store.ledger import LedgerCorrupt
-from tests.services.conftest import TINY
 from tests.services.test_service import by_id, run_to_end, setup
 
 
@@ -112,10 +111,9 @@ def test_a_run_resumed_without_its_checkpoint_ends_like_an_uninterrupted_one(
 
 @pytest.mark.slow
 def test_a_hand_edited_ledger_is_refused_then_repaired_on_request(
-        reference: tuple[Any, dict], tmp_path: Path) -> None:
+        reference: tuple[Any, dict], tmp_path: Path, tiny_experiment: Path) -> None:
     """The reported case: an evaluation's score made the best by hand, then resubmitted."""
-    exp = tmp_path / "tiny.toml"
-    exp.write_text(TINY)
+    exp = tiny_experiment
     store = tmp_path / "store"
     rid = setup()[0]
     _run(store, stop_after=2)

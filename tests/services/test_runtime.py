@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.services.conftest import TINY
+from tests.support import TINY
 
 LEGBOTS = [sys.executable, "-c", "from services.cli.app import main; main()"]
 

@@ -24,8 +24,9 @@ from services.runs import summarize
 from store import ledger as ledgers
 from store.artifacts import Store, open_store
 from store.roots import open_root
-from tests.services.conftest import TINY, Burst
+from tests.services.conftest import Burst
 from tests.store.conftest import BUCKET, s3_options
+from tests.support import TINY
 
 
 def setup(text: str = TINY) -> tuple[str, Problem, Any]:

@@ -6,14 +6,12 @@ import json
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -22,26 +20,9 @@ import zenoh
 from services import streaming as st
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from store.recording import read_recording
+from tests.support import free_endpoint, wait_for
 
 REQ = EvalRequest("r000.default.g0000.c000", "r01", {}, {}, "walk", 1.0).as_dict()
-
-
-def free_endpoint() -> str:
-    """A loopback TCP endpoint nobody listens on (the OS picks the port)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0) -> Any:
-    """Poll ``cond`` until it is truthy (zenoh declarations take a moment to propagate)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = cond()
-        if v:
-            return v
-        time.sleep(0.01)
-    return cond()
 
 
 def drain(sub: st.StreamSubscriber, enough: Callable[[list[st.Event]], bool],
@@ -56,20 +37,12 @@ def drain(sub: st.StreamSubscriber, enough: Callable[[list[st.Event]], bool],
 
 
 @pytest.fixture
-def hub() -> Iterator[st.RunStream]:
-    with st.RunStream("run-a", free_endpoint()) as run:
-        yield run
-
-
-@pytest.fixture
-def viewer(hub: st.RunStream) -> Iterator[tuple[zenoh.Session, st.StreamSubscriber]]:
-    s = st.open_client(hub.endpoint)
-    try:
-        sub = st.StreamSubscriber(s, "run-a", frames=256)
-        yield s, sub
-        sub.close()
-    finally:
-        s.close()
+def viewer(zenoh_pair: tuple[st.RunStream, zenoh.Session]
+           ) -> Iterator[tuple[zenoh.Session, st.StreamSubscriber]]:
+    _, s = zenoh_pair
+    sub = st.StreamSubscriber(s, "run-a", frames=256)
+    yield s, sub
+    sub.close()
 
 
 def test_frame_codec_round_trips_float32_poses() -> None:
@@ -278,6 +251,7 @@ import json, sys
 from pathlib import Path
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from store.recording import read_recording
+from tests.support import free_endpoint, wait_for
 from store.ledger import LedgerWriter
 req = EvalRequest.from_dict(json.loads(sys.argv[2]))
 rec = evaluate_request(req, WorkerContext())

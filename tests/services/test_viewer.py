@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import time
 from collections.abc import Iterator
 
@@ -13,12 +12,7 @@ from services import streaming as st
 from services.coordinator import Progress
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from services.viewer import FOLLOW_NEWEST, Viewer
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.support import free_endpoint, free_port
 
 
 def _request(cid: str, freq: float) -> EvalRequest:
@@ -27,9 +21,8 @@ def _request(cid: str, freq: float) -> EvalRequest:
 
 @pytest.fixture
 def hub_and_viewer() -> Iterator[tuple[st.RunStream, Viewer]]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    with st.RunStream("run-v", ep) as hub:
-        v = Viewer(ep, "*", free_port())
+    with st.RunStream("run-v", free_endpoint()) as hub:
+        v = Viewer(hub.endpoint, "*", free_port())
         try:
             yield hub, v
         finally:

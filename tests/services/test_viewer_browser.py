@@ -6,7 +6,6 @@ import base64
 import json
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,17 +22,12 @@ from legbots_core.sim.episode import simulate, task
 from services import streaming as st
 from services.evaluation import EvalRequest, WorkerContext, sim_settings
 from services.viewer import PART_RGB
+from tests.support import free_port
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed "
                                 "(apt-get install chromium; .ci/run installs it)")
 REQ = EvalRequest("r000.default.g0000.c000", "r01", {}, {}, "walk", 1.0).as_dict()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def magenta_pixels(png: Path) -> int:

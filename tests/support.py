@@ -1,0 +1,74 @@
+"""Helpers shared by the tests (plain functions; the fixtures are in the conftest files).
+
+``free_port`` and ``free_endpoint`` take a port the kernel picks on loopback, so tests
+never collide with each other, with a campaign or with a user's viewer.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Callable
+from typing import Any
+
+TINY = """
+[experiment]
+name = "tiny"
+seed = 5
+
+[robot]
+id = "r01"
+[robot.fixed]
+BODY = 20
+L1 = 45
+L2 = 65
+L3 = 75
+
+[task]
+name = "walk"
+duration_s = 0.3
+
+[gait]
+search = ["z", "freq", "dx", "lH"]
+
+[simulation]
+backlash = false
+
+[optimizer]
+restarts = 0
+popsize = 4
+
+[budget]
+max_evaluations = 15
+
+[workers]
+count = 2
+
+[streaming]
+enabled = false
+"""
+"""Four gait parameters on a fixed r01, 0.3 s episodes: generations of 5, 4 and 4 (x0
+re-injected into the first), then a closing generation spends the last 2 of the 15."""
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port nothing listens on now on ``host`` (the kernel's pick)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def free_endpoint() -> str:
+    """A loopback zenoh TCP endpoint nobody listens on (``tcp/127.0.0.1:<port>``)."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0) -> Any:
+    """Poll ``cond`` until it is truthy or the timeout; returns its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = cond()
+        if v:
+            return v
+        time.sleep(0.01)
+    return cond()
