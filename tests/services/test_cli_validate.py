@@ -2,9 +2,10 @@
 
 The property tests mutate a valid experiment (drop a key, change a type, add an
 unknown key, inject an out-of-range number, garble the TOML) and require that the
-CLI never shows a traceback: exit status 0 (the mutation happened to be valid)
-or 2 with a message naming the mutated key (or, for garbled text, a key or the
-TOML syntax error).
+CLI never shows a traceback, and that it accepts exactly the mutations that leave a
+valid file: each test states which those are (dropping an optional key, a number in
+range), and any other must exit 2 with a message naming the mutated key (or, for
+garbled text, a key or the TOML syntax error). A broken file accepted fails the test.
 """
 
 from __future__ import annotations
@@ -274,13 +275,22 @@ def mutated(path: tuple[str, ...], value: Any = None, drop: bool = False) -> dic
     return doc
 
 
-def check(workdir: Path, text: str, path: tuple[str, ...] | None) -> None:
+def check(workdir: Path, text: str, path: tuple[str, ...] | None, valid: bool = False) -> None:
+    """Validate ``text``: accepted (exit 0) if ``valid``, else exit 2 naming ``path``.
+
+    ``path`` None is garbled text, whose validity the test cannot know: it may be
+    accepted only if it still is TOML."""
     f = workdir / "prop.toml"
     f.write_text(text)
     code, out = run(f)
     assert code in (0, 2), out
-    if code == 0:
+    if valid:
+        assert code == 0, (path, out)
         return
+    if path is None and code == 0:
+        tomllib.loads(text)  # accepted garbled text must at least be valid TOML
+        return
+    assert code == 2, (path, "a broken file was accepted")
     assert out.startswith("error: "), out
     if path is None:  # garbled text: a syntax error or some key
         key_path = r'(?:[^\s"]|"[^"]*")+'  # parts may be quoted: gait.search." x"
@@ -308,29 +318,41 @@ def _leaf(doc: dict[str, Any], path: tuple[str, ...]) -> Any:
 
 NUMERIC_PATHS = [p for p in ALL_PATHS if isinstance(_leaf(BASE, p), int | float)
                  and not isinstance(_leaf(BASE, p), bool)]
+REQUIRED = {("experiment",), ("experiment", "name"), ("robot",), ("robot", "id"), ("task",),
+            ("task", "name"), ("budget",)}
+"""The keys of BASE a valid experiment cannot do without (every other has a default)."""
+UNBOUNDED_ABOVE = {("optimizer", "tolfun"), ("budget", "max_wall_s")}
+"""Numbers with no upper limit: 1e30 there is a valid (if useless) value."""
+
+
+def _other_type(path: tuple[str, ...], value: Any) -> Any:
+    """``value``, unless it has the leaf's own type or is an int where a float is (TOML's
+    integers are numbers too): then a value no key accepts in that place."""
+    leaf = _leaf(BASE, path)
+    if type(value) is type(leaf) or (type(value) is int and type(leaf) is float):
+        return "text" if isinstance(value, dict | int) else {"k": 1}
+    return value
 
 
 @PROPERTY
 @given(path=st.sampled_from(ALL_PATHS))
-def test_dropping_a_key_never_gives_a_traceback(workdir: Path, path: tuple[str, ...]) -> None:
-    check(workdir, dumps(mutated(path, drop=True)), path)
+def test_dropping_a_key_is_an_error_only_for_a_required_one(workdir: Path,
+                                                            path: tuple[str, ...]) -> None:
+    check(workdir, dumps(mutated(path, drop=True)), path, valid=path not in REQUIRED)
 
 
 @PROPERTY
 @given(path=st.sampled_from(ALL_PATHS), value=OTHER_TYPES)
 def test_a_value_of_another_type_is_named(workdir: Path, path: tuple[str, ...],
                                           value: Any) -> None:
-    if type(value) is type(_leaf(BASE, path)):
-        value = "text" if isinstance(value, dict) else {"k": 1}
-    check(workdir, dumps(mutated(path, value)), path)
+    check(workdir, dumps(mutated(path, _other_type(path, value))), path)
 
 
 @PROPERTY
 @given(table=st.sampled_from(tables(BASE)), name=st.from_regex(r"[a-z][a-z_]{0,10}",
                                                                  fullmatch=True))
 def test_an_unknown_key_is_named(workdir: Path, table: tuple[str, ...], name: str) -> None:
-    if name in _leaf(BASE, table):
-        name += "_x"
+    name += "_zz"  # no key, robot parameter or gait parameter ends so
     check(workdir, dumps(mutated((*table, name), 1)), (*table, name))
 
 
@@ -338,7 +360,8 @@ def test_an_unknown_key_is_named(workdir: Path, table: tuple[str, ...], name: st
 @given(path=st.sampled_from(NUMERIC_PATHS), value=BAD_NUMBERS)
 def test_an_out_of_range_number_is_named(workdir: Path, path: tuple[str, ...],
                                          value: float) -> None:
-    check(workdir, dumps(mutated(path, value)), path)
+    check(workdir, dumps(mutated(path, value)), path,
+          valid=value == 1e30 and path in UNBOUNDED_ABOVE)
 
 
 @PROPERTY
@@ -351,6 +374,11 @@ def test_garbled_toml_never_gives_a_traceback(workdir: Path, data: st.DataObject
         junk = data.draw(st.text(alphabet='[]{}=".,#\n \\abc1-', max_size=3))
         text = text[:i] + junk + text[i + cut:]
     check(workdir, text, None)
+
+
+def test_the_property_check_fails_when_a_broken_file_is_accepted(workdir: Path) -> None:
+    with pytest.raises(AssertionError, match="a broken file was accepted"):
+        check(workdir, BASE_TOML, ("experiment", "name"))  # valid, but said to be broken
 
 
 def test_the_toml_writer_round_trips_the_base() -> None:
