@@ -27,6 +27,7 @@ from typing import Literal
 from legbots_core.errors import ComponentError, GeometryError
 from legbots_core.geometry import csg
 from legbots_core.geometry.massprops import PLA_DENSITY_KG_M3
+from legbots_core.params import quantize
 
 Unit = Literal["mm", "deg", "count", "ratio"]
 UNITS: tuple[Unit, ...] = ("mm", "deg", "count", "ratio")
@@ -73,12 +74,8 @@ class Param:
         return 0.0 if self.unit == "ratio" else 1.0
 
     def quantize(self, value: float) -> float:
-        """Round ``value`` to the step, half away from zero (the paper's cache keys)."""
-        step = self.step
-        if step == 0.0:
-            return float(value)
-        q = math.floor(abs(value) / step + 0.5)
-        return round(math.copysign(q * step, value), 9) if q else 0.0
+        """``value`` rounded to the step, half away from zero (see params.quantize)."""
+        return quantize(value, self.step)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ the per-leg phases of the gait section and the budget against the dimension.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,7 +38,8 @@ class SearchSpace:
     Attributes:
         morphology: searched robot parameters (narrowed ranges), in the robot's order.
         gait: searched controller parameters, in gait_space order.
-        morphology_fixed: every robot parameter not searched: fixed or at its default.
+        morphology_fixed: every robot parameter not searched: fixed or at its default,
+            rounded to the parameter's own quantum.
         gait_fixed: controller parameters held fixed.
         gait_defaults: the robot file's ``[gait]`` values of the controller parameters
             neither searched nor fixed (the others take the controller's defaults in
@@ -63,6 +64,10 @@ class SearchSpace:
     def decode(self, u: ArrayLike) -> tuple[dict[str, float], dict[str, float]]:
         """(robot values, gait values) of a normalized vector, fixed values included.
 
+        Robot values are rounded to each parameter's own quantum (whole mm and
+        degrees; a ratio stays continuous), as the compiler rounds them, so that equal
+        robots give equal requests; gait values are continuous.
+
         Args:
             u: (d,) vector in [0, 1]^d.
 
@@ -73,7 +78,9 @@ class SearchSpace:
         if arr.shape != (self.dimension,):
             self.morphology.denormalize(arr)  # raises with the expected length
         m = self.morphology.dim
-        robot = {**dict(self.morphology_fixed), **self.morphology.denormalize(arr[:m])}
+        searched = self.morphology.denormalize(arr[:m])
+        robot = {**dict(self.morphology_fixed),
+                 **{n: self.morphology[n].quantize(v) for n, v in searched.items()}}
         gait = {**dict(self.gait_defaults), **dict(self.gait_fixed),
                 **self.gait.denormalize(arr[m:])}
         return robot, gait
@@ -83,7 +90,7 @@ def _narrow(spec: ParamSpec, rng: tuple[float, float] | None) -> ParamSpec:
     if rng is None:
         return spec
     low, high = rng
-    return ParamSpec(spec.name, low, high, min(max(spec.default, low), high), spec.unit, spec.doc)
+    return replace(spec, low=low, high=high, default=min(max(spec.default, low), high))
 
 
 def _space(ctx: Context, key: str, search: Search | None, fixed: Fixed,
@@ -118,8 +125,9 @@ def _spec(ctx: Context, key: str, name: str, specs: Mapping[str, ParamSpec],
 
 
 def robot_specs(spec: RobotSpec) -> dict[str, ParamSpec]:
-    """The robot's searchable parameters (those with min < max) as ParamSpecs."""
-    return {p.name: ParamSpec(p.name, p.min, p.max, p.default, p.unit, p.doc)
+    """The robot's searchable parameters (those with min < max) as ParamSpecs, each with
+    its own quantum (``Param.step``)."""
+    return {p.name: ParamSpec(p.name, p.min, p.max, p.default, p.unit, p.doc, p.step)
             for p in spec.params if p.min < p.max}
 
 
@@ -129,7 +137,7 @@ def robot_gait_specs(specs: Mapping[str, ParamSpec], spec: RobotSpec) -> dict[st
     A default outside a searched sub-range is clamped into it (see ``_narrow``).
     """
     return {n: s if n not in spec.gait else
-            ParamSpec(s.name, s.low, s.high, spec.gait[n], s.unit, s.doc)
+            replace(s, default=spec.gait[n])
             for n, s in specs.items()}
 
 
@@ -173,7 +181,7 @@ def bind(exp: Experiment, spec: RobotSpec, n_legs: int, ctx: Context | None = No
                   f"gait parameter for {n_legs} legs")
     held = dict(fixed_morph)
     searched = set(morphology.names)
-    morph_fixed = tuple((p.name, held.get(p.name, p.default)) for p in spec.params
+    morph_fixed = tuple((p.name, p.quantize(held.get(p.name, p.default))) for p in spec.params
                         if p.name not in searched)
     taken = set(gait.names) | {n for n, _ in exp.gait.fixed}
     gait_defaults = tuple((n, v) for n, v in spec.gait.items() if n in specs and n not in taken)

@@ -30,6 +30,25 @@ from legbots_core.errors import LegbotsError
 FloatArray = NDArray[np.float64]
 
 
+def quantize(value: float, step: float) -> float:
+    """``value`` rounded to a whole number of ``step``, half away from zero.
+
+    The one rounding rule of parameters (the paper's cache keys round the same way,
+    docs/facts.md, Optimization): component and robot parameters at build time
+    (:meth:`legbots_core.component.Param.quantize`) and the searched morphology when
+    the optimizer decodes a candidate (:meth:`ParamSpec.quantize`). ``step`` 0 means
+    continuous: the value is returned unchanged (as a float).
+
+    Example:
+        >>> quantize(44.5, 1.0), quantize(-44.5, 1.0), quantize(2.24, 0.1), quantize(0.37, 0.0)
+        (45.0, -45.0, 2.2, 0.37)
+    """
+    if step == 0.0:
+        return float(value)
+    q = math.floor(abs(value) / step + 0.5)
+    return round(math.copysign(q * step, value), 9) if q else 0.0
+
+
 class ParameterError(LegbotsError):
     """A parameter value or name given by the user is not acceptable.
 
@@ -55,6 +74,10 @@ class ParamSpec:
         default: default value, in ``unit``.
         unit: unit of the value (``mm``, ``Hz``, ``rad``, ``1`` for dimensionless).
         doc: one line for listings.
+        quantum: the step a value is rounded to before use, in ``unit`` (see
+            :func:`quantize`); 0, the default, for a continuous parameter (the gait).
+            A robot parameter carries its own (``Param.step``: 1 for mm and degrees,
+            0 for a ratio).
     """
 
     name: str
@@ -63,6 +86,7 @@ class ParamSpec:
     default: float
     unit: str = "1"
     doc: str = ""
+    quantum: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high):
@@ -71,6 +95,10 @@ class ParamSpec:
             raise ValueError(
                 f"parameter {self.name}: default {self.default} outside [{self.low}, {self.high}]"
             )
+
+    def quantize(self, value: float) -> float:
+        """``value`` rounded to the parameter's quantum (:func:`quantize`)."""
+        return quantize(value, self.quantum)
 
     def check(self, value: float) -> float:
         """Return ``value`` as a float if it lies in [low, high].

@@ -3,8 +3,9 @@
 The loop of DESIGN (Coordinator) around :class:`legbots_core.strategy.Strategy`:
 
 1. ``ask()`` the next generation (normalized candidates with content ids);
-2. decode each candidate into morphology (rounded to whole mm by the compiler)
-   and gait values, and into an evaluation request;
+2. decode each candidate into morphology (each parameter rounded to its own
+   quantum, whole mm for lengths, as the compiler rounds it) and gait values, and
+   into an evaluation request;
 3. take results already in the ledger (same memo key: a resumed run re-uses
    finished work), dispatch the rest to the evaluator pool and collect them as
    they complete, matched by candidate id;
@@ -89,9 +90,9 @@ class Problem:
         return self.space.dimension
 
     def decode(self, x: tuple[float, ...]) -> tuple[dict[str, float], dict[str, float]]:
-        """(robot values, gait values) of a normalized vector; morphology in whole units."""
-        robot, gait = self.space.decode(np.asarray(x))
-        return {n: _round_half_away(v) for n, v in robot.items()}, gait
+        """(robot values, gait values) of a normalized vector; morphology rounded to each
+        parameter's quantum (:meth:`legbots_core.experiment_bind.SearchSpace.decode`)."""
+        return self.space.decode(np.asarray(x))
 
     def request(self, c: Candidate) -> EvalRequest:
         """The evaluation request of candidate ``c``."""
@@ -104,11 +105,6 @@ class Problem:
         return ledger_request({"robot": self.robot, "task": self.task,
                                "duration_s": self.duration_s, "simulation": self.simulation,
                                "seed": self.seed}, rec)
-
-
-def _round_half_away(v: float) -> float:
-    """Whole mm (or degrees), half away from zero, as the compiler and the paper's cache."""
-    return math.copysign(math.floor(abs(v) + 0.5), v) + 0.0
 
 
 @dataclass

@@ -15,7 +15,6 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import json
-import math
 import os
 import time
 import traceback
@@ -76,7 +75,8 @@ class EvalRequest:
     Attributes:
         candidate_id: the strategy's id for the candidate.
         robot: corpus id or robot file path.
-        robot_values: morphology parameters (rounded by the compiler).
+        robot_values: morphology parameters, rounded to their quanta by whoever makes
+            the request (``SearchSpace.decode``; a ledger's values already are).
         gait_values: controller parameters.
         task: task name (legbots_core.sim.episode.TASKS).
         duration_s: episode length, s (None: the task's).
@@ -108,9 +108,9 @@ class EvalRequest:
         """sha256 of everything that determines the result (not the candidate id)."""
         d = self.as_dict()
         d.pop("candidate_id")
-        # Whole units, half away from zero, as the compiler rounds (not banker's round()).
-        d["robot_values"] = {k: math.copysign(math.floor(abs(float(v)) + 0.5), float(v)) + 0.0
-                             for k, v in d["robot_values"].items()}
+        # As floats (an int 40 and 40.0 are one value); no rounding here: the values are
+        # rounded once, to each parameter's own quantum, when the request is made.
+        d["robot_values"] = {k: float(v) + 0.0 for k, v in d["robot_values"].items()}
         d["code"] = CODE_VERSION
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import tomllib
@@ -308,6 +309,31 @@ def test_narrowed_ranges_and_fixed_values_shape_the_space(toy: RobotSpec) -> Non
     robot, gait = space.decode(np.ones(space.dimension))
     assert robot == {"BODY": 40.0, "L1": 60.0, "L2": 120.0}
     assert gait == {"freq": 0.5, "x": 3.0, "z": 300.0, "dx": 300.0, "p3": 1.0}
+
+
+RATIO_ROBOT = TOY_ROBOT.replace(
+    "[params]\n", '[params]\nR = { default = 0.5, min = 0, max = 1, unit = "ratio" }\n')
+"""The toy robot with a dimensionless parameter in [0, 1] (a ratio: never rounded)."""
+
+
+def test_a_ratio_parameter_is_decoded_continuously_and_lengths_in_whole_mm() -> None:
+    spec = parse_robot(tomllib.loads(RATIO_ROBOT), "toy.toml")
+    space = bind(parse_experiment(MINIMAL), spec, 4)
+    assert space.morphology.names == ("R", "BODY", "L1", "L2")
+    assert [s.quantum for s in space.morphology.specs] == [0.0, 1.0, 1.0, 1.0]
+    for u in (0.37, 0.5004, 0.81):
+        robot, _ = space.decode(np.full(space.dimension, u))
+        assert robot["R"] == u  # not 0 or 1
+        assert robot["L1"] == math.floor(25 + u * 55 + 0.5)  # whole mm, half away from zero
+        assert spec.resolve(robot) == robot  # what the compiler builds is what was decoded
+
+
+def test_a_fixed_ratio_keeps_its_value_and_a_fixed_length_is_rounded() -> None:
+    spec = parse_robot(tomllib.loads(RATIO_ROBOT), "toy.toml")
+    exp = parse_experiment(MINIMAL.replace('id = "toy"\n', 'id = "toy"\nfixed = { R = 0.25, '
+                                           'BODY = 40.5 }\n'))
+    space = bind(exp, spec, 4)
+    assert dict(space.morphology_fixed) == {"R": 0.25, "BODY": 41.0}
 
 
 def test_checkpoints_add_the_steering_parameters(toy: RobotSpec) -> None:
