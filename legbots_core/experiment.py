@@ -9,7 +9,7 @@ Sections (``experiments/README.md`` lists the examples)::
     [gait]        search; [gait.fixed] NAME = value (e.g. freq = 0.5)
     [simulation]  physics and controller settings; [simulation.servo] servo constants
     [optimizer]   restarts, bipop, popsize, sigma0, tolfun, tolx, elitism, x0
-    [budget]      max_evaluations and/or max_wall_s (at least one)
+    [budget]      max_evaluations and/or max_wall_s (at least one); evaluation_timeout_s
     [workers]     count = N or "auto"
     [store]       root (a directory or an fsspec URL)
     [streaming]   enabled, endpoint, rate_hz, max_wall_hz
@@ -324,9 +324,11 @@ def _optimizer(doc: Table) -> OptimizerSection:
 
 
 def _budget(doc: Table) -> BudgetSection:
-    t = doc.table("budget", ("max_evaluations", "max_wall_s"), required=True)
+    t = doc.table("budget", ("max_evaluations", "max_wall_s", "evaluation_timeout_s"),
+                  required=True)
     b = BudgetSection(t.opt_integer("max_evaluations", low=1, high=10**12),
-                      t.opt_number("max_wall_s", low=0.0, low_open=True))
+                      t.opt_number("max_wall_s", low=0.0, low_open=True),
+                      t.opt_number("evaluation_timeout_s", low=0.0, low_open=True))
     if b.max_evaluations is None and b.max_wall_s is None:
         raise t.ctx.error(MissingKeyError, "budget", "empty budget: give max_evaluations "
                           "(an integer ≥ 1) and/or max_wall_s (seconds > 0)")

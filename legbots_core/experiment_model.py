@@ -118,10 +118,14 @@ class BudgetSection:
     Attributes:
         max_evaluations: total evaluations over all restarts, or None.
         max_wall_s: wall time of the run, s, or None.
+        evaluation_timeout_s: wall time one evaluation may take, s, or None (no limit):
+            a worker still evaluating after it is killed and replaced, and the
+            candidate scores status ``timeout``. Not a budget of its own.
     """
 
     max_evaluations: int | None = None
     max_wall_s: float | None = None
+    evaluation_timeout_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -227,7 +231,8 @@ def to_dict(e: Experiment) -> dict[str, Any]:
                                  "popsize": o.popsize, "sigma0": o.sigma0, "tolfun": o.tolfun,
                                  "tolx": o.tolx, "elitism": o.elitism, "x0": o.x0}),
         "budget": _drop_none({"max_evaluations": b.max_evaluations,
-                              "max_wall_s": b.max_wall_s}),
+                              "max_wall_s": b.max_wall_s,
+                              "evaluation_timeout_s": b.evaluation_timeout_s}),
         "workers": {"count": e.workers},
         "store": _drop_none({"root": e.store_root}),
         "streaming": {"enabled": e.streaming.enabled, "endpoint": e.streaming.endpoint,
@@ -243,11 +248,13 @@ def canonical_json(data: Any) -> str:
 
 def identity(e: Experiment) -> dict[str, Any]:
     """What determines the run's results: :func:`to_dict` without the description, the
-    workers, the store, the streaming and the wall-time limit (the final result does not
-    depend on them), plus the schema version."""
+    workers, the store, the streaming and the wall-time limits (the final result does not
+    depend on them; an evaluation's time limit only decides which of them time out, like
+    the machine's speed), plus the schema version."""
     d = to_dict(e)
     d["experiment"].pop("description", None)
     d["budget"].pop("max_wall_s", None)
+    d["budget"].pop("evaluation_timeout_s", None)
     for key in ("workers", "store", "streaming"):
         d.pop(key)
     d["format"] = FORMAT

@@ -36,7 +36,7 @@ from ray.util.metrics import Counter, Gauge, Histogram
 
 import services
 from legbots_core.errors import LegbotsError
-from legbots_core.scores import PENALTIES, Status
+from legbots_core.scores import Status, penalty
 from services import watchdog
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from services.streaming import StreamError, WorkerStream
@@ -44,6 +44,9 @@ from services.streaming import StreamError, WorkerStream
 NAMESPACE = "legbots"
 LOOPBACK_ENV = {services.RAY_CLUSTER_ENV: "0", "RAY_USAGE_STATS_ENABLED": "0"}
 DEFAULT_DASHBOARD_PORT = 8265
+HANG_ENV = "LEGBOTS_TEST_HANG_CANDIDATE"
+"""Test hook: a worker asked to evaluate the candidate this names sleeps instead, for an
+hour (how the tests make a real actor hang; the pool passes it on to its workers)."""
 FIXED_PORT_ENV = ("DASHBOARD_METRIC_PORT", "AUTOSCALER_METRIC_PORT")
 """Ray's metrics servers of the dashboard and the autoscaler, on fixed ports (44227,
 44217) unless these name others: a second embedded Ray would find them taken."""
@@ -201,6 +204,8 @@ class Evaluator:
 
     def evaluate(self, request: Mapping[str, Any]) -> dict[str, Any]:
         """Run one request (see services.evaluation)."""
+        if os.environ.get(HANG_ENV) and request["candidate_id"] == os.environ[HANG_ENV]:
+            time.sleep(3600.0)  # a hung step, for the pool's timeout (tests only)
         hits, misses = self.ctx.hits, self.ctx.misses
         if self.stream is None:
             rec = evaluate_request(EvalRequest.from_dict(request), self.ctx)
@@ -242,11 +247,12 @@ def _worker_stream(ep: str | None, run_id: str, index: int,
         return None
 
 
-def _failed(request: Mapping[str, Any], error: str) -> dict[str, Any]:
-    """The record of a request whose worker raised or kept dying (not memoized: retried
-    when the run resumes)."""
-    return {"candidate_id": request["candidate_id"], "score": PENALTIES[Status.FAILED],
-            "status": Status.FAILED.value, "terms": {}, "timings_s": {}, "error": error,
+def _failed(request: Mapping[str, Any], error: str,
+            status: Status = Status.FAILED) -> dict[str, Any]:
+    """The record of a request whose worker raised, kept dying or timed out (not memoized:
+    retried when the run resumes)."""
+    return {"candidate_id": request["candidate_id"], "score": penalty(status),
+            "status": status.value, "terms": {}, "timings_s": {}, "error": error,
             "seed": request.get("seed"), "robot_address": None, "memo_key": None}
 
 
@@ -284,6 +290,8 @@ class _Slot:
         pid: process id of the actor's last answer (None: not answered yet).
         call: (pid ref, evaluate ref, request) in flight; the pid call runs first, so
             when it answered, the process that answered took the request.
+        started: monotonic s at which the call's ``pid()`` answered (the evaluation
+            began then; its time limit counts from there), None before.
         down_since: monotonic s since a call failed; None while the actor is usable.
         taken: (request, pid) that was running when the call failed, or None.
         probe: the pid ref sent to find out whether the actor is back.
@@ -295,6 +303,7 @@ class _Slot:
 
     pid: int | None = None
     call: tuple[Any, Any, dict[str, Any]] | None = None
+    started: float | None = None
     down_since: float | None = None
     taken: tuple[dict[str, Any], int] | None = None
     probe: Any = None
@@ -320,14 +329,18 @@ class EvaluatorPool:
     is recorded as failed (a candidate that crashes its worker every time cannot
     stall the run); the default, 12, outlasts a burst of kills that all land on one
     candidate (at the end of a generation only one may be running: the burst test's 8
-    kills in 10 s then hit it each time). Deaths, restarts and retries are reported
-    to ``on_event``.
+    kills in 10 s then hit it each time). An evaluation still running
+    ``timeout_s`` after it began (its ``pid()`` answered) is not waited for: its actor
+    is killed and replaced by a fresh process and the candidate is recorded with
+    status ``timeout`` (not retried: it would hang again), so one hung step cannot
+    stall the run. Deaths, restarts, retries and timeouts are reported to ``on_event``.
 
     Args:
         run_id: names the actors ``<run_id>-eval-<k>`` in the legbots namespace.
         workers: number of actors (one CPU each).
         recycle_after: replace an actor by a fresh process after this many evaluations.
         max_attempts: a request whose worker died this many times is recorded as failed.
+        timeout_s: wall time one evaluation may take, s (None: no limit).
         stream_endpoint: zenoh hub the workers publish live states to (None: no streaming).
         stream_rates: ``rate_hz`` and ``max_wall_hz`` of the workers' frames (the
             experiment's ``[streaming]``; missing: the defaults).
@@ -342,15 +355,20 @@ class EvaluatorPool:
     def __init__(self, run_id: str, workers: int, recycle_after: int = 500,
                  max_attempts: int = 12, stream_endpoint: str | None = None,
                  store_root: str | None = None,
-                 stream_rates: Mapping[str, float] | None = None) -> None:
+                 stream_rates: Mapping[str, float] | None = None,
+                 timeout_s: float | None = None) -> None:
+        if timeout_s is not None and not timeout_s > 0:
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         self.run_id, self.recycle_after, self.max_attempts = run_id, recycle_after, max_attempts
+        self.timeout_s = timeout_s
         self.stream_endpoint = stream_endpoint
         self.stream_rates = dict(stream_rates or {})
         env = {"OPENBLAS_NUM_THREADS": "1"}  # small BLAS calls: threads only contend
         if store_root is not None:
             env["LEGBOTS_STORE"] = str(store_root)
-        if os.environ.get("LEGBOTS_STORE_OPTIONS"):  # an object store's credentials/endpoint
-            env["LEGBOTS_STORE_OPTIONS"] = os.environ["LEGBOTS_STORE_OPTIONS"]
+        for var in ("LEGBOTS_STORE_OPTIONS", HANG_ENV):  # an object store's credentials, a test
+            if os.environ.get(var):
+                env[var] = os.environ[var]
         self.runtime_env: dict[str, Any] = {"env_vars": env}
         self.actors = [self._spawn(k) for k in range(workers)]
         self.slots = [_Slot() for _ in range(workers)]
@@ -390,9 +408,10 @@ class EvaluatorPool:
         (the actor's index): ``died`` (``pid`` of the dead process; ``candidate_id``
         and ``attempt``, its deaths so far, when it was running one), ``restarted``
         (the new ``pid``, ``down_s`` unavailable), ``unavailable`` (a call failed but
-        the process lived: ``pid``, ``candidate_id``) and ``retry`` (``candidate_id``
+        the process lived: ``pid``, ``candidate_id``), ``retry`` (``candidate_id``
         dispatched again to ``worker``: ``attempt``, its dispatches so far, and
-        ``deaths``).
+        ``deaths``) and ``timeout`` (``candidate_id`` ran ``after_s`` on process ``pid``,
+        more than ``timeout_s``: the actor was killed and replaced).
         """
         emit = on_event or (lambda ev: None)
         wanted = {str(r["candidate_id"]): dict(r) for r in requests}
@@ -433,6 +452,11 @@ class EvaluatorPool:
                             if s.probe is not None})
             due = [s.probe_at if s.probe is None else s.probe_sent + PROBE_TIMEOUT_S
                    for s in self.slots if s.down_since is not None]
+            if self.timeout_s is not None:  # when each evaluation began, and its deadline
+                waiting.update({s.call[0]: (k, "started") for k, s in enumerate(self.slots)
+                                if s.call and s.started is None})
+                due += [s.started + self.timeout_s for s in self.slots
+                        if s.call and s.started is not None]
             timeout = max(0.0, min(due) - now) if due else None
             if not waiting:  # every actor waits for its next probe
                 assert timeout is not None, "a request is neither queued nor in flight"
@@ -443,8 +467,15 @@ class EvaluatorPool:
                 k, kind = waiting[ref]
                 if kind == "call":
                     self._collected(k, queue, finish)
+                elif kind == "started":
+                    self.slots[k].started = time.monotonic()
                 else:
                     self._probed(k, finish, emit)
+            if self.timeout_s is not None:
+                for k, s in enumerate(self.slots):
+                    if s.call and s.started is not None \
+                            and time.monotonic() - s.started > self.timeout_s:
+                        self._timed_out(k, finish, emit)
             for s in self.slots:  # a probe lost on the way: send another
                 if s.probe is not None and time.monotonic() - s.probe_sent > PROBE_TIMEOUT_S:
                     s.probe, s.probe_at = None, time.monotonic()
@@ -459,10 +490,39 @@ class EvaluatorPool:
         """Send ``req`` to actor ``k``, after a ``pid()`` that tells which process took it."""
         a, cid = self.actors[k], req["candidate_id"]
         self.slots[k].call = (a.pid.remote(), a.evaluate.remote(req), req)
+        self.slots[k].started = None
         self._sent[cid] = n = self._sent.get(cid, 0) + 1
         if n > 1:
             emit({"event": "retry", "worker": k, "candidate_id": cid, "attempt": n,
                   "deaths": self._deaths.get(cid, 0)})
+
+    def _timed_out(self, k: int, finish: Callable[[int | None, dict[str, Any]], None],
+                   emit: Callable[[dict[str, Any]], None]) -> None:
+        """The evaluation on actor ``k`` passed its time limit: kill the actor (the process
+        may be stuck in native code, beyond any signal Python would see), start a fresh
+        one in its place and record the candidate ``timeout``."""
+        s = self.slots[k]
+        assert s.call is not None and s.started is not None
+        pid_ref, _, req = s.call
+        after_s = time.monotonic() - s.started
+        try:
+            pid: int | None = int(ray.get(pid_ref, timeout=0))
+        except Exception:  # the pid answered (that started the clock), or it was an error
+            pid = None
+        emit({"event": "timeout", "worker": k, "pid": pid, "candidate_id": req["candidate_id"],
+              "after_s": round(after_s, 3)})
+        try:
+            ray.kill(self.actors[k], no_restart=True)
+        except Exception:  # already gone
+            pass
+        self.actors[k] = self._spawn(k)
+        self.slots[k] = _Slot()
+        self.done_by[k] = 0
+        rec = _failed(req, f"the evaluation took more than {self.timeout_s:g} s "
+                           "(budget.evaluation_timeout_s): its worker was replaced",
+                      Status.TIMEOUT)
+        rec.update(timings_s={"total_s": after_s}, worker=k)
+        finish(None, rec)
 
     def _collected(self, k: int, queue: deque[dict[str, Any]],
                    finish: Callable[[int | None, dict[str, Any]], None]) -> None:

@@ -127,7 +127,7 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
     if live is not None:
         console.print(f"live: legbots view --connect {live.endpoint} --run {rid}", highlight=False)
     pool = actors.EvaluatorPool(rid, n, stream_endpoint=live.endpoint if live else None,
-                                store_root=root.url,
+                                store_root=root.url, timeout_s=exp.budget.evaluation_timeout_s,
                                 stream_rates={"rate_hz": exp.streaming.rate_hz,
                                               "max_wall_hz": exp.streaming.max_wall_hz})
     display = Display(rid, exp.budget.max_evaluations)

@@ -34,6 +34,8 @@ FilesArg = Annotated[list[Path], typer.Argument(
 def _budget(b: BudgetSection) -> str:
     parts = [f"{b.max_evaluations} evaluations"] if b.max_evaluations is not None else []
     parts += [f"{b.max_wall_s:g} s"] if b.max_wall_s is not None else []
+    parts += [f"at most {b.evaluation_timeout_s:g} s per evaluation"] \
+        if b.evaluation_timeout_s is not None else []
     return ", ".join(parts)
 
 

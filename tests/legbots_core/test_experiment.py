@@ -257,6 +257,19 @@ def test_an_empty_budget_is_refused() -> None:
         "[budget]") + 1
 
 
+def test_an_evaluation_time_limit_is_positive_round_trips_and_keeps_the_run_id() -> None:
+    timed = MINIMAL.replace("max_evaluations = 100", "max_evaluations = 100\n"
+                            "evaluation_timeout_s = 30")
+    e = parse_experiment(timed)
+    assert e.budget.evaluation_timeout_s == 30.0
+    assert parse_mapping(to_dict(e)) == e
+    assert run_id(e) == run_id(parse_experiment(MINIMAL))
+    with pytest.raises(OutOfRangeError, match=r"budget.evaluation_timeout_s"):
+        parse_experiment(timed.replace("= 30", "= 0"))
+    with pytest.raises(ExperimentError, match="empty budget"):
+        parse_experiment(timed.replace("max_evaluations = 100\n", ""))
+
+
 def test_invalid_toml_gives_the_line() -> None:
     text = MINIMAL.replace('name = "walk"', 'name = walk')
     with pytest.raises(ExperimentSyntaxError, match="invalid TOML") as info:

@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+from legbots_core.scores import Status, penalty
 from services import actors
 from services.evaluation import EvalRequest
 from tests.services.conftest import Burst
@@ -80,3 +81,33 @@ def test_an_actor_killed_for_good_is_replaced(ray_cluster: Any, tmp_path: Path) 
     assert out["c1"]["status"] == "ok"
     assert [e["event"] for e in events] == ["died", "restarted", "retry"]
     assert events[0]["pid"] == pid != events[1]["pid"]
+
+
+@pytest.mark.slow
+def test_a_hung_evaluation_times_out_and_its_actor_is_replaced(
+        ray_cluster: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A real worker sleeps in its evaluation (the test hook): after the time limit the
+    pool kills it, records the candidate ``timeout`` with its penalty, starts a fresh
+    process and runs the rest there."""
+    monkeypatch.setenv(actors.HANG_ENV, "c1")  # the workers get it from the pool
+    pool = actors.EvaluatorPool("hung", 1, store_root=str(tmp_path))
+    events: list[dict[str, Any]] = []
+    try:
+        assert pool.run([request("c0", 0.2)])["c0"]["status"] == "ok"  # compiled: store warm
+        (pid,) = pool.pids()
+        pool.timeout_s = 5.0
+        t0 = time.monotonic()
+        out = pool.run([request("c1", 0.2), request("c2", 0.2), request("c3", 0.2)],
+                       on_event=events.append)
+        took_s = time.monotonic() - t0
+        (new_pid,) = pool.pids()
+    finally:
+        pool.close()
+    assert out["c1"]["status"] == "timeout" and out["c1"]["score"] == penalty(Status.TIMEOUT)
+    assert out["c1"]["memo_key"] is None  # not memoized: a resumed run tries it again
+    assert 5.0 < out["c1"]["timings_s"]["total_s"] < 30.0
+    assert out["c2"]["status"] == out["c3"]["status"] == "ok"
+    assert new_pid != pid
+    timeouts = [e for e in events if e["event"] == "timeout"]
+    assert [(e["candidate_id"], e["pid"]) for e in timeouts] == [("c1", pid)]
+    assert took_s < 60.0, "the pool waited for the hung evaluation"

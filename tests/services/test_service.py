@@ -17,9 +17,11 @@ import pytest
 from legbots_core.experiment_bind import strategy_settings
 from legbots_core.experiment_campaign import parse_runs
 from legbots_core.experiment_model import run_id, simulation_dict
+from legbots_core.scores import Status, penalty
 from services import actors
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
+from services.evaluation import WorkerContext
 from services.runs import summarize
 from store import ledger as ledgers
 from store.artifacts import Store, open_store
@@ -106,6 +108,37 @@ def test_one_and_two_workers_give_the_same_result(ray_cluster: Any, tmp_path: Pa
     two, e2 = run_to_end(tmp_path / "two", 2)
     assert one.best_f == two.best_f and one.best_x == two.best_x
     assert by_id(e1) == by_id(e2)
+
+
+@pytest.mark.slow
+def test_a_hung_evaluation_times_out_and_the_run_goes_on(
+        ray_cluster: Any, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """One candidate of the second generation hangs its worker (the test hook): with
+    ``evaluation_timeout_s`` it scores ``timeout``, the worker is replaced and the run
+    ends with its whole budget, the timeout in the ledger."""
+    text = TINY.replace("max_evaluations = 15", "max_evaluations = 15\nevaluation_timeout_s = 8")
+    (run,) = parse_runs(text, "tiny.toml")
+    assert run.experiment.budget.evaluation_timeout_s == 8.0
+    assert run_id(run.experiment) == setup()[0]  # a time limit is not a new run
+    rid, problem, settings = setup(text)
+    store = str(tmp_path / "store")
+    WorkerContext(store).robot("r01", dict(problem.space.morphology_fixed))  # compiled before
+    hung = "r000.default.g0001.c002"
+    monkeypatch.setenv(actors.HANG_ENV, hung)
+    pool = actors.EvaluatorPool(rid, 2, store_root=store, timeout_s=8.0)
+    try:
+        strategy = Coordinator(rid, problem, settings, pool, tmp_path).run()
+    finally:
+        pool.close()
+    records = ledgers.read(tmp_path, rid).records
+    evals = {r["candidate_id"]: r for r in records if r["type"] == "evaluation"}
+    assert strategy.status.finished and strategy.status.evaluations == len(evals) == 15
+    assert evals[hung]["status"] == "timeout" and evals[hung]["score"] == penalty(Status.TIMEOUT)
+    assert "more than 8 s" in evals[hung]["error"]
+    assert all(e["status"] not in ("timeout", "failed") for cid, e in evals.items()
+               if cid != hung)  # the others ran (after the penalty the search differs)
+    timeouts = [r for r in records if r["type"] == "worker" and r["event"] == "timeout"]
+    assert [(r["candidate_id"], r["generation"]) for r in timeouts] == [(hung, 1)]
 
 
 FAULTS = TINY.replace("duration_s = 0.3", "duration_s = 1.0").replace(
