@@ -96,6 +96,8 @@ class Locator:
                 plain = ".".join(parts)
                 if header.group(1) == "[[":
                     counts[plain] = counts.get(plain, -1) + 1
+                    for sub in [k for k in counts if k.startswith(plain + ".")]:
+                        del counts[sub]  # a new element: its own arrays count from 0
                 table = self._indexed(parts, counts)
                 self.lines.setdefault(".".join(table), number)
                 continue

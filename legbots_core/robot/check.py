@@ -12,8 +12,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from pathlib import Path
 
+from legbots_core import inputs
 from legbots_core.component import Build, Component, Registry
 from legbots_core.errors import ComponentError
+from legbots_core.experiment_reader import Locator, suggestion
 from legbots_core.geometry import csg
 from legbots_core.robot.spec import (
     NodeSpec,
@@ -35,7 +37,8 @@ def _component(spec: RobotSpec, registry: Registry, node: NodeSpec) -> Component
     if comp is None:
         known = ", ".join(sorted(registry)) or "none"
         raise RobotFileError(spec.source, f"{node.key}.component",
-                             f"unknown component {node.component!r} (known: {known})")
+                             f"unknown component {node.component!r}"
+                             f"{suggestion(node.component, registry)} (known: {known})")
     for pname, pv in node.params.items():
         key = f"{node.key}.params.{pname}"
         try:
@@ -125,5 +128,8 @@ def load_robot(path: str | Path, registry: Registry) -> RobotSpec:
             :func:`check_robot`.
     """
     spec = load_robot_file(path)
-    check_robot(spec, registry)
+    try:
+        check_robot(spec, registry)
+    except RobotFileError as e:  # the check does not see the text: find the key's line
+        raise e.located(Locator(inputs.read_text(path))) from None
     return spec

@@ -52,7 +52,7 @@ against a component registry.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -60,6 +60,7 @@ from typing import Any
 from legbots_core import inputs
 from legbots_core.component import UNITS, Param, Unit
 from legbots_core.errors import LegbotsError
+from legbots_core.experiment_reader import Locator, no_lines, suggestion
 from legbots_core.gait import gait_space
 from legbots_core.params import ParameterError
 
@@ -73,18 +74,29 @@ ParamValue = float | str
 class RobotFileError(LegbotsError):
     """A robot file is invalid.
 
+    The message reads ``FILE:LINE: KEY.PATH: what is wrong``, as an experiment file's
+    (the line when the file's text is known: :func:`load_robot_file`).
+
     Attributes:
         source: the file (or a label for text).
         key: the key path of the offending entry (``node[2].params.Height``), or "".
         reason: what is wrong.
+        line: 1-based line of the key in the file, when known.
     """
 
-    def __init__(self, source: str, key: str, reason: str) -> None:
-        where = f"{source}: {key}" if key else source
-        super().__init__(f"{where}: {reason}")
+    def __init__(self, source: str, key: str, reason: str, line: int | None = None) -> None:
+        where = f"{source}:{line}" if line else source
+        super().__init__(f"{where}: {key}: {reason}" if key else f"{where}: {reason}")
         self.source = source
         self.key = key
         self.reason = reason
+        self.line = line
+
+    def located(self, locate: Callable[[str], int | None]) -> RobotFileError:
+        """The same error with the line ``locate`` finds for its key (if it had none)."""
+        if self.line is not None or not self.key:
+            return self
+        return RobotFileError(self.source, self.key, self.reason, locate(self.key))
 
 
 @dataclass(frozen=True)
@@ -154,8 +166,9 @@ class RobotSpec:
         for p in self.params:
             if p.name == name:
                 return p
-        valid = ", ".join(p.name for p in self.params) or "none"
-        raise RobotFileError(self.source, name, f"unknown robot parameter (valid: {valid})")
+        names = [p.name for p in self.params]
+        raise RobotFileError(self.source, name, f"unknown robot parameter"
+                             f"{suggestion(name, names)} (valid: {', '.join(names) or 'none'})")
 
     def node(self, node_id: str) -> NodeSpec:
         """The node ``node_id`` (KeyError if absent)."""
@@ -198,13 +211,19 @@ _CHAIN_KEYS = {"parent", "anchors", "node"}
 
 
 class _Reader:
-    """Typed access to a parsed TOML table with key paths in the errors."""
+    """Typed access to a parsed TOML table with key paths (and their lines) in the errors.
 
-    def __init__(self, source: str) -> None:
+    The lines and the suggestions come from the experiment files' reader
+    (``Locator`` and ``suggestion`` of :mod:`legbots_core.experiment_reader`), so both
+    kinds of file point at a mistake the same way.
+    """
+
+    def __init__(self, source: str, locate: Callable[[str], int | None] = no_lines) -> None:
         self.source = source
+        self.locate = locate
 
     def fail(self, key: str, reason: str) -> RobotFileError:
-        return RobotFileError(self.source, key, reason)
+        return RobotFileError(self.source, key, reason, self.locate(key))
 
     def table(self, value: Any, key: str, allowed: set[str]) -> dict[str, Any]:
         if not isinstance(value, dict):
@@ -212,7 +231,8 @@ class _Reader:
         for k in value:
             if k not in allowed:
                 path = f"{key}.{k}" if key else k
-                raise self.fail(path, f"unknown key (valid: {', '.join(sorted(allowed))})")
+                raise self.fail(path, f"unknown key{suggestion(k, allowed)} "
+                                      f"(valid: {', '.join(sorted(allowed))})")
         return value
 
     def string(self, value: Any, key: str) -> str:
@@ -387,14 +407,21 @@ def _gait(r: _Reader, raw: Any) -> dict[str, float]:
     return check_gait(r.source, values, MAX_LEGS)
 
 
-def parse_robot(data: Mapping[str, Any], source: str = "<robot>") -> RobotSpec:
+def parse_robot(data: Mapping[str, Any], source: str = "<robot>",
+                locate: Callable[[str], int | None] = no_lines) -> RobotSpec:
     """Parse a robot file already read as a TOML table.
+
+    Args:
+        data: the parsed file.
+        source: its name, for the errors.
+        locate: the line of a key path in the file's text (``Locator(text)``), for the
+            errors; by default none.
 
     Raises:
         RobotFileError: unknown key, wrong type, missing entry, default outside
             its range, dangling parameter or node reference, cycle.
     """
-    r = _Reader(source)
+    r = _Reader(source, locate)
     top = r.table(dict(data), "", _TOP_KEYS)
     name = r.string(top.get("name", Path(source).stem), "name")
     raw_params = top.get("params", {})
@@ -411,7 +438,8 @@ def parse_robot(data: Mapping[str, Any], source: str = "<robot>") -> RobotSpec:
         for pname, pv in n.params.items():
             if isinstance(pv, str) and pv not in names:
                 raise r.fail(f"{n.key}.params.{pname}",
-                             f"reference to an undefined robot parameter {pv!r} "
+                             f"reference to an undefined robot parameter {pv!r}"
+                             f"{suggestion(pv, names)} "
                              f"(defined: {', '.join(sorted(names)) or 'none'})")
     gait = _gait(r, top.get("gait", {}))
     return RobotSpec(name, str(top.get("doc", "")), params, _order(r, nodes), source, gait)
@@ -424,8 +452,8 @@ def load_robot_file(path: str | Path) -> RobotSpec:
         RobotFileError: unreadable file, TOML syntax error, or invalid structure.
     """
     try:
-        _, data = inputs.load_toml(path)
+        text, data = inputs.load_toml(path)
     except inputs.InputFileError as e:
         line = f" (line {e.line})" if e.line and "line" not in e.reason else ""
         raise RobotFileError(e.source, "", e.reason + line) from None
-    return parse_robot(data, str(path))
+    return parse_robot(data, str(path), Locator(text))

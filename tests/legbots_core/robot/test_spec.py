@@ -120,7 +120,10 @@ def test_bad_robot_file_names_file_key_and_reason(tmp_path: Path, case: str):
     assert e.source == str(path)
     assert e.key.endswith(key), e.key
     assert reason in e.reason
-    assert str(e).startswith(f"{path}: ")
+    assert e.line is not None, "the key's line (or its table's) is found in the text"
+    assert str(e) == f"{path}:{e.line}: {e.key}: {e.reason}"
+    assert key.rsplit(".", 1)[-1].split("[")[0] in text.splitlines()[e.line - 1] \
+        or text.splitlines()[e.line - 1].lstrip().startswith("[")  # the key or its table
 
 
 @pytest.mark.parametrize("case", sorted(BAD))
@@ -128,6 +131,34 @@ def test_structure_errors_need_no_registry(case: str):
     text, _key, reason = BAD[case]
     with pytest.raises(RobotFileError, match=re.escape(reason)):
         parse_robot(tomllib.loads(text), "x.toml")
+
+
+def test_a_misspelt_key_gets_its_line_and_a_suggestion(tmp_path: Path):
+    path = tmp_path / "typo.toml"
+    text = TOY_ROBOT.replace('id = "foot"', 'id = "foot"\nrange_dge = [-90, 0]')
+    path.write_text(text)
+    with pytest.raises(RobotFileError) as e:
+        load_robot(path, REGISTRY)
+    line = next(i for i, t in enumerate(text.splitlines(), 1) if t.startswith("range_dge"))
+    assert e.value.line == line and e.value.key.endswith(".range_dge")
+    assert "(did you mean 'range_deg'?)" in e.value.reason
+
+
+def test_a_second_chains_nodes_are_located_in_that_chain(tmp_path: Path):
+    """``[[chain.node]]`` counts from 0 again in every ``[[chain]]``."""
+    path = tmp_path / "two.toml"
+    text = TOY_ROBOT.replace('anchors = ["leg1", "leg2", "leg3", "leg4"]',
+                             'anchors = ["leg1", "leg2"]')
+    chain = text[text.index("[[chain]]"):]
+    text += "\n" + chain.replace('["leg1", "leg2"]', '["leg3", "leg4"]').replace(
+        'component = "toy_foot"', 'component = "toy_fot"').replace('id = "', 'id = "r')
+    path.write_text(text)
+    with pytest.raises(RobotFileError) as e:
+        load_robot(path, REGISTRY)
+    lines = text.splitlines()
+    assert e.value.key == "chain[1].node[1].component"
+    assert lines[e.value.line - 1] == 'component = "toy_fot"'
+    assert "(did you mean 'toy_foot'?)" in e.value.reason
 
 
 def test_toml_syntax_error_and_missing_file(tmp_path: Path):
