@@ -60,6 +60,7 @@ from legbots_core.experiment_reader import (
 )
 from legbots_core.gait import gait_space
 from legbots_core.params import ParamSpec
+from legbots_core.ranges import ranges
 from legbots_core.scores import SCORES
 from legbots_core.servo import ServoParams
 from legbots_core.sim.episode import START_STATES, TASKS, SimSettings
@@ -239,47 +240,40 @@ def _gait(doc: Table, checkpoints: bool) -> GaitSection:
     return GaitSection(search, fixed)
 
 
-_PHYSICS: dict[str, tuple[type, float, float, bool]] = {  # key: type, low, high, low open
-    "dt_s": (float, 0.0, 0.01, True), "gravity_m_s2": (float, 0.0, 100.0, False),
-    "friction": (float, 0.0, 10.0, False), "solver_iterations": (int, 1, 10_000, False),
-    "clearance_mm": (float, 0.0, 1000.0, False), "self_collision": (bool, 0, 0, False),
-    "parent_child_collision": (bool, 0, 0, False),
-    "backlash": (bool, 0, 0, False), "backlash_rad": (float, 0.0, 0.5, True),
-    "rotor_inertia_kgm2": (float, 0.0, 1.0, True), "fixed_base": (bool, 0, 0, False),
-}
-_CONTROL: dict[str, tuple[type, float, float, bool]] = {
-    "control_hz": (float, 0.0, 1000.0, True), "max_height_m": (float, 0.0, 1e3, True),
-    "max_speed_m_s": (float, 0.0, 1e3, True), "max_contact_n": (float, 0.0, 1e9, True),
-}
-_SERVO: dict[str, tuple[type, float, float, bool]] = {
-    "gain_per_s": (float, 0.0, 1e4, True), "omega_max_rad_s": (float, 0.0, 1e3, True),
-    "tau_max_nm": (float, 0.0, 100.0, True), "kd_nm_s_rad": (float, 0.0, 100.0, True),
-    "filter_keep": (float, 0.0, 0.999, False), "brake_on_torque": (bool, 0, 0, False),
-}
+# The keys of [simulation] and [simulation.servo] are the settings' fields, and their
+# bounds the ranges the fields declare (legbots_core.ranges): one list, one set of bounds.
+_PHYSICS = tuple(f.name for f in dataclasses.fields(PhysicsSettings))
+_CONTROL = tuple(ranges(SimSettings))
+_SERVO = tuple(f.name for f in dataclasses.fields(ServoParams) if f.name != "dt_s")  # physics'
 
 
-def _values(t: Table, rows: Mapping[str, tuple[type, float, float, bool]],
-            defaults: object) -> dict[str, Any]:
+def _values(t: Table, cls: type, names: tuple[str, ...], defaults: object) -> dict[str, Any]:
+    """The values of ``names`` in ``t``: booleans, or numbers in the ranges ``cls`` declares."""
+    bounds = ranges(cls)
     out: dict[str, Any] = {}
-    for key, (kind, low, high, low_open) in rows.items():
+    for key in names:
         default = getattr(defaults, key)
-        if kind is bool:
+        if isinstance(default, bool):
             out[key] = t.boolean(key, default)
-        elif kind is int:
-            out[key] = t.integer(key, default, low=int(low), high=int(high))
+            continue
+        r = bounds[key]
+        if isinstance(default, int):
+            out[key] = t.integer(key, default, low=None if r.low is None else int(r.low),
+                                 high=None if r.high is None else int(r.high))
         else:
-            out[key] = t.number(key, default, low=low, high=high, low_open=low_open)
+            out[key] = t.number(key, default, low=r.low, high=r.high, low_open=r.low_open,
+                                high_open=r.high_open)
     return out
 
 
 def _simulation(doc: Table) -> SimSettings:
     base = SimSettings()
     t = doc.table("simulation", [*_PHYSICS, *_CONTROL, "ik", "start", OVERLAP_KEY, "servo"])
-    physics = PhysicsSettings(**_values(t, _PHYSICS, base.physics))
+    physics = PhysicsSettings(**_values(t, PhysicsSettings, _PHYSICS, base.physics))
     servo_t = t.table("servo", list(_SERVO))
     servo = dataclasses.replace(base.servo, dt_s=physics.dt_s,
-                                **_values(servo_t, _SERVO, ServoParams()))
-    control = _values(t, _CONTROL, base)
+                                **_values(servo_t, ServoParams, _SERVO, ServoParams()))
+    control = _values(t, SimSettings, _CONTROL, base)
     ik = cast(Literal["dls", "stochastic"], t.string("ik", base.ik, choices=("dls", "stochastic")))
     start = cast(Literal["zero-pose", "posture"], t.string("start", base.start,
                                                            choices=START_STATES))

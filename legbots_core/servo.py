@@ -45,6 +45,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from legbots_core.ranges import check_ranges, ranged
+
 FloatArray = NDArray[np.float64]
 
 
@@ -63,27 +65,16 @@ class ServoParams:
         brake_on_torque: braking rule (see the module docstring); False is docs/facts.md's.
     """
 
-    gain_per_s: float = 30.0
-    omega_max_rad_s: float = 4.0 * math.pi
-    tau_max_nm: float = 0.5
-    kd_nm_s_rad: float = 0.04
-    filter_keep: float = 0.8
-    dt_s: float = 0.001
+    gain_per_s: float = ranged(30.0, 0.0, 1e4, low_open=True)
+    omega_max_rad_s: float = ranged(4.0 * math.pi, 0.0, 1e3, low_open=True)
+    tau_max_nm: float = ranged(0.5, 0.0, 100.0, low_open=True)
+    kd_nm_s_rad: float = ranged(0.04, 0.0, 100.0, low_open=True)
+    filter_keep: float = ranged(0.8, 0.0, 0.999)
+    dt_s: float = ranged(0.001, 0.0, None, low_open=True)
     brake_on_torque: bool = False
 
     def __post_init__(self) -> None:
-        positive = {
-            "gain_per_s": self.gain_per_s,
-            "omega_max_rad_s": self.omega_max_rad_s,
-            "tau_max_nm": self.tau_max_nm,
-            "kd_nm_s_rad": self.kd_nm_s_rad,
-            "dt_s": self.dt_s,
-        }
-        for name, value in positive.items():
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"ServoParams.{name} must be positive, got {value}")
-        if not (0.0 <= self.filter_keep < 1.0):
-            raise ValueError(f"ServoParams.filter_keep must be in [0, 1), got {self.filter_keep}")
+        check_ranges(self, "ServoParams")  # the bounds the experiment files are held to
 
 
 @dataclass(frozen=True, eq=False)

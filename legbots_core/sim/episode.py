@@ -40,6 +40,7 @@ from legbots_core.gait import (
     steer,
     steering_from_values,
 )
+from legbots_core.ranges import check_ranges, ranged
 from legbots_core.robot.kinematics import LegChain, fk, ik_stochastic, leg_chain
 from legbots_core.robot.model import CompiledRobot
 from legbots_core.scores import (
@@ -143,15 +144,16 @@ class SimSettings:
 
     physics: PhysicsSettings = field(default_factory=PhysicsSettings)
     servo: ServoParams = field(default_factory=ServoParams)
-    control_hz: float = 50.0
+    control_hz: float = ranged(50.0, 0.0, 1000.0, low_open=True)
     ik: Literal["dls", "stochastic"] = "dls"
-    max_height_m: float = 2.0
-    max_speed_m_s: float = 20.0
-    max_contact_n: float = 1e4
+    max_height_m: float = ranged(2.0, 0.0, 1e3, low_open=True)
+    max_speed_m_s: float = ranged(20.0, 0.0, 1e3, low_open=True)
+    max_contact_n: float = ranged(1e4, 0.0, 1e9, low_open=True)
     start: Literal["zero-pose", "posture"] = "zero-pose"
     max_start_overlap_mm: float | None = 5.0
 
     def __post_init__(self) -> None:
+        check_ranges(self, "simulation setting")  # the bounds the experiment files are held to
         if self.max_start_overlap_mm is not None and not self.max_start_overlap_mm >= 0.0:
             raise LegbotsError(f"max_start_overlap_mm must be >= 0 or None, got "
                                f"{self.max_start_overlap_mm!r}")

@@ -24,9 +24,9 @@ import numpy as np
 import pybullet as pb
 from numpy.typing import NDArray
 
-from legbots_core.errors import LegbotsError
 from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MM
+from legbots_core.ranges import check_ranges, ranged
 from legbots_core.robot.model import CompiledRobot, Link, matrix
 
 Array = NDArray[np.float64]
@@ -66,27 +66,20 @@ class PhysicsSettings:
         fixed_base: hold the base still in the air (bench tests of the legs).
     """
 
-    dt_s: float = 1e-3
-    gravity_m_s2: float = 9.81
-    friction: float = 0.5
-    solver_iterations: int = 50
-    clearance_mm: float = 10.0
+    dt_s: float = ranged(1e-3, 0.0, 0.01, low_open=True)
+    gravity_m_s2: float = ranged(9.81, 0.0, 100.0)
+    friction: float = ranged(0.5, 0.0, 10.0)
+    solver_iterations: int = ranged(50, 1, 10_000)
+    clearance_mm: float = ranged(10.0, 0.0, 1000.0)
     self_collision: bool = True
     parent_child_collision: bool = False
     backlash: bool = True
-    backlash_rad: float = 0.04
-    rotor_inertia_kgm2: float = REFLECTED_INERTIA_KGM2
+    backlash_rad: float = ranged(0.04, 0.0, 0.5, low_open=True)
+    rotor_inertia_kgm2: float = ranged(REFLECTED_INERTIA_KGM2, 0.0, 1.0, low_open=True)
     fixed_base: bool = False
 
     def __post_init__(self) -> None:
-        checks = {"dt_s": self.dt_s > 0, "gravity_m_s2": self.gravity_m_s2 >= 0,
-                  "friction": self.friction >= 0, "solver_iterations": self.solver_iterations > 0,
-                  "clearance_mm": self.clearance_mm >= 0, "backlash_rad": self.backlash_rad > 0,
-                  "rotor_inertia_kgm2": self.rotor_inertia_kgm2 > 0}
-        for name, ok in checks.items():
-            if not ok:
-                raise LegbotsError(f"physics setting {name} is out of range: "
-                                   f"{getattr(self, name)!r}")
+        check_ranges(self, "physics setting")  # the bounds the experiment files are held to
 
 
 def quaternion_xyzw(rot: Array) -> tuple[float, float, float, float]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import tomllib
@@ -25,8 +26,11 @@ from legbots_core.experiment_reader import (
     UnknownKeyError,
     WrongTypeError,
 )
+from legbots_core.ranges import Range, RangeError, ranges
 from legbots_core.robot import RobotSpec, parse_robot
-from legbots_core.sim.episode import TASKS
+from legbots_core.servo import ServoParams
+from legbots_core.sim.episode import TASKS, SimSettings
+from legbots_core.sim.world import PhysicsSettings
 from tests.legbots_core.robot.toy import TOY_ROBOT
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -268,6 +272,32 @@ def test_an_evaluation_time_limit_is_positive_round_trips_and_keeps_the_run_id()
         parse_experiment(timed.replace("= 30", "= 0"))
     with pytest.raises(ExperimentError, match="empty budget"):
         parse_experiment(timed.replace("max_evaluations = 100\n", ""))
+
+
+def _outside(r: Range) -> list[float]:
+    """Values just outside ``r`` on each bounded side."""
+    out = []
+    if r.low is not None:
+        out.append(r.low if r.low_open else r.low - 1)
+    if r.high is not None:
+        out.append(r.high if r.high_open else r.high + 1)
+    return out
+
+
+@pytest.mark.parametrize(("cls", "section"), [(PhysicsSettings, "simulation"),
+                                              (SimSettings, "simulation"),
+                                              (ServoParams, "simulation.servo")])
+def test_a_files_bounds_are_the_settings_own(cls: type, section: str) -> None:
+    """Every bounded setting refuses the same values in a file and in code."""
+    declared = {n: r for n, r in ranges(cls).items() if (cls, n) != (ServoParams, "dt_s")}
+    assert declared
+    for name, r in declared.items():
+        for bad in _outside(r):
+            interval = re.escape(r.text())
+            with pytest.raises(OutOfRangeError, match=rf"{section}.{name}: .* {interval}"):
+                parse_experiment(with_lines(MINIMAL, section, f"{name} = {bad!r}"))
+            with pytest.raises(RangeError, match=rf"{name} = .* {interval}"):
+                cls(**{name: bad})
 
 
 def test_invalid_toml_gives_the_line() -> None:
