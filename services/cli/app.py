@@ -1,23 +1,115 @@
-"""The ``legbots`` command: one typer app per command group."""
+"""The ``legbots`` command: one typer app per command group, each imported when used.
+
+The root knows every command by name, module and one line of help
+(:data:`COMMANDS`), so ``legbots --help`` and ``legbots --version`` import typer,
+rich and nothing else of legbots' dependencies (no store, simulation, Ray or zenoh:
+well under 0.3 s; ``python -m tests.benchmarks cli`` measures it). Running a command
+imports its own module only, which imports what that command uses.
+``tests/services/test_cli_app.py`` holds the help lines to the commands' own.
+"""
 
 from __future__ import annotations
 
-from typing import Annotated
+import importlib
+from dataclasses import dataclass
+from typing import Annotated, Any
 
+import click
 import typer
 
 from legbots_core import __version__
-from services.cli import (
-    components_cmd,
-    corpus_cmd,
-    evaluate_cmd,
-    live_cmd,
-    runs_cmd,
-    store_cmd,
-    submit_cmd,
-    validate_cmd,
-)
-from services.cli.common import OneLineErrors
+from services.cli.errors import OneLineErrors
+
+
+@dataclass(frozen=True)
+class Lazy:
+    """A command the root loads when it runs.
+
+    Attributes:
+        module: the module that defines it.
+        attr: the typer app (a command group) or the function (a command) in it.
+        help: the first paragraph of its help, for the root's listing.
+    """
+
+    module: str
+    attr: str
+    help: str
+
+
+COMMANDS: dict[str, Lazy] = {
+    "evaluate": Lazy("services.cli.evaluate_cmd", "evaluate",
+                     "Simulate one robot with one gait and print the score terms and a verdict."),
+    "validate": Lazy("services.cli.validate_cmd", "validate",
+                     "Check experiment or campaign files without running them."),
+    "submit": Lazy("services.cli.submit_cmd", "submit",
+                   "Run an experiment; submitting the same experiment again resumes it."),
+    "runs": Lazy("services.cli.runs_cmd", "runs",
+                 "Every run in the store with its status and best score."),
+    "status": Lazy("services.cli.runs_cmd", "status",
+                   "A run's progress: generations, best score over time, failures."),
+    "best": Lazy("services.cli.runs_cmd", "best", "The best evaluation of a run: parameters, "
+                 "score terms, commands to replay and export."),
+    "view": Lazy("services.cli.live_cmd", "view",
+                 "Open the web 3D viewer of live evaluations (http://127.0.0.1:PORT)."),
+    "watch": Lazy("services.cli.live_cmd", "watch",
+                  "Print the progress and the live evaluations of runs as they stream."),
+    "replay": Lazy("services.cli.live_cmd", "replay",
+                   "Re-simulate an evaluation from the run's ledger and publish it for viewers."),
+    "components": Lazy("services.cli.components_cmd", "app",
+                       "Browse and export the parametric component library."),
+    "store": Lazy("services.cli.store_cmd", "app",
+                  "Inspect and maintain the content-addressed artifact store."),
+    "corpus": Lazy("services.cli.corpus_cmd", "app",
+                   "Browse and export the 22-robot corpus (or any robot file)."),
+}
+"""Every command, in the order the root's help lists them."""
+
+
+def load(name: str) -> click.Command:
+    """The click command ``name``, its module imported now."""
+    spec = COMMANDS[name]
+    obj = getattr(importlib.import_module(spec.module), spec.attr)
+    if isinstance(obj, typer.Typer):
+        cmd: click.Command = typer.main.get_group(obj)
+    else:
+        single = typer.Typer()
+        single.command(name)(obj)
+        cmd = typer.main.get_command(single)
+    cmd.name = name
+    return cmd
+
+
+class LazyCommands(OneLineErrors):
+    """The root group: commands from :data:`COMMANDS`, loaded on first use; its help
+    lists them from their help lines without loading any."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._loaded: dict[str, click.Command] = {}
+        self._listing = False
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        """Every command name (see :data:`COMMANDS`)."""
+        return [*COMMANDS, *(n for n in super().list_commands(ctx) if n not in COMMANDS)]
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        """The command (loaded now), or, while the help is written, its listing entry."""
+        if cmd_name not in COMMANDS:
+            return super().get_command(ctx, cmd_name)
+        if self._listing:
+            return click.Command(cmd_name, help=COMMANDS[cmd_name].help)
+        if cmd_name not in self._loaded:
+            self._loaded[cmd_name] = load(cmd_name)
+        return self._loaded[cmd_name]
+
+    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The root's help, listing the commands without importing them."""
+        self._listing = True
+        try:
+            super().format_help(ctx, formatter)
+        finally:
+            self._listing = False
+
 
 app = typer.Typer(
     name="legbots",
@@ -25,20 +117,8 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
-    cls=OneLineErrors,
+    cls=LazyCommands,
 )
-app.add_typer(components_cmd.app, name="components")
-app.add_typer(store_cmd.app, name="store")
-app.add_typer(corpus_cmd.app, name="corpus")
-app.command("evaluate")(evaluate_cmd.evaluate)
-app.command("validate")(validate_cmd.validate)
-app.command("submit")(submit_cmd.submit)
-app.command("runs")(runs_cmd.runs)
-app.command("status")(runs_cmd.status)
-app.command("best")(runs_cmd.best)
-app.command("view")(live_cmd.view)
-app.command("watch")(live_cmd.watch)
-app.command("replay")(live_cmd.replay)
 
 
 def _version(value: bool) -> None:
