@@ -17,17 +17,58 @@ the rotor angle, as the paper's motor measured its own hinge.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as pb
 from numpy.typing import NDArray
 
 from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MM
 from legbots_core.ranges import check_ranges, ranged
 from legbots_core.robot.model import CompiledRobot, Link, matrix
+
+
+@contextlib.contextmanager
+def _quiet_stdio() -> Iterator[None]:
+    """File descriptors 1 and 2 on /dev/null for the block, C's buffers flushed there.
+
+    pybullet's C code prints ``pybullet build time: ...`` with printf (on stdout or
+    stderr, depending on the build) when the module loads and when a client connects:
+    in the middle of a command's output, its ``--json`` or its one-line errors.
+    Python's own streams are flushed first, so nothing of theirs is lost.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        saved = [os.dup(1), os.dup(2)]
+    except OSError:  # no standard streams at all: nothing to keep clean
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            try:
+                yield
+            finally:
+                _LIBC.fflush(None)
+    finally:
+        for fd, copy in zip((1, 2), saved, strict=True):
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+_LIBC = ctypes.CDLL(None)
+
+with _quiet_stdio():
+    import pybullet as pb
+
 
 Array = NDArray[np.float64]
 
@@ -213,7 +254,8 @@ class World:
         self.robot, self.settings = robot, settings
         self.n_joints = len(robot.joints)
         self._q0 = np.zeros(self.n_joints) if q0 is None else np.asarray(q0, dtype=np.float64)
-        self._c: int = pb.connect(pb.DIRECT)
+        with _quiet_stdio():  # pybullet prints its build time on every connect
+            self._c: int = pb.connect(pb.DIRECT)
         try:
             self._build(self._q0)
         except BaseException:
