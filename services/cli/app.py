@@ -14,8 +14,8 @@ import importlib
 from dataclasses import dataclass
 from typing import Annotated, Any
 
-import click
 import typer
+from typer.core import TyperCommand
 
 from legbots_core import __version__
 from services.cli.errors import OneLineErrors
@@ -65,12 +65,12 @@ COMMANDS: dict[str, Lazy] = {
 """Every command, in the order the root's help lists them."""
 
 
-def load(name: str) -> click.Command:
-    """The click command ``name``, its module imported now."""
+def load(name: str) -> Any:
+    """The click command ``name`` (typer's click), its module imported now."""
     spec = COMMANDS[name]
     obj = getattr(importlib.import_module(spec.module), spec.attr)
     if isinstance(obj, typer.Typer):
-        cmd: click.Command = typer.main.get_group(obj)
+        cmd: Any = typer.main.get_group(obj)
     else:
         single = typer.Typer()
         single.command(name)(obj)
@@ -85,24 +85,25 @@ class LazyCommands(OneLineErrors):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self._loaded: dict[str, click.Command] = {}
+        self._loaded: dict[str, Any] = {}
         self._listing = False
 
-    def list_commands(self, ctx: click.Context) -> list[str]:
+    # ctx and formatter are typer's click types (typer vendors click): Any, not to name them.
+    def list_commands(self, ctx: Any) -> list[str]:
         """Every command name (see :data:`COMMANDS`)."""
         return [*COMMANDS, *(n for n in super().list_commands(ctx) if n not in COMMANDS)]
 
-    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
         """The command (loaded now), or, while the help is written, its listing entry."""
         if cmd_name not in COMMANDS:
             return super().get_command(ctx, cmd_name)
         if self._listing:
-            return click.Command(cmd_name, help=COMMANDS[cmd_name].help)
+            return TyperCommand(cmd_name, help=COMMANDS[cmd_name].help)
         if cmd_name not in self._loaded:
             self._loaded[cmd_name] = load(cmd_name)
         return self._loaded[cmd_name]
 
-    def format_help(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+    def format_help(self, ctx: Any, formatter: Any) -> None:
         """The root's help, listing the commands without importing them."""
         self._listing = True
         try:
