@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 
 LOCK   := constraints.txt
 
-.PHONY: venv test demo bench lint clean lock
+.PHONY: venv test test-fast demo bench lint clean lock
 
 venv: $(STAMP)
 
@@ -37,6 +37,12 @@ lint: $(STAMP)
 
 test: lint
 	$(BIN)/pytest -q
+
+# The inner loop: ruff, then the tests that need no local Ray and are not end-to-end
+# (-m "not slow and not ray"), stopping at the first failure. `make test` runs them all.
+test-fast: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/pytest -q -x -m "not slow and not ray"
 
 demo: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/legbots submit experiments/quickstart.toml

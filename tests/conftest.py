@@ -59,6 +59,15 @@ def no_default_store(hermetic_store: Path) -> Iterator[None]:
                     f"(outside tests: the user's store); pass a store or use LEGBOTS_STORE")
 
 
+@pytest.hookimpl(tryfirst=True)  # before -m deselects
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark ``ray`` every test that starts (or shares) the local Ray: ``make test-fast``
+    leaves them out with the ``slow`` ones."""
+    for item in items:
+        if "ray_cluster" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.ray)
+
+
 @pytest.fixture
 def tiny_experiment(tmp_path: Path) -> Path:
     """The tiny experiment (tests.support.TINY) written to ``tmp_path/tiny.toml``."""
