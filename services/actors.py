@@ -26,6 +26,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import ray
@@ -82,6 +83,17 @@ class Runtime:
     dashboard_url: str | None
     embedded: bool
     watchdog: subprocess.Popen[bytes] | None = field(default=None, compare=False, repr=False)
+
+
+AUTH_TOKEN_FILE = Path.home() / ".ray" / "auth_token"
+"""Where Ray 2.61 keeps the token its dashboard asks for (docs/ecosystem.md §2)."""
+
+
+def dashboard_line(url: str, token_file: Path = AUTH_TOKEN_FILE) -> str:
+    """``Ray dashboard: URL``, with how to get the token when the dashboard asks for one."""
+    if not token_file.is_file():
+        return f"Ray dashboard: {url}"
+    return f"Ray dashboard: {url}  (it asks for a token: paste the contents of {token_file})"
 
 
 def port_is_free(port: int, host: str = "127.0.0.1") -> bool:

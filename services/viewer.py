@@ -114,10 +114,11 @@ class Replay:
 
 
 class Compiler:
-    """Compiles robots and replays evaluations in the viewer (through the local store)."""
+    """Compiles robots and replays evaluations in the viewer (through the store ``store``,
+    a root; None: ``LEGBOTS_STORE`` or the default)."""
 
-    def __init__(self) -> None:
-        self.ctx = WorkerContext()
+    def __init__(self, store: str | None = None) -> None:
+        self.ctx = WorkerContext(store)
         self._lock = threading.Lock()
 
     def geometry(self, meta: dict[str, Any]) -> st.Geometry:
@@ -167,10 +168,13 @@ class Viewer:
     Args:
         ep: the hub's endpoint.
         run: the run to show, or ``*`` for any.
-        port: HTTP port on 127.0.0.1.
+        port: HTTP port on 127.0.0.1 (taken: viser takes the next free one; the
+            server's ``get_port()`` says which).
+        store: the store robots are compiled and replayed through (None: the default).
     """
 
-    def __init__(self, ep: str, run: str = "*", port: int = 8080) -> None:
+    def __init__(self, ep: str, run: str = "*", port: int = 8080,
+                 store: str | None = None) -> None:
         self.ep, self.run = ep, run
         self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.state = ViewState()
@@ -181,7 +185,7 @@ class Viewer:
         self.geometries: dict[str, st.Geometry | None] = {}  # None: being fetched
         self.failed: dict[str, float] = {}  # robot address -> when its geometry last failed
         self.frames_drawn = 0
-        self.compiler = Compiler()
+        self.compiler = Compiler(store)
         self.best: Replay | None = None
         self.replaying: str | None = None  # the candidate being re-simulated
         self.replay_failed: set[tuple[str, str]] = set()  # (run, candidate)

@@ -35,15 +35,17 @@ EndpointOpt = Annotated[str | None, typer.Option(
 def view(
     connect: EndpointOpt = None,
     run: Annotated[str | None, typer.Option("--run", help="Show only this run.")] = None,
-    port: Annotated[int, typer.Option("--port", help="HTTP port (on 127.0.0.1).")] = 8080,
+    port: Annotated[int, typer.Option("--port", help="HTTP port on 127.0.0.1 (taken: the next "
+                                      "free one; 0: any free one).")] = 8080,
+    store: StoreOpt = None,
 ) -> None:
     """Open the web 3D viewer of live evaluations (http://127.0.0.1:PORT)."""
     from services.viewer import Viewer  # viser loads only for this command
 
     ep = st.endpoint(connect)
-    v = Viewer(ep, st.chunk(run) if run else "*", port)
-    console.print(f"viewer: http://127.0.0.1:{port}/  (zenoh hub {ep}; Ctrl-C stops)",
-                  highlight=False)
+    v = Viewer(ep, st.chunk(run) if run else "*", port, store=store)
+    console.print(f"viewer: http://127.0.0.1:{v.server.get_port()}/  (zenoh hub {ep}; "
+                  "Ctrl-C stops)", highlight=False)
     try:
         v.serve()
     except KeyboardInterrupt:

@@ -121,7 +121,7 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
     console.print(f"run [bold]{rid}[/] ({'resumed' if resumed else 'new'}): {exp.robot.ref}, "
                   f"{exp.task.name}, dimension {space.dimension}, {n} workers", highlight=False)
     if rt.dashboard_url:
-        console.print(f"Ray dashboard: {rt.dashboard_url}", highlight=False)
+        console.print(actors.dashboard_line(rt.dashboard_url), highlight=False)
     console.print(f"run directory: {run_path}", highlight=False)
     live = streaming.open_run_stream(exp.streaming.enabled, rid, exp.streaming.endpoint, stream)
     if live is not None:

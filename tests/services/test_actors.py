@@ -111,3 +111,13 @@ def test_a_hung_evaluation_times_out_and_its_actor_is_replaced(
     timeouts = [e for e in events if e["event"] == "timeout"]
     assert [(e["candidate_id"], e["pid"]) for e in timeouts] == [("c1", pid)]
     assert took_s < 60.0, "the pool waited for the hung evaluation"
+
+
+def test_the_dashboard_line_says_where_the_token_is(tmp_path: Path) -> None:
+    url = "http://127.0.0.1:8265"
+    assert actors.dashboard_line(url, tmp_path / "none") == f"Ray dashboard: {url}"
+    token = tmp_path / "auth_token"
+    token.write_text("secret\n")
+    line = actors.dashboard_line(url, token)
+    assert line.startswith(f"Ray dashboard: {url}  ") and str(token) in line
+    assert "secret" not in line

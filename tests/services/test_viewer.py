@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
 import time
+import urllib.request
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,3 +95,48 @@ def test_a_best_that_cannot_be_replayed_is_skipped_not_fatal(
                  best_request=bad.as_dict())
     _drive(v, hub, p, lambda: ("run-v", bad.candidate_id) in v.replay_failed, timeout_s=30.0)
     assert ("run-v", bad.candidate_id) in v.replay_failed and v.best is None
+
+
+def test_a_taken_port_gives_the_next_free_one_and_the_store_is_the_one_given(
+        tmp_path: Path) -> None:
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        taken = held.getsockname()[1]
+        v = Viewer(free_endpoint(), "*", taken, store=str(tmp_path / "store"))
+        try:
+            assert v.server.get_port() not in (taken, 0)
+            assert v.compiler.ctx.cache.store.root.local == (tmp_path / "store").resolve()
+        finally:
+            v.server.stop()
+
+
+def test_view_prints_the_url_it_listens_on(tmp_path: Path) -> None:
+    """``legbots view`` on a taken port: the URL printed is the one that answers."""
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        taken = held.getsockname()[1]
+        with st.RunStream("run-u", free_endpoint()) as hub:
+            proc = subprocess.Popen(
+                [sys.executable, "-c", "from services.cli.app import main; main()", "view",
+                 "--connect", hub.endpoint, "--port", str(taken), "--store",
+                 str(tmp_path / "store")], stdout=subprocess.PIPE, text=True,
+                env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+            try:
+                assert proc.stdout is not None
+                lines = []
+                while not lines or not lines[-1].startswith("viewer:"):  # after viser's box
+                    lines.append(proc.stdout.readline())
+                    assert lines[-1], "".join(lines)
+                m = re.match(r"viewer: (http://127\.0\.0\.1:(\d+)/)", lines[-1])
+                assert m and int(m.group(2)) != taken, lines
+                page = urllib.request.urlopen(m.group(1), timeout=30).read()
+                assert b"<html" in page.lower()
+            finally:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
