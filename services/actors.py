@@ -17,6 +17,8 @@ takes free ports (the dashboard 8265 when free), and a watchdog
 
 from __future__ import annotations
 
+import logging
+import math
 import os
 import secrets
 import socket
@@ -45,6 +47,9 @@ from services.streaming import StreamError, WorkerStream
 NAMESPACE = "legbots"
 LOOPBACK_ENV = {services.RAY_CLUSTER_ENV: "0", "RAY_USAGE_STATS_ENABLED": "0"}
 DEFAULT_DASHBOARD_PORT = 8265
+STATS_EVERY_S = 5.0
+"""A worker writes its store counters (hits, misses, build time...) to the store at most
+this often, after an evaluation, and when it is closed (``legbots store info`` sums them)."""
 HANG_ENV = "LEGBOTS_TEST_HANG_CANDIDATE"
 """Test hook: a worker asked to evaluate the candidate this names sleeps instead, for an
 hour (how the tests make a real actor hang; the pool passes it on to its workers)."""
@@ -204,6 +209,7 @@ class Evaluator:
         self.stream = _worker_stream(stream_endpoint, run_id, index, stream_rates or {})
         self.ctx = WorkerContext() if self.stream is None else self.stream.context
         self.run_id, self.index = run_id, index
+        self._stats_at = -math.inf  # monotonic s of the last flush of the store counters
         tags = {"run": run_id}
         keys = ("run",)
         self.m_evals = Counter("legbots_evaluations", "Evaluations finished", keys)
@@ -231,15 +237,28 @@ class Evaluator:
             self.m_hits.inc(self.ctx.hits - hits)
         if self.ctx.misses > misses:
             self.m_misses.inc(self.ctx.misses - misses)
+        self._flush_stats()
         rec["worker"] = self.index
         return rec
+
+    def _flush_stats(self, force: bool = False) -> None:
+        """Write the store counters (every STATS_EVERY_S at most, unless ``force``)."""
+        now = time.monotonic()
+        if force or now - self._stats_at >= STATS_EVERY_S:
+            self._stats_at = now
+            try:
+                self.ctx.cache.store.flush_stats()
+            except Exception as e:  # counters are best effort: never fail an evaluation
+                logging.getLogger("legbots.actors").warning("store counters not written: %s", e)
 
     def pid(self) -> int:
         """The worker's process id (the pool's liveness probe; tests kill it)."""
         return os.getpid()
 
     def close(self) -> None:
-        """Close the worker's zenoh session (before the actor is killed)."""
+        """Write the store counters and close the worker's zenoh session (before the actor
+        is killed)."""
+        self._flush_stats(force=True)
         if self.stream is not None:
             self.stream.close()
             self.stream = None

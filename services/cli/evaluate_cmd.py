@@ -80,7 +80,11 @@ def evaluate(
     gait_values.update(load_gait_file(gait) if gait is not None else {})
     gait_values.update(parse_assignments(gait_set, "--gait-set"))
     values = parse_assignments(set_)
-    _, compiled = compile_cached(spec, REGISTRY, StoreCache(open_store(store)), values)
+    the_store = open_store(store)
+    try:
+        _, compiled = compile_cached(spec, REGISTRY, StoreCache(the_store), values)
+    finally:
+        the_store.flush_stats()  # for `legbots store info`
     settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))
     res = simulate(compiled, gait_values, the_task, settings, seed=seed, record=record is not None)
     if record is not None and res.recording is not None:

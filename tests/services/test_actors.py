@@ -13,6 +13,8 @@ import pytest
 from legbots_core.scores import Status, penalty
 from services import actors
 from services.evaluation import EvalRequest
+from store import maintenance
+from store.artifacts import open_store
 from tests.services.conftest import Burst
 
 
@@ -121,3 +123,17 @@ def test_the_dashboard_line_says_where_the_token_is(tmp_path: Path) -> None:
     line = actors.dashboard_line(url, token)
     assert line.startswith(f"Ray dashboard: {url}  ") and str(token) in line
     assert "secret" not in line
+
+
+@pytest.mark.slow
+def test_the_workers_store_counters_reach_store_info(ray_cluster: Any, tmp_path: Path) -> None:
+    """``legbots store info`` sums the counters processes write: the workers write theirs
+    (they read 0 after any number of runs when only ``store compile`` wrote any)."""
+    pool = actors.EvaluatorPool("counted", 1, store_root=str(tmp_path))
+    try:
+        out = pool.run([request("c0", 0.2), request("c1", 0.2)])
+    finally:
+        pool.close()
+    assert {r["status"] for r in out.values()} == {"ok"}
+    stats = maintenance.summary(open_store(tmp_path)).stats
+    assert stats.misses > 0 and stats.bytes_written > 0 and stats.build_s > 0
