@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from legbots_core.errors import LegbotsError
 from store import ledger as ledgers
 from store.ledger import LedgerRoot
 
@@ -37,6 +39,30 @@ class RunSummary:
     failures: int = 0
     history: tuple[dict[str, Any], ...] = ()
     fault: str | None = None
+
+
+def resolve_run(root: LedgerRoot, text: str) -> str:
+    """The run id that ``text`` names: the id itself, or the one run id it begins.
+
+    Raises:
+        LegbotsError: no run begins with ``text`` (with the closest ids, if any), or
+            several do (naming them).
+    """
+    known = ledgers.runs(root)
+    if text in known:
+        return text
+    matches = [r for r in known if r.startswith(text)] if text else []
+    if len(matches) == 1:
+        return matches[0]
+    where = getattr(root, "url", root)
+    if matches:
+        shown = ", ".join(matches[:5]) + (f" and {len(matches) - 5} more" if len(matches) > 5
+                                         else "")
+        raise LegbotsError(f"run {text!r} is ambiguous in {where}: {shown} begin with it")
+    close = difflib.get_close_matches(text, known, n=3, cutoff=0.5)
+    hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
+    raise LegbotsError(f"no run {text!r} in {where}{hint}; `legbots runs` lists "
+                       f"{len(known)} run(s)")
 
 
 def run_status(root: LedgerRoot, run_id: str) -> str:

@@ -22,6 +22,7 @@ from services.evaluation import (
     sim_settings,
     single_blas_thread,
 )
+from services.runs import resolve_run
 from store import ledger as ledgers
 from store.recording import write_recording
 from store.roots import open_root
@@ -191,7 +192,7 @@ def _as_logged(terms: Mapping[str, float]) -> dict[str, Any]:
 
 @user_errors
 def replay(
-    run: Annotated[str, typer.Argument(help="The run id (see the run directory).")],
+    run: Annotated[str, typer.Argument(help="The run id, or its beginning (see `legbots runs`).")],
     eval_id: Annotated[str | None, typer.Option(
         "--eval", help="Candidate id of the evaluation (default: the best).")] = None,
     best: Annotated[bool, typer.Option("--best", help="The best evaluation (default).")] = False,
@@ -212,6 +213,7 @@ def replay(
         raise LegbotsError("--best and --eval exclude each other")
     st.chunk(run)
     root = open_root(store)
+    run = resolve_run(root, run)
     got = ledgers.verify(root, run)
     records = got.records
     if got.fault is not None:  # replay is the independent check: go on, say it is not trusted

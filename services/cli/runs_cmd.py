@@ -11,9 +11,9 @@ from rich.table import Column, Table
 
 from legbots_core.errors import LegbotsError
 from services.cli.common import StoreOpt, console, err_console, existing_root, user_errors
-from services.runs import RunSummary, all_runs, summarize
+from services.runs import RunSummary, all_runs, resolve_run, summarize
 
-RunArg = Annotated[str, typer.Argument(help="Run id (see `legbots runs`).")]
+RunArg = Annotated[str, typer.Argument(help="Run id, or its beginning (see `legbots runs`).")]
 
 
 def _warn_fault(s: RunSummary) -> None:
@@ -52,7 +52,8 @@ def runs(store: StoreOpt = None) -> None:
 @user_errors
 def status(run: RunArg, store: StoreOpt = None) -> None:
     """A run's progress: generations, best score over time, failures."""
-    s = summarize(existing_root(store), run)
+    root = existing_root(store)
+    s = summarize(root, resolve_run(root, run))
     _warn_fault(s)
     console.print(f"[bold]{s.run_id}[/]: {s.status}, {s.evaluations} evaluations in "
                   f"{s.generations} generations, {s.failures} not ok", highlight=False)
@@ -91,7 +92,9 @@ def best(run: RunArg, store: StoreOpt = None,
          as_json: Annotated[bool, typer.Option("--json", help="Machine-readable.")] = False,
          ) -> None:
     """The best evaluation of a run: parameters, score terms, commands to replay and export."""
-    s = summarize(existing_root(store), run)
+    root = existing_root(store)
+    run = resolve_run(root, run)
+    s = summarize(root, run)
     _warn_fault(s)
     if s.best is None:
         raise LegbotsError(f"run {run!r} has no scored evaluation yet")

@@ -116,3 +116,29 @@ def test_status_and_best_warn_of_a_ledger_that_does_not_verify(replayable: Path,
         code, out = cli(cmd, RUN, "--store", str(root))
         assert code == 0, out
         assert f"warning: run {RUN}: ledger" in out and "line 2 (record 1): digest" in out
+
+
+def test_a_run_is_named_by_the_beginning_of_its_id(replayable: Path) -> None:
+    code, out = cli("best", "replay-r", "--store", str(replayable), "--json")
+    assert code == 0 and json.loads(out)["run_id"] == RUN
+    code, out = cli("status", "replay", "--store", str(replayable))
+    assert code == 0 and RUN in out
+    code, out = cli("replay", "replay-", "--best", "--fast", "--no-stream", "--store",
+                    str(replayable))
+    assert code == 0 and "bit-identical" in out, out
+
+
+def test_an_unknown_or_ambiguous_run_is_one_error_line_with_the_candidates(
+        replayable: Path, tmp_path: Path) -> None:
+    code, out = cli("best", "replay-rum", "--store", str(replayable))
+    assert code == 2 and out.startswith("error: no run 'replay-rum'")
+    assert "(did you mean 'replay-run'?)" in out and "Traceback" not in out
+    root = tmp_path / "two"
+    for rid in (RUN, RUN + "-2"):
+        ledgers.run_dir(root, rid).mkdir(parents=True)
+        (ledgers.run_dir(root, rid) / ledgers.LEDGER).write_bytes(
+            (ledgers.run_dir(replayable, RUN) / ledgers.LEDGER).read_bytes())
+    code, out = cli("status", "replay-r", "--store", str(root))
+    assert code == 2 and "is ambiguous" in out and f"{RUN}, {RUN}-2" in out
+    code, out = cli("status", RUN, "--store", str(root))  # a whole id is never ambiguous
+    assert code == 0
