@@ -32,7 +32,7 @@ lock:
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy legbots_core store
+	$(BIN)/mypy legbots_core components store services
 	$(BIN)/lint-imports
 
 test: lint

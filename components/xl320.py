@@ -74,7 +74,7 @@ def servo_models(pose: tf.Matrix | None = None, prefix: str = "servo",
     belong to the child link).
     """
     m = tf.identity() if pose is None else pose
-    male = csg.Anchor(anchor, "male", CONNECTOR)
+    male: csg.Node = csg.Anchor(anchor, "male", CONNECTOR)
     if anchor_turn_deg:
         male = male.transform(tf.rotation_axis_angle((0, 0, 1), anchor_turn_deg))
     body = csg.union(body_shape(), male).transform(m)

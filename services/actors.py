@@ -143,7 +143,7 @@ def connect(address: str | None = None, *, num_cpus: int | None = None, dashboar
         return _start_embedded(num_cpus, dashboard, dashboard_port or None)
     info = ray.init(address=address, namespace=NAMESPACE, log_to_driver=False,
                     configure_logging=False)
-    return Runtime(info.address_info["gcs_address"], info.dashboard_url or None, False)
+    return Runtime(_gcs_address(info), info.dashboard_url or None, False)
 
 
 def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int | None) -> Runtime:
@@ -174,7 +174,12 @@ def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int |
         for var in session_env:
             os.environ.pop(var, None)
     url = info.dashboard_url or None
-    return Runtime(info.address_info["gcs_address"], f"http://{url}" if url else None, True, dog)
+    return Runtime(_gcs_address(info), f"http://{url}" if url else None, True, dog)
+
+
+def _gcs_address(info: Any) -> str:
+    """The GCS address of what ``ray.init`` returned (a RayContext; typed as its base)."""
+    return str(info.address_info["gcs_address"])
 
 
 def cluster_cpus() -> int:
@@ -420,7 +425,8 @@ class EvaluatorPool:
             ray.kill(ray.get_actor(name, namespace=NAMESPACE), no_restart=True)
         except ValueError:
             pass
-        return Evaluator.options(name=name, namespace=NAMESPACE,
+        remote: Any = Evaluator  # an actor class: ray.remote's typing does not say so
+        return remote.options(name=name, namespace=NAMESPACE,
                                  runtime_env=self.runtime_env).remote(
             self.run_id, k, self.stream_endpoint, self.stream_rates)
 

@@ -27,6 +27,7 @@ strategy asks each recorded generation again and is told the recorded values.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -235,7 +236,7 @@ class Coordinator:
             strategy = self._checkpointed(got.records, generations)
         strategy = strategy or Strategy(self.settings)
         for rec in memo.values():
-            self._track_best(rec, lambda r=rec: self.problem.request_of(r).as_dict())
+            self._track_best(rec, functools.partial(self._request_dict, rec))
         self.progress.generation = generations
         self.progress.evaluations = strategy.status.evaluations
         return strategy, memo
@@ -259,6 +260,10 @@ class Coordinator:
                     generations)
         self.rebuilt = reason
         return strategy
+
+    def _request_dict(self, rec: Mapping[str, Any]) -> dict[str, Any]:
+        """The request of the ledger evaluation ``rec``, JSON-native (for viewers)."""
+        return self.problem.request_of(rec).as_dict()
 
     def _track_best(self, rec: Mapping[str, Any],
                     request: Callable[[], dict[str, Any]]) -> None:

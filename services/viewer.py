@@ -273,7 +273,7 @@ class Viewer:
             for h, p in zip(self.links, poses, strict=True):
                 h.position = (float(p[0]), float(p[1]), float(p[2]))
                 h.wxyz = (float(p[6]), float(p[3]), float(p[4]), float(p[5]))
-            self.sim_time.value = round(t_s, 2)
+            self.sim_time.value = round(t_s, 2)  # type: ignore[misc]  # viser: settable
         self.frames_drawn += 1
 
     def _step(self, session: zenoh.Session, sub: st.StreamSubscriber) -> None:
@@ -284,7 +284,7 @@ class Viewer:
         options = (FOLLOW_BEST, FOLLOW_NEWEST, *sorted(self.state.last_frame)[-50:])
         if tuple(self.pick.options) != options:
             self.pick.options = options
-            self.pick.value = picked if picked in options else FOLLOW_BEST
+            self.pick.value = picked if picked in options else FOLLOW_BEST  # type: ignore[misc]
         if picked == FOLLOW_BEST:  # re-simulate only for a user who follows the best
             self._want_best()
         best = self.best if picked == FOLLOW_BEST else None

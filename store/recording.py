@@ -23,11 +23,16 @@ ARRAYS = ("t_s", "link_poses", "joint_rad", "target_rad", "feet")
 class RecordingLike(Protocol):
     """What :func:`write_recording` reads (legbots_core.sim.episode.Recording)."""
 
-    t_s: NDArray[np.float64]
-    link_poses: NDArray[np.float64]
-    joint_rad: NDArray[np.float64]
-    target_rad: NDArray[np.float64]
-    feet: NDArray[np.bool_]
+    @property
+    def t_s(self) -> NDArray[np.float64]: ...
+    @property
+    def link_poses(self) -> NDArray[np.float64]: ...
+    @property
+    def joint_rad(self) -> NDArray[np.float64]: ...
+    @property
+    def target_rad(self) -> NDArray[np.float64]: ...
+    @property
+    def feet(self) -> NDArray[np.bool_]: ...
 
 
 def _json(value: Any) -> Any:

@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 
 from legbots_core.errors import LegbotsError
-from services.cli.errors import (  # noqa: F401  (re-exported for the command modules)
+from services.cli.errors import (  # re-exported for the command modules (__all__)
     USER_ERROR,
     OneLineErrors,
     console,
@@ -21,6 +21,10 @@ from services.cli.errors import (  # noqa: F401  (re-exported for the command mo
 )
 from store import artifacts
 from store.roots import ENV_ROOT, FsspecRoot, LocalRoot, default_root, open_root
+
+__all__ = ["USER_ERROR", "OneLineErrors", "StoreOpt", "console", "err_console",
+           "existing_root", "existing_store", "fail", "open_store", "output_path",
+           "parse_assignments", "print_error", "user_errors"]
 
 StoreOpt = Annotated[str | None, typer.Option(
     "--store", help=f"Store root: a path or an fsspec URL (default: ${ENV_ROOT}, else "
