@@ -27,7 +27,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,9 +39,9 @@ from ray.util.metrics import Counter, Gauge, Histogram
 
 import services
 from legbots_core.errors import LegbotsError
-from legbots_core.scores import Status, penalty
+from legbots_core.scores import Status
 from services import watchdog
-from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+from services.evaluation import EvalRecord, EvalRequest, WorkerContext, evaluate_request
 from services.streaming import StreamError, WorkerStream
 
 NAMESPACE = "legbots"
@@ -225,26 +225,26 @@ class Evaluator:
         for m in (self.m_evals, self.m_seconds, self.m_hits, self.m_misses):
             m.set_default_tags(tags)
 
-    def evaluate(self, request: Mapping[str, Any]) -> dict[str, Any]:
+    def evaluate(self, request: EvalRequest) -> EvalRecord:
         """Run one request (see services.evaluation)."""
-        if os.environ.get(HANG_ENV) and request["candidate_id"] == os.environ[HANG_ENV]:
+        if os.environ.get(HANG_ENV) and request.candidate_id == os.environ[HANG_ENV]:
             time.sleep(3600.0)  # a hung step, for the pool's timeout (tests only)
         hits, misses = self.ctx.hits, self.ctx.misses
         if self.stream is None:
-            rec = evaluate_request(EvalRequest.from_dict(request), self.ctx)
-        else:
-            with self.stream.evaluation(request) as frames:
-                rec = evaluate_request(EvalRequest.from_dict(request), self.ctx, frames.on_frame)
-                frames.end({k: rec.get(k) for k in ("score", "status", "robot_address")})
+            rec = evaluate_request(request, self.ctx)
+        else:  # the wire format is JSON: the request as a dict, the outcome's summary
+            with self.stream.evaluation(request.as_dict()) as frames:
+                rec = evaluate_request(request, self.ctx, frames.on_frame)
+                frames.end({"score": rec.score, "status": rec.status.value,
+                            "robot_address": rec.robot_address})
         self.m_evals.inc()
-        self.m_seconds.observe(rec["timings_s"].get("total_s", 0.0))
+        self.m_seconds.observe(rec.timings_s.get("total_s", 0.0))
         if self.ctx.hits > hits:
             self.m_hits.inc(self.ctx.hits - hits)
         if self.ctx.misses > misses:
             self.m_misses.inc(self.ctx.misses - misses)
         self._flush_stats()
-        rec["worker"] = self.index
-        return rec
+        return replace(rec, worker=self.index)
 
     def _flush_stats(self, force: bool = False) -> None:
         """Write the store counters (every STATS_EVERY_S at most, unless ``force``)."""
@@ -283,13 +283,10 @@ def _worker_stream(ep: str | None, run_id: str, index: int,
         return None
 
 
-def _failed(request: Mapping[str, Any], error: str,
-            status: Status = Status.FAILED) -> dict[str, Any]:
-    """The record of a request whose worker raised, kept dying or timed out (not memoized:
-    retried when the run resumes)."""
-    return {"candidate_id": request["candidate_id"], "score": penalty(status),
-            "status": status.value, "terms": {}, "timings_s": {}, "error": error,
-            "seed": request.get("seed"), "robot_address": None, "memo_key": None}
+def _failed(request: EvalRequest, error: str) -> EvalRecord:
+    """The record of a request whose worker raised or kept dying (not memoized: retried
+    when the run resumes)."""
+    return EvalRecord.not_run(request, Status.FAILED, error)
 
 
 PROBE_FIRST_S = 0.05
@@ -338,10 +335,10 @@ class _Slot:
     """
 
     pid: int | None = None
-    call: tuple[Any, Any, dict[str, Any]] | None = None
+    call: tuple[Any, Any, EvalRequest] | None = None
     started: float | None = None
     down_since: float | None = None
-    taken: tuple[dict[str, Any], int] | None = None
+    taken: tuple[EvalRequest, int] | None = None
     probe: Any = None
     probe_sent: float = 0.0
     probe_at: float = 0.0
@@ -434,10 +431,10 @@ class EvaluatorPool:
         """Process ids of the actors."""
         return list(ray.get([a.pid.remote() for a in self.actors]))
 
-    def run(self, requests: Iterable[Mapping[str, Any]],
-            on_result: Callable[[dict[str, Any]], None] | None = None,
+    def run(self, requests: Iterable[EvalRequest],
+            on_result: Callable[[EvalRecord], None] | None = None,
             on_event: Callable[[dict[str, Any]], None] | None = None
-            ) -> dict[str, dict[str, Any]]:
+            ) -> dict[str, EvalRecord]:
         """Evaluate every request; results by candidate id, each exactly once.
 
         Results are collected as they complete (any order). ``on_event`` receives
@@ -451,12 +448,12 @@ class EvaluatorPool:
         more than ``timeout_s``: the actor was killed and replaced).
         """
         emit = on_event or (lambda ev: None)
-        wanted = {str(r["candidate_id"]): dict(r) for r in requests}
+        wanted = {r.candidate_id: r for r in requests}
         queue = deque(wanted.values())
-        out: dict[str, dict[str, Any]] = {}
+        out: dict[str, EvalRecord] = {}
 
-        def finish(k: int | None, rec: dict[str, Any]) -> None:
-            cid = rec["candidate_id"]
+        def finish(k: int | None, rec: EvalRecord) -> None:
+            cid = rec.candidate_id
             if cid in out or cid not in wanted:
                 return
             out[cid] = rec
@@ -470,7 +467,7 @@ class EvaluatorPool:
             now = time.monotonic()
             for k, s in enumerate(self.slots):
                 if s.down_since is None and s.call is None:
-                    while queue and queue[0]["candidate_id"] in out:
+                    while queue and queue[0].candidate_id in out:
                         queue.popleft()  # recorded failed while it waited
                     if queue:
                         self._dispatch(k, queue.popleft(), emit)
@@ -522,10 +519,10 @@ class EvaluatorPool:
         self._recycle()
         return out
 
-    def _dispatch(self, k: int, req: dict[str, Any],
+    def _dispatch(self, k: int, req: EvalRequest,
                   emit: Callable[[dict[str, Any]], None]) -> None:
         """Send ``req`` to actor ``k``, after a ``pid()`` that tells which process took it."""
-        a, cid = self.actors[k], req["candidate_id"]
+        a, cid = self.actors[k], req.candidate_id
         self.slots[k].call = (a.pid.remote(), a.evaluate.remote(req), req)
         self.slots[k].started = None
         self._sent[cid] = n = self._sent.get(cid, 0) + 1
@@ -533,7 +530,7 @@ class EvaluatorPool:
             emit({"event": "retry", "worker": k, "candidate_id": cid, "attempt": n,
                   "deaths": self._deaths.get(cid, 0)})
 
-    def _timed_out(self, k: int, finish: Callable[[int | None, dict[str, Any]], None],
+    def _timed_out(self, k: int, finish: Callable[[int | None, EvalRecord], None],
                    emit: Callable[[dict[str, Any]], None]) -> None:
         """The evaluation on actor ``k`` passed its time limit: kill the actor (the process
         may be stuck in native code, beyond any signal Python would see), start a fresh
@@ -546,7 +543,7 @@ class EvaluatorPool:
             pid: int | None = int(ray.get(pid_ref, timeout=0))
         except Exception:  # the pid answered (that started the clock), or it was an error
             pid = None
-        emit({"event": "timeout", "worker": k, "pid": pid, "candidate_id": req["candidate_id"],
+        emit({"event": "timeout", "worker": k, "pid": pid, "candidate_id": req.candidate_id,
               "after_s": round(after_s, 3)})
         try:
             ray.kill(self.actors[k], no_restart=True)
@@ -555,14 +552,13 @@ class EvaluatorPool:
         self.actors[k] = self._spawn(k)
         self.slots[k] = _Slot()
         self.done_by[k] = 0
-        rec = _failed(req, f"the evaluation took more than {self.timeout_s:g} s "
-                           "(budget.evaluation_timeout_s): its worker was replaced",
-                      Status.TIMEOUT)
-        rec.update(timings_s={"total_s": after_s}, worker=k)
-        finish(None, rec)
+        rec = EvalRecord.not_run(req, Status.TIMEOUT, f"the evaluation took more than "
+                                 f"{self.timeout_s:g} s (budget.evaluation_timeout_s): its "
+                                 "worker was replaced", {"total_s": after_s})
+        finish(None, replace(rec, worker=k))
 
-    def _collected(self, k: int, queue: deque[dict[str, Any]],
-                   finish: Callable[[int | None, dict[str, Any]], None]) -> None:
+    def _collected(self, k: int, queue: deque[EvalRequest],
+                   finish: Callable[[int | None, EvalRecord], None]) -> None:
         """The call in flight on actor ``k`` ended: a record, or the actor is down."""
         s = self.slots[k]
         assert s.call is not None
@@ -592,7 +588,7 @@ class EvaluatorPool:
         finish(k, rec)
 
     def _probed(self, k: int,
-                finish: Callable[[int | None, dict[str, Any]], None],
+                finish: Callable[[int | None, EvalRecord], None],
                 emit: Callable[[dict[str, Any]], None]) -> None:
         """A probe of the unavailable actor ``k`` answered: back (and was it a death?) or not."""
         s = self.slots[k]
@@ -610,7 +606,7 @@ class EvaluatorPool:
             self._died(k, s.pid, finish, emit)
         elif s.taken is not None:  # the process lived: a call error, not the request's death
             req = s.taken[0]
-            cid = req["candidate_id"]
+            cid = req.candidate_id
             self._errors[cid] = n = self._errors.get(cid, 0) + 1
             emit({"event": "unavailable", "worker": k, "pid": pid, "candidate_id": cid})
             if n >= 4 * self.max_attempts:  # keeps failing on live processes: give up
@@ -627,7 +623,7 @@ class EvaluatorPool:
         s.pid, s.down_since, s.respawns = pid, None, 0
 
     def _died(self, k: int, pid: int,
-              finish: Callable[[int | None, dict[str, Any]], None],
+              finish: Callable[[int | None, EvalRecord], None],
               emit: Callable[[dict[str, Any]], None]) -> None:
         """Process ``pid`` of actor ``k`` died: count it against the request it ran."""
         self.deaths += 1
@@ -637,7 +633,7 @@ class EvaluatorPool:
                   "attempt": None})
             return
         req = s.taken[0]
-        cid = req["candidate_id"]
+        cid = req.candidate_id
         self._deaths[cid] = n = self._deaths.get(cid, 0) + 1
         emit({"event": "died", "worker": k, "pid": pid, "candidate_id": cid, "attempt": n})
         if n >= self.max_attempts:

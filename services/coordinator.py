@@ -32,15 +32,15 @@ import logging
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
 
 from legbots_core.experiment_bind import SearchSpace
-from legbots_core.scores import Status, penalty
+from legbots_core.scores import Status
 from legbots_core.strategy import Candidate, Strategy, StrategySettings
-from services.evaluation import CODE_VERSION, EvalRequest, ledger_request
+from services.evaluation import CODE_VERSION, EvalRecord, EvalRequest, ledger_request
 from store import ledger as ledgers
 from store.ledger import CheckpointError, LedgerCorrupt, LedgerRoot
 
@@ -50,16 +50,16 @@ log = logging.getLogger("legbots.coordinator")
 class Pool(Protocol):
     """What the coordinator needs from an evaluator pool (services.actors.EvaluatorPool).
 
-    ``run`` calls ``on_result`` with each evaluation record as it completes and
-    ``on_event`` with each worker event (a JSON-native dict with ``event`` and
-    ``worker``: a death, a restart, a retry), which the coordinator records as a
-    ``worker`` record of the ledger.
+    ``run`` evaluates typed requests and calls ``on_result`` with each record as it
+    completes and ``on_event`` with each worker event (a JSON-native dict with
+    ``event`` and ``worker``: a death, a restart, a retry, a timeout), which the
+    coordinator records as a ``worker`` record of the ledger.
     """
 
-    def run(self, requests: list[dict[str, Any]],
-            on_result: Callable[[dict[str, Any]], None] | None = None,
+    def run(self, requests: list[EvalRequest],
+            on_result: Callable[[EvalRecord], None] | None = None,
             on_event: Callable[[dict[str, Any]], None] | None = None
-            ) -> dict[str, dict[str, Any]]: ...
+            ) -> dict[str, EvalRecord]: ...
 
     def set_best(self, score: float) -> None: ...
 
@@ -146,11 +146,6 @@ class Progress:
         return max(0, self.max_evaluations - self.evaluations) / self.evals_per_s
 
 
-def _penalized_value(rec: Mapping[str, Any]) -> float:
-    v = math.inf if rec["score"] is None else float(rec["score"])  # the ledger's null: ±inf/NaN
-    return v if math.isfinite(v) else penalty(Status.FAILED)
-
-
 def rebuild_strategy(settings: StrategySettings, problem: Problem,
                      records: tuple[dict[str, Any], ...]) -> Strategy:
     """The strategy after the run's recorded generations, from the ledger alone.
@@ -165,9 +160,9 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
         CheckpointError: a candidate of a recorded generation has no evaluation in the
             ledger (it was written by other code or other settings).
     """
-    evals = [r for r in records if r.get("type") == "evaluation"]
-    by_id = {r["candidate_id"]: r for r in evals}
-    memo = {r["memo_key"]: r for r in evals if r.get("memo_key")}
+    evals = [EvalRecord.from_ledger(r) for r in records if r.get("type") == "evaluation"]
+    by_id = {r.candidate_id: r for r in evals}
+    memo = {r.memo_key: r for r in evals if r.memo_key}
     strategy = Strategy(settings)
     for g in range(sum(r.get("type") == "generation" for r in records)):
         if strategy.finished:
@@ -179,7 +174,7 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
             if rec is None:
                 raise CheckpointError(f"candidate {c.id} of generation {g} has no evaluation "
                                       "in the ledger: the strategy cannot be rebuilt")
-            values[c.id] = _penalized_value(rec)
+            values[c.id] = rec.told
         strategy.tell(values)
     return strategy
 
@@ -216,13 +211,14 @@ class Coordinator:
         """Ask the loop to stop at the next generation boundary (resumable)."""
         self._stop = True
 
-    def _restore(self) -> tuple[Strategy, dict[str, dict[str, Any]]]:
+    def _restore(self) -> tuple[Strategy, dict[str, EvalRecord]]:
         """The strategy from its last checkpoint, and the ledger's evaluations by memo key.
 
         Raises:
             LedgerCorrupt: the ledger's chain does not hold (nothing is resumed from it).
         """
-        memo: dict[str, dict[str, Any]] = {}
+        memo: dict[str, EvalRecord] = {}
+        written: dict[str, dict[str, Any]] = {}  # memo key -> the ledger's evaluation
         generations = 0
         strategy = None
         if self.run_id in ledgers.runs(self.root):
@@ -231,12 +227,13 @@ class Coordinator:
                 raise LedgerCorrupt(self.run_id, got.fault)
             for r in got.records:
                 if r.get("type") == "evaluation" and r.get("memo_key"):
-                    memo[r["memo_key"]] = r
+                    memo[r["memo_key"]] = EvalRecord.from_ledger(r)
+                    written[r["memo_key"]] = r
                 generations += r.get("type") == "generation"
             strategy = self._checkpointed(got.records, generations)
         strategy = strategy or Strategy(self.settings)
-        for rec in memo.values():
-            self._track_best(rec, functools.partial(self._request_dict, rec))
+        for key, rec in memo.items():
+            self._track_best(rec, functools.partial(self._request_dict, written[key]))
         self.progress.generation = generations
         self.progress.evaluations = strategy.status.evaluations
         return strategy, memo
@@ -265,31 +262,17 @@ class Coordinator:
         """The request of the ledger evaluation ``rec``, JSON-native (for viewers)."""
         return self.problem.request_of(rec).as_dict()
 
-    def _track_best(self, rec: Mapping[str, Any],
-                    request: Callable[[], dict[str, Any]]) -> None:
+    def _track_best(self, rec: EvalRecord, request: Callable[[], dict[str, Any]]) -> None:
         """Count a failure; take ``rec`` (and its request, for viewers) if it is the best."""
         p = self.progress
-        if rec["status"] != "ok":
+        if rec.status is not Status.OK:
             p.failures += 1
-            p.not_ok[rec["status"]] = p.not_ok.get(rec["status"], 0) + 1
-        if _penalized_value(rec) < p.best_score:
-            p.best_score = _penalized_value(rec)
-            p.best_terms = dict(rec.get("terms", {}))
-            p.best_candidate = rec["candidate_id"]
+            p.not_ok[rec.status.value] = p.not_ok.get(rec.status.value, 0) + 1
+        if rec.told < p.best_score:
+            p.best_score = rec.told
+            p.best_terms = dict(rec.terms)
+            p.best_candidate = rec.candidate_id
             p.best_request = request()
-
-    def _log(self, log: ledgers.LedgerWriter, rec: Mapping[str, Any], params: Mapping[str, Any],
-             generation: int) -> None:
-        """One evaluation in the ledger: the fields of LedgerWriter.evaluation and the record."""
-        log.append("evaluation", {
-            "candidate_id": rec["candidate_id"], "generation": generation,
-            "params": dict(params), "score": rec["score"], "terms": rec.get("terms", {}),
-            "scores": {"score": rec["score"], **rec.get("terms", {})},
-            "status": rec["status"], "timings_s": rec.get("timings_s", {}),
-            "robot_address": rec.get("robot_address"),
-            "seed": rec.get("seed"), "code_version": rec.get("code_version", CODE_VERSION),
-            "memo_key": rec.get("memo_key"), "worker": rec.get("worker"),
-            "error": rec.get("error")})
 
     def run(self) -> Strategy:
         """Run until the strategy finishes, the budget is used or ``stop()`` is called."""
@@ -311,30 +294,32 @@ class Coordinator:
                 generation = p.generation
                 reqs = {c.id: self.problem.request(c) for c in cands}
                 params = {cid: {**r.robot_values, **r.gait_values} for cid, r in reqs.items()}
-                results: dict[str, Mapping[str, Any]] = {}
+                results: dict[str, EvalRecord] = {}
                 todo = []
                 for cid, req in reqs.items():
                     hit = memo.get(req.memo_key())
                     if hit is not None:
-                        results[cid] = {**hit, "candidate_id": cid}
+                        results[cid] = replace(hit, candidate_id=cid)
                         p.reused += 1
                     else:
-                        todo.append(req.as_dict())
+                        todo.append(req)
 
-                def collected(rec: dict[str, Any], params: dict[str, Any] = params,
+                def collected(rec: EvalRecord, params: dict[str, Any] = params,
                               generation: int = generation,
                               reqs: dict[str, EvalRequest] = reqs) -> None:
                     # Logged as it arrives: a coordinator killed mid-generation loses nothing.
-                    self._log(log, rec, params[rec["candidate_id"]], generation)
-                    if rec.get("memo_key"):  # a worker's failure record may have none
-                        memo[rec["memo_key"]] = rec
-                    p.last_worker = int(rec.get("worker", -1))
-                    if "robot_cache" in rec:
+                    # JSON appears here, where the record is written down.
+                    log.append("evaluation", rec.ledger_fields(generation,
+                                                               params[rec.candidate_id]))
+                    if rec.memo_key:  # a worker's failure record has none
+                        memo[rec.memo_key] = rec
+                    p.last_worker = -1 if rec.worker is None else rec.worker
+                    if rec.robot_cache is not None:
                         p.robot_lookups += 1
-                        p.robot_hits += rec["robot_cache"] == "hit"
+                        p.robot_hits += rec.robot_cache == "hit"
                     p.new_evaluations += 1
                     p.evaluations += 1
-                    self._track_best(rec, reqs[rec["candidate_id"]].as_dict)
+                    self._track_best(rec, reqs[rec.candidate_id].as_dict)
                     p.elapsed_s = time.monotonic() - t0
                     if self.on_progress is not None:
                         self.on_progress(p)
@@ -347,7 +332,7 @@ class Coordinator:
                 if todo:
                     results.update(self.pool.run(todo, on_result=collected,
                                                  on_event=worker_event))
-                values = {cid: _penalized_value(results[cid]) for cid in reqs}
+                values = {cid: results[cid].told for cid in reqs}
                 strategy.tell(values)
                 st = strategy.status
                 p.generation += 1

@@ -1,9 +1,11 @@
-"""The evaluation a worker runs: a plain request in, a plain record out.
+"""The evaluation a worker runs: a typed request in, a typed record out.
 
-Requests and records are JSON-native dicts, so they cross process and machine
-boundaries (Ray, ledgers) without pickling code objects, and their canonical
-form gives the memo key: the same rounded morphology, gait, task, settings and
-seed always give the same evaluation (DESIGN, Coordinator).
+:class:`EvalRequest` and :class:`EvalRecord` are frozen values of plain fields: they
+travel through Ray as they are (no dict in between), and JSON appears only where a
+record is written down (:meth:`EvalRecord.ledger_fields`, the ledger) and read back
+(:meth:`EvalRecord.from_ledger`, ledgers of any age). The request's canonical form
+gives the memo key: the same rounded morphology, gait, task, settings and seed
+always give the same evaluation (DESIGN, Coordinator).
 
 The function is deterministic (a fresh PyBullet world per evaluation) and
 never raises for a bad simulation: an exception while compiling or simulating
@@ -15,12 +17,13 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import json
+import math
 import os
 import time
 import traceback
 from collections import OrderedDict
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +33,7 @@ from components import REGISTRY, corpus
 from legbots_core import __version__
 from legbots_core.robot import CompiledRobot, RobotSpec, compile_cached, from_record
 from legbots_core.robot.record import LazyMeshes
-from legbots_core.scores import PENALTIES, Status
+from legbots_core.scores import Status, penalty
 from legbots_core.servo import ServoParams
 from legbots_core.sim.episode import FrameCallback, SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings
@@ -113,6 +116,82 @@ class EvalRequest:
         d["robot_values"] = {k: float(v) + 0.0 for k, v in d["robot_values"].items()}
         d["code"] = CODE_VERSION
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class EvalRecord:
+    """The outcome of one evaluation: what a worker returns and the ledger keeps.
+
+    Attributes:
+        candidate_id: the request's candidate.
+        score: the score (minimized), or the status's penalty; NaN when a ledger held
+            null (it is then told as ``failed``).
+        status: ok, unstable, infeasible, timeout or failed.
+        terms: every score term by name.
+        timings_s: compile_s, setup_s, sim_s, total_s (those that were measured).
+        robot_address: the robot record it ran, or None (it never got that far).
+        seed: the evaluation's seed.
+        code_version: the code that ran it.
+        memo_key: the request's memo key; None for an outcome that is not the
+            evaluation's (a worker that kept dying, a timeout: tried again on resume).
+        worker: index of the actor that returned it, or None.
+        error: what went wrong (not ok, not simulated), or None.
+        traceback: the last frames of the exception, for ``failed`` (not in the ledger).
+        robot_cache: ``hit`` or ``miss`` of the worker's compiled robots, or None.
+        pid: the worker's process id, or None.
+    """
+
+    candidate_id: str
+    score: float
+    status: Status
+    terms: Mapping[str, float] = field(default_factory=dict)
+    timings_s: Mapping[str, float] = field(default_factory=dict)
+    robot_address: str | None = None
+    seed: int | None = None
+    code_version: str = CODE_VERSION
+    memo_key: str | None = None
+    worker: int | None = None
+    error: str | None = None
+    traceback: str | None = None
+    robot_cache: str | None = None
+    pid: int | None = None
+
+    @staticmethod
+    def not_run(req: EvalRequest, status: Status, error: str,
+                timings_s: Mapping[str, float] | None = None) -> EvalRecord:
+        """The record of a request that produced no evaluation of its own (its worker
+        raised, kept dying or ran out of time): the status's penalty, no memo key."""
+        return EvalRecord(req.candidate_id, penalty(status), status, {}, dict(timings_s or {}),
+                          seed=req.seed, error=error)
+
+    def ledger_fields(self, generation: int, params: Mapping[str, Any]) -> dict[str, Any]:
+        """The ``evaluation`` record of the ledger (JSON-native; its field set is the
+        ledger format's, unchanged)."""
+        return {"candidate_id": self.candidate_id, "generation": generation,
+                "params": dict(params), "score": self.score, "terms": dict(self.terms),
+                "scores": {"score": self.score, **self.terms}, "status": self.status.value,
+                "timings_s": dict(self.timings_s), "robot_address": self.robot_address,
+                "seed": self.seed, "code_version": self.code_version,
+                "memo_key": self.memo_key, "worker": self.worker, "error": self.error}
+
+    @staticmethod
+    def from_ledger(rec: Mapping[str, Any]) -> EvalRecord:
+        """The record an ``evaluation`` of a ledger holds (ledgers of any age: missing
+        fields take their defaults, a null score reads as NaN)."""
+        score, status = rec.get("score"), rec.get("status")
+        known = {s.value for s in Status}
+        return EvalRecord(
+            str(rec["candidate_id"]), math.nan if score is None else float(score),
+            Status(status) if status in known else Status.FAILED, dict(rec.get("terms") or {}),
+            dict(rec.get("timings_s") or {}), rec.get("robot_address"), rec.get("seed"),
+            str(rec.get("code_version") or ""), rec.get("memo_key"), rec.get("worker"),
+            rec.get("error"))
+
+    @property
+    def told(self) -> float:
+        """The value the strategy is told: the score, or the ``failed`` penalty when it is
+        not finite (a ledger's null; NaN never reaches the strategy)."""
+        return self.score if math.isfinite(self.score) else penalty(Status.FAILED)
 
 
 def ledger_request(problem: Mapping[str, Any], rec: Mapping[str, Any]) -> EvalRequest:
@@ -208,30 +287,28 @@ def sim_settings(table: Mapping[str, Any]) -> SimSettings:
 
 
 def evaluate_request(req: EvalRequest, ctx: WorkerContext,
-                     on_frame: FrameCallback | None = None) -> dict[str, Any]:
-    """Run one request; the record is JSON-native and never an exception.
+                     on_frame: FrameCallback | None = None) -> EvalRecord:
+    """Run one request; the outcome is a record, never an exception.
 
     Returns:
-        candidate_id, score, status, terms, timings_s (compile_s, setup_s, sim_s,
-        total_s), robot_address, seed, code_version, pid, memo_key, error (failed only).
+        the record: score, status and terms of the simulation, timings_s (compile_s,
+        setup_s, sim_s, total_s), the robot's address, the memo key; a compile or
+        simulation error is status ``failed`` with its penalty, ``error`` and
+        ``traceback``.
     """
     t0 = time.perf_counter()
-    record: dict[str, Any] = {"candidate_id": req.candidate_id, "seed": req.seed,
-                              "code_version": CODE_VERSION, "pid": os.getpid(),
-                              "memo_key": req.memo_key(), "robot_address": None}
+    base = EvalRecord(req.candidate_id, penalty(Status.FAILED), Status.FAILED, seed=req.seed,
+                      memo_key=req.memo_key(), pid=os.getpid())
     try:
         robot, address, hit = ctx.robot(req.robot, req.robot_values)
-        record["robot_address"] = address
-        record["robot_cache"] = "hit" if hit else "miss"
+        base = replace(base, robot_address=address, robot_cache="hit" if hit else "miss")
         t1 = time.perf_counter()
         settings = sim_settings(req.simulation)
         res = simulate(robot, req.gait_values, task(req.task, req.duration_s), settings,
                        seed=req.seed, on_frame=on_frame)
-        record.update(score=res.score, status=res.status.value, terms=dict(res.terms),
+        rec = replace(base, score=res.score, status=res.status, terms=dict(res.terms),
                       timings_s={"compile_s": t1 - t0, **res.timings})
     except Exception as e:  # a failure is a value (STYLE rule 5)
-        record.update(score=PENALTIES[Status.FAILED], status=Status.FAILED.value, terms={},
-                      timings_s={}, error=f"{type(e).__name__}: {e}",
+        rec = replace(base, error=f"{type(e).__name__}: {e}",
                       traceback=traceback.format_exc(limit=5))
-    record["timings_s"]["total_s"] = time.perf_counter() - t0
-    return record
+    return replace(rec, timings_s={**rec.timings_s, "total_s": time.perf_counter() - t0})

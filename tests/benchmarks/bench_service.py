@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +32,7 @@ from legbots_core.experiment_model import run_id, simulation_dict
 from services import actors
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
-from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+from services.evaluation import EvalRecord, EvalRequest, WorkerContext, evaluate_request
 from tests.benchmarks.common import write
 
 EXPERIMENT = """
@@ -53,7 +54,7 @@ max_evaluations = 200
 N = 10
 
 
-def requests(problem: Problem, n: int) -> list[dict[str, Any]]:
+def requests(problem: Problem, n: int) -> list[EvalRequest]:
     rng = np.random.default_rng(4)
     out = []
     for k in range(n):
@@ -61,7 +62,7 @@ def requests(problem: Problem, n: int) -> list[dict[str, Any]]:
                                             0, 1))
         robot, gait = problem.decode(x)
         out.append(EvalRequest(f"b{k:03d}", problem.robot, robot, gait, problem.task, None,
-                               dict(problem.simulation), 1).as_dict())
+                               dict(problem.simulation), 1))
     return out
 
 
@@ -77,17 +78,16 @@ def schedule_makespan(durations: list[float], workers: int) -> float:
 class InstantPool:
     """Answers every request at once with a precomputed record (coordinator cost only)."""
 
-    def __init__(self, record: dict[str, Any]) -> None:
+    def __init__(self, record: EvalRecord) -> None:
         self.record = record
 
-    def run(self, reqs: list[dict[str, Any]], on_result: Any = None,
+    def run(self, reqs: list[EvalRequest], on_result: Any = None,
             on_event: Any = None) -> dict[str, Any]:
         out = {}
         for r in reqs:
-            rec = {**self.record, "candidate_id": r["candidate_id"],
-                   "memo_key": EvalRequest.from_dict(r).memo_key(),
-                   "score": float(hash(r["candidate_id"]) % 1000) / 1000.0}
-            out[r["candidate_id"]] = rec
+            rec = replace(self.record, candidate_id=r.candidate_id, memo_key=r.memo_key(),
+                          score=float(hash(r.candidate_id) % 1000) / 1000.0)
+            out[r.candidate_id] = rec
             if on_result is not None:
                 on_result(rec)
         return out
@@ -105,12 +105,12 @@ def main(out_dir: Path) -> dict[str, Any]:
     reqs = requests(problem, N)
     with tempfile.TemporaryDirectory() as tmp:
         ctx = WorkerContext(str(Path(tmp) / "store"))
-        evaluate_request(EvalRequest.from_dict(reqs[0]), ctx)  # compile once (warm, as actors)
+        evaluate_request(reqs[0], ctx)  # compile once (warm, as actors)
         t = time.perf_counter()
         serial, durations = [], []
         for r in reqs:
             t1 = time.perf_counter()
-            serial.append(evaluate_request(EvalRequest.from_dict(r), ctx))
+            serial.append(evaluate_request(r, ctx))
             durations.append(time.perf_counter() - t1)
         t_serial = time.perf_counter() - t
         rows = [{"workers": 0, "label": "serial in-process", "wall_s": t_serial,
@@ -121,12 +121,12 @@ def main(out_dir: Path) -> dict[str, Any]:
                 pool = actors.EvaluatorPool(f"bench-{workers}", workers,
                                             store_root=str(Path(tmp) / "store"))
                 actors.wait_until_ready(pool)
-                pool.run([{**reqs[0], "candidate_id": f"warm{k}"} for k in range(workers)])
+                pool.run([replace(reqs[0], candidate_id=f"warm{k}") for k in range(workers)])
                 t = time.perf_counter()
                 got = pool.run(reqs)
                 wall = time.perf_counter() - t
                 pool.close()
-                same = all(got[r["candidate_id"]]["score"] == s["score"]
+                same = all(got[r.candidate_id].score == s.score
                            for r, s in zip(reqs, serial, strict=True))
                 bound = schedule_makespan(durations, workers)
                 rows.append({"workers": workers, "label": f"{workers} actor(s)", "wall_s": wall,
@@ -138,7 +138,7 @@ def main(out_dir: Path) -> dict[str, Any]:
         finally:
             actors.shutdown(rt)
         eval_s = t_serial / N
-        record = dict(serial[0])
+        record = serial[0]
         settings = strategy_settings(exp, space)
         coord = Coordinator(run_id(exp), problem, settings, InstantPool(record), Path(tmp))
         t = time.perf_counter()

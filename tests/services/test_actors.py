@@ -18,8 +18,8 @@ from store.artifacts import open_store
 from tests.services.conftest import Burst
 
 
-def request(cid: str, duration_s: float) -> dict[str, Any]:
-    return EvalRequest(cid, "r01", {}, {}, "walk", duration_s, {"backlash": False}).as_dict()
+def request(cid: str, duration_s: float) -> EvalRequest:
+    return EvalRequest(cid, "r01", {}, {}, "walk", duration_s, {"backlash": False})
 
 
 @pytest.mark.slow
@@ -35,7 +35,7 @@ def test_a_candidate_whose_worker_dies_every_time_is_recorded_failed(ray_cluster
             out = pool.run([request("c0", 3.0)], on_event=events.append)
     finally:
         pool.close()
-    assert out["c0"]["status"] == "failed" and out["c0"]["error"] == "worker died 3 times"
+    assert out["c0"].status.value == "failed" and out["c0"].error == "worker died 3 times"
     died = [e for e in events if e["event"] == "died"]
     assert [(e["candidate_id"], e["attempt"]) for e in died] == [("c0", 1), ("c0", 2), ("c0", 3)]
     assert [e["pid"] for e in died] == burst.killed[:3]
@@ -52,14 +52,14 @@ def test_a_call_that_reaches_a_dead_worker_costs_the_candidate_nothing(ray_clust
     try:
         actors.wait_until_ready(pool)
         (pid,) = pool.pids()
-        assert pool.run([request("c0", 0.2)])["c0"]["status"] == "ok"  # the pool knows the pid
+        assert pool.run([request("c0", 0.2)])["c0"].status.value == "ok"  # the pool knows the pid
         os.kill(pid, signal.SIGKILL)
         time.sleep(0.1)  # dead, not yet restarted
         out = pool.run([request("c1", 0.2)], on_event=events.append)
         (new_pid,) = pool.pids()
     finally:
         pool.close()
-    assert out["c1"]["status"] == "ok", "max_attempts=1: a death of its own would fail it"
+    assert out["c1"].status.value == "ok", "max_attempts=1: a death of its own would fail it"
     kinds = [(e["event"], e.get("candidate_id")) for e in events]
     assert kinds == [("died", None), ("restarted", None), ("retry", "c1")]
     assert events[0]["pid"] == pid and events[1]["pid"] == new_pid != pid
@@ -74,13 +74,13 @@ def test_an_actor_killed_for_good_is_replaced(ray_cluster: Any, tmp_path: Path) 
     pool = actors.EvaluatorPool("gone", 1, store_root=str(tmp_path))
     events: list[dict[str, Any]] = []
     try:
-        assert pool.run([request("c0", 0.2)])["c0"]["status"] == "ok"
+        assert pool.run([request("c0", 0.2)])["c0"].status.value == "ok"
         (pid,) = pool.pids()
         ray.kill(pool.actors[0], no_restart=True)
         out = pool.run([request("c1", 0.2)], on_event=events.append)
     finally:
         pool.close()
-    assert out["c1"]["status"] == "ok"
+    assert out["c1"].status.value == "ok"
     assert [e["event"] for e in events] == ["died", "restarted", "retry"]
     assert events[0]["pid"] == pid != events[1]["pid"]
 
@@ -95,7 +95,7 @@ def test_a_hung_evaluation_times_out_and_its_actor_is_replaced(
     pool = actors.EvaluatorPool("hung", 1, store_root=str(tmp_path))
     events: list[dict[str, Any]] = []
     try:
-        assert pool.run([request("c0", 0.2)])["c0"]["status"] == "ok"  # compiled: store warm
+        assert pool.run([request("c0", 0.2)])["c0"].status.value == "ok"  # compiled: store warm
         (pid,) = pool.pids()
         pool.timeout_s = 5.0
         t0 = time.monotonic()
@@ -105,10 +105,10 @@ def test_a_hung_evaluation_times_out_and_its_actor_is_replaced(
         (new_pid,) = pool.pids()
     finally:
         pool.close()
-    assert out["c1"]["status"] == "timeout" and out["c1"]["score"] == penalty(Status.TIMEOUT)
-    assert out["c1"]["memo_key"] is None  # not memoized: a resumed run tries it again
-    assert 5.0 < out["c1"]["timings_s"]["total_s"] < 30.0
-    assert out["c2"]["status"] == out["c3"]["status"] == "ok"
+    assert out["c1"].status.value == "timeout" and out["c1"].score == penalty(Status.TIMEOUT)
+    assert out["c1"].memo_key is None  # not memoized: a resumed run tries it again
+    assert 5.0 < out["c1"].timings_s["total_s"] < 30.0
+    assert out["c2"].status.value == out["c3"].status.value == "ok"
     assert new_pid != pid
     timeouts = [e for e in events if e["event"] == "timeout"]
     assert [(e["candidate_id"], e["pid"]) for e in timeouts] == [("c1", pid)]
@@ -134,6 +134,6 @@ def test_the_workers_store_counters_reach_store_info(ray_cluster: Any, tmp_path:
         out = pool.run([request("c0", 0.2), request("c1", 0.2)])
     finally:
         pool.close()
-    assert {r["status"] for r in out.values()} == {"ok"}
+    assert {r.status.value for r in out.values()} == {"ok"}
     stats = maintenance.summary(open_store(tmp_path)).stats
     assert stats.misses > 0 and stats.bytes_written > 0 and stats.build_s > 0

@@ -32,13 +32,13 @@ def replayable(tmp_path_factory: pytest.TempPathFactory) -> Path:
     req = EvalRequest("r000.default.g0000.c000", "r01", {"L1": 60.0}, {"freq": 1.7}, "walk",
                       0.3)
     rec = evaluate_request(req, WorkerContext(str(root)))
-    assert rec["status"] == "ok"
+    assert rec.status.value == "ok"
     with LedgerWriter(root, RUN) as log:
         log.append("problem", {"robot": req.robot, "task": req.task,
                                "duration_s": req.duration_s, "simulation": {},
                                "seed": req.seed})
-        log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec["score"],
-                                  "terms": rec["terms"], "status": rec["status"],
+        log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec.score,
+                                  "terms": rec.terms, "status": rec.status.value,
                                   "seed": req.seed, "params": {"L1": 60.0, "freq": 1.7}})
     return root
 

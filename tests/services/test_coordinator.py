@@ -8,11 +8,13 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from components import corpus
 from legbots_core.experiment import parse_experiment
 from legbots_core.experiment_bind import bind, strategy_settings
 from legbots_core.robot import parse_robot
+from legbots_core.scores import Status, penalty
 from services.coordinator import Coordinator, Problem
-from services.evaluation import EvalRequest
+from services.evaluation import EvalRecord, EvalRequest
 from store import ledger as ledgers
 from tests.legbots_core.test_experiment import RATIO_ROBOT
 
@@ -50,16 +52,15 @@ class InProcessPool:
         self.score = score
         self.requests: list[dict[str, Any]] = []
 
-    def run(self, requests: list[dict[str, Any]],
-            on_result: Callable[[dict[str, Any]], None] | None = None,
+    def run(self, requests: list[EvalRequest],
+            on_result: Callable[[EvalRecord], None] | None = None,
             on_event: Callable[[dict[str, Any]], None] | None = None
-            ) -> dict[str, dict[str, Any]]:
+            ) -> dict[str, EvalRecord]:
         out = {}
-        for r in requests:
-            self.requests.append(r)
-            req = EvalRequest.from_dict(r)
-            rec = {"candidate_id": req.candidate_id, "score": self.score(req.robot_values),
-                   "status": "ok", "terms": {}, "memo_key": req.memo_key(), "seed": req.seed}
+        for req in requests:
+            self.requests.append(req.as_dict())
+            rec = EvalRecord(req.candidate_id, self.score(req.robot_values), Status.OK,
+                             memo_key=req.memo_key(), seed=req.seed)
             out[req.candidate_id] = rec
             if on_result is not None:
                 on_result(rec)
@@ -88,3 +89,46 @@ def test_a_ratio_parameter_is_searched_between_its_bounds_not_only_at_0_and_1(
     robots = {(r["params"]["R"], r["params"]["L1"]) for r in recorded}
     assert len({r["memo_key"] for r in recorded}) == len(robots)  # distinct robots, keys
     assert all(spec.resolve(r["robot_values"]) == r["robot_values"] for r in pool.requests)
+
+
+R01_EXPERIMENT = RATIO_EXPERIMENT.replace('search = { R = "full", L1 = "full" }',
+                                          'search = { L1 = "full", L2 = "full" }').replace(
+    "[robot.fixed]\nBODY = 30\nL2 = 60", "[robot.fixed]\nBODY = 20\nL3 = 75").replace(
+    'id = "toy"', 'id = "r01"')
+"""Two morphology parameters of the corpus robot r01 (whose file a resumed run reads)."""
+
+
+def _r01_run(root: Path, pool: InProcessPool) -> Coordinator:
+    exp = parse_experiment(R01_EXPERIMENT)
+    spec = corpus.load("r01")
+    space = bind(exp, spec, 4)
+    return Coordinator("r01-run", Problem("r01", space, seed=exp.seed),
+                       strategy_settings(exp, space), pool, root)
+
+
+def test_a_run_run_again_is_served_from_its_ledger_and_dispatches_nothing(
+        tmp_path: Path) -> None:
+    first = InProcessPool(lambda v: ((v["L1"] - 50) / 100) ** 2 + ((v["L2"] - 80) / 100) ** 2)
+    done = _r01_run(tmp_path, first).run()
+    again = InProcessPool(lambda v: 1e9)  # would show if anything were evaluated again
+    coord = _r01_run(tmp_path, again)
+    strategy = coord.run()
+    assert again.requests == [] and strategy.status == done.status
+    assert coord.progress.best_request["robot_values"]["L1"] == coord.progress.best_request[
+        "robot_values"]["L1"] // 1  # the best's request, rebuilt from the ledger
+
+
+def test_records_round_trip_through_the_ledger_and_old_ledgers_read() -> None:
+    req = EvalRequest("r000.default.g0000.c001", "r01", {"L1": 60.0}, {"freq": 1.5})
+    rec = EvalRecord(req.candidate_id, 12.5, Status.OK, {"x_mm": 3.0}, {"total_s": 0.2},
+                     "ab" * 32, 1, "v1", req.memo_key(), 0, None, robot_cache="hit", pid=7)
+    written = rec.ledger_fields(3, {"L1": 60.0, "freq": 1.5})
+    assert written["scores"] == {"score": 12.5, "x_mm": 3.0} and written["status"] == "ok"
+    assert EvalRecord.from_ledger(written) == EvalRecord(
+        rec.candidate_id, 12.5, Status.OK, {"x_mm": 3.0}, {"total_s": 0.2}, "ab" * 32, 1, "v1",
+        req.memo_key(), 0, None)  # what a worker alone knows is not written down
+    old = EvalRecord.from_ledger({"candidate_id": "c", "score": None, "status": "ok"})
+    assert old.told == penalty(Status.FAILED) and old.memo_key is None
+    timed_out = EvalRecord.not_run(req, Status.TIMEOUT, "too long")
+    assert timed_out.score == timed_out.told == penalty(Status.TIMEOUT)
+    assert timed_out.memo_key is None and timed_out.seed == req.seed

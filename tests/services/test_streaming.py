@@ -76,10 +76,10 @@ def test_frames_decode_to_the_simulated_poses(
                 fp.on_frame(t, poses)
 
             rec = evaluate_request(EvalRequest.from_dict(REQ), ws.context, on_frame=on_frame)
-            fp.end(rec)
+            fp.end({"score": rec.score, "status": rec.status.value})
         events = drain(sub, lambda got: len(got) >= fp.sent, "frame")
     # one frame per 1/30 s slot: ticks at 0.02, 0.04 ... 1.0 s fill the slots 0..30
-    assert rec["status"] == "ok" and fp.sent == len(events) == 31
+    assert rec.status.value == "ok" and fp.sent == len(events) == 31
     for e in events:
         assert e.ev == REQ["candidate_id"] and e.frame is not None
         np.testing.assert_array_equal(e.frame.poses, produced[e.frame.t_s].astype(np.float32))
@@ -131,7 +131,7 @@ def test_a_late_viewer_fetches_the_geometry_and_the_meta(hub: st.RunStream) -> N
         # the evaluation is over; a viewer joins now
         s = st.open_client(hub.endpoint)
         try:
-            geo = wait_for(lambda: st.fetch_geometry(s, rec["robot_address"], 2.0))
+            geo = wait_for(lambda: st.fetch_geometry(s, rec.robot_address, 2.0))
         finally:
             s.close()
     robot, _, _ = WorkerContext().robot("r01", {})
@@ -140,7 +140,7 @@ def test_a_late_viewer_fetches_the_geometry_and_the_meta(hub: st.RunStream) -> N
     for key, mesh in robot.meshes.items():
         np.testing.assert_array_equal(geo.meshes[key][0], mesh.vertices.astype(np.float32))
         np.testing.assert_array_equal(geo.meshes[key][1], mesh.faces)
-    assert fp.meta["robot_address"] == rec["robot_address"] and fp.meta["state"] == "running"
+    assert fp.meta["robot_address"] == rec.robot_address and fp.meta["state"] == "running"
 
 
 def test_liveliness_appears_and_disappears_with_a_run() -> None:
@@ -233,7 +233,7 @@ def test_a_crashing_subscriber_does_not_disturb_the_run(hub: st.RunStream) -> No
             proc.kill()
         proc.wait()
     assert proc.returncode == -signal.SIGKILL and fp.sent > 10
-    assert streamed["score"] == alone["score"] and streamed["terms"] == alone["terms"]
+    assert streamed.score == alone.score and streamed.terms == alone.terms
 
 
 def test_a_second_hub_on_a_taken_endpoint_becomes_a_client(hub: st.RunStream) -> None:
@@ -258,8 +258,8 @@ rec = evaluate_request(req, WorkerContext())
 with LedgerWriter(Path(sys.argv[1]), "replay-run") as log:
     log.append("problem", {"robot": req.robot, "task": req.task, "duration_s": req.duration_s,
                            "simulation": {}, "seed": req.seed})
-    log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec["score"],
-                              "terms": rec["terms"], "status": rec["status"], "seed": req.seed,
+    log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec.score,
+                              "terms": rec.terms, "status": rec.status.value, "seed": req.seed,
                               "params": {**req.robot_values, **req.gait_values}})
 """
 
@@ -308,16 +308,16 @@ def test_evaluator_actors_stream_and_close_their_sessions(
         try:
             actors.wait_until_ready(pool)
             assert wait_for(lambda: st.worker_token("run-a", 0) in st.alive(s))
-            recs = pool.run([REQ])
+            recs = pool.run([EvalRequest.from_dict(REQ)])
             events = drain(sub, lambda got: any(e.data.get("state") == "done" for e in got),
                            "frame", "meta")
-            geo = st.fetch_geometry(s, recs[REQ["candidate_id"]]["robot_address"])
+            geo = st.fetch_geometry(s, recs[REQ["candidate_id"]].robot_address)
         finally:
             pool.close()
         gone = wait_for(lambda: st.worker_token("run-a", 0) not in st.alive(s))
     finally:
         actors.shutdown(rt)
-    assert recs[REQ["candidate_id"]]["status"] == "ok"
+    assert recs[REQ["candidate_id"]].status.value == "ok"
     # 31 slots in 1 s (the rates reach the actor: the default cap would send about 15)
     assert sum(e.kind == "frame" for e in events) >= 25 and geo is not None and gone
 

@@ -62,24 +62,24 @@ def test_the_viewer_replays_the_current_best_exactly_and_switches_to_a_better_on
     first, second = _request("r000.default.g0000.c001", 1.0), _request(
         "r000.default.g0001.c002", 1.5)
     rec1, rec2 = evaluate_request(first, ctx), evaluate_request(second, ctx)
-    assert rec1["score"] != rec2["score"]
-    p = Progress(evaluations=1, best_score=rec1["score"], best_candidate=first.candidate_id,
+    assert rec1.score != rec2.score
+    p = Progress(evaluations=1, best_score=rec1.score, best_candidate=first.candidate_id,
                  best_request=first.as_dict())
     _drive(v, hub, p, lambda: v.best is not None and v.frames_drawn > 3)
     assert v.best is not None and v.best.candidate == first.candidate_id
-    assert v.best.score == rec1["score"] == v.best.expected  # bit-identical replay
+    assert v.best.score == rec1.score == v.best.expected  # bit-identical replay
     assert v.shown == f"best {first.candidate_id}"
-    assert v.robot_address == rec1["robot_address"] and len(v.links) == 13
+    assert v.robot_address == rec1.robot_address and len(v.links) == 13
     assert 0.0 < float(v.best.times[-1]) <= 1.0 and v.best.poses.shape[1:] == (13, 7)
     assert "the run's, exactly" in v.status.content
     drawn = np.array([h.position for h in v.links])  # the links sit at one replayed frame
     gaps = np.abs(v.best.poses[:, :, :3] - drawn[None]).max(axis=(1, 2))
     assert gaps.min() < 1e-6 and np.ptp(v.best.poses[:, :, 0]) > 1e-3  # and the robot moves
     # a better evaluation becomes the best: the viewer replays and shows it instead
-    p2 = Progress(evaluations=2, best_score=rec2["score"], best_candidate=second.candidate_id,
+    p2 = Progress(evaluations=2, best_score=rec2.score, best_candidate=second.candidate_id,
                   best_request=second.as_dict())
     _drive(v, hub, p2, lambda: v.best is not None and v.best.candidate == second.candidate_id)
-    assert v.best is not None and v.best.score == rec2["score"]
+    assert v.best is not None and v.best.score == rec2.score
     assert v.shown == f"best {second.candidate_id}"
     # follow newest: no live evaluation, so nothing is followed
     v.pick.value = FOLLOW_NEWEST
