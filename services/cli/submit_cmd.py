@@ -42,6 +42,12 @@ def _workers(exp: Experiment, override: int | None) -> int:
     return int(exp.workers)
 
 
+def store_flag(root: LocalRoot | FsspecRoot) -> str:
+    """`` --store ROOT`` for the follow-up commands printed, unless ``root`` is the one
+    they open without it (``$LEGBOTS_STORE`` or the default)."""
+    return "" if root.url == open_root(None).url else f" --store {shlex.quote(root.url)}"
+
+
 def check_ledger(root: LocalRoot | FsspecRoot, rid: str, repair: bool) -> None:
     """Resume only from a ledger whose chain holds: refuse, or (``repair``) cut it back.
 
@@ -161,9 +167,10 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
         console.print(f"note: {coord.rebuilt}: the strategy was rebuilt from the ledger",
                       highlight=False)
     if interrupted:
-        console.print(f"stopped at a resumable point: run `legbots submit {exp.source}` again "
-                      "to resume", highlight=False)
-    summary = {"run_id": rid, "run_dir": str(run_path), "best_score": st.best_score,
+        console.print(f"stopped at a resumable point: run `legbots submit {exp.source}"
+                      f"{store_flag(root)}` again to resume", highlight=False)
+    summary = {"run_id": rid, "run_dir": str(run_path), "store_flag": store_flag(root),
+               "best_score": st.best_score,
                "best_terms": st.best_terms, "best_candidate": st.best_candidate,
                "evaluations": st.evaluations, "finished": bool(strategy and strategy.finished),
                "interrupted": interrupted}
@@ -220,7 +227,8 @@ def submit(
                                 working_dir=str(file.resolve().parent))
         console.print(f"submitted {len(runs)} run(s) as Ray job {sid}; follow it with\n"
                       f"  RAY_ADDRESS={address} ray job logs --follow {sid}\n"
-                      f"  legbots runs", highlight=False)
+                      f"  legbots runs{' --store ' + shlex.quote(store) if store else ''}",
+                      highlight=False)
         return
     for run in runs:
         try:
@@ -239,6 +247,7 @@ def submit(
             console.print(f"  best walk: {best['x_mm']:.0f} mm forward in "
                           f"{best['duration_s']:.0f} s ({best['speed_mm_s']:.0f} mm/s), energy "
                           f"{best['energy_nms']:.2f} N·m·s", highlight=False)
-        console.print(f"  results: {s['run_dir']}\n  next: legbots best {s['run_id']}   "
+        console.print(f"  results: {s['run_dir']}\n  next: legbots best {s['run_id']}"
+                      f"{s['store_flag']}   "
                       f"(parameters, and the commands to replay or export it)",
-                      highlight=False)
+                      highlight=False, soft_wrap=True)  # a command to copy: never wrapped

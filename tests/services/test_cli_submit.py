@@ -27,6 +27,8 @@ def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path,
     assert code == 0, out
     assert "15 evaluations" in out and "legbots best tiny-" in out
     rid = out.split("legbots best ")[1].split()[0]
+    resolved = str(Path(store).resolve())
+    assert f"legbots best {rid} --store {resolved}" in out  # the follow-up keeps the store
     code, out = run("runs", "--store", store)
     assert code == 0 and rid in out and "finished" in out and "r01" in out
     code, out = run("status", rid, "--store", store)
