@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import shlex
 from pathlib import Path
@@ -21,7 +22,7 @@ from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.progress import Display
-from services.runs import run_status
+from services.runs import run_status, summarize
 from store import ledger as ledgers
 from store.roots import FsspecRoot, LocalRoot, open_root
 
@@ -72,6 +73,24 @@ def check_ledger(root: LocalRoot | FsspecRoot, rid: str, repair: bool) -> None:
                   highlight=False)
 
 
+def _finished(root: LocalRoot | FsspecRoot, rid: str, run_path: str) -> dict[str, Any] | None:
+    """The summary of a finished run, from its ledger (None if the run is not finished).
+
+    The run id holds the budget, so a finished run has nothing left to evaluate:
+    submitting it again prints its result without starting Ray.
+    """
+    s = summarize(root, rid)
+    if s.status != "finished":
+        return None
+    console.print(f"run [bold]{rid}[/] (resumed): finished already, nothing to evaluate; "
+                  "its ledger holds the result", highlight=False)
+    best = s.best or {}
+    return {"run_id": rid, "run_dir": str(run_path), "store_flag": store_flag(root),
+            "best_score": best.get("score", math.inf), "best_terms": best.get("terms") or {},
+            "best_candidate": best.get("candidate_id", ""), "evaluations": s.evaluations,
+            "finished": True, "interrupted": False}
+
+
 class StartupInterrupted(Exception):
     """Ctrl-C before the run started (while Ray was starting): nothing was evaluated."""
 
@@ -101,6 +120,9 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
         resumed = ledgers.exists(root, rid)
         if resumed:
             check_ledger(root, rid, repair_ledger)
+            done = _finished(root, rid, run_path)
+            if done is not None:  # no Ray to start: the ledger has the result
+                return done
         problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
                           _simulation_table(exp), exp.seed)
         rt = actors.connect(num_cpus=None, dashboard=dashboard, dashboard_port=dashboard_port)

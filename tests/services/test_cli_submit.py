@@ -39,6 +39,7 @@ def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path,
     # Submitting again resumes the finished run: nothing is evaluated twice.
     code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
     assert code == 0 and "(resumed)" in out and "15 evaluations" in out
+    assert "finished already, nothing to evaluate" in out  # and no Ray was started for it
 
 
 @pytest.mark.parametrize(("args", "needle"), [
