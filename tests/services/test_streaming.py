@@ -12,6 +12,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -297,26 +298,25 @@ def test_replay_re_simulates_the_ledger_bit_identically_and_streams_it(
 
 @pytest.mark.slow
 def test_evaluator_actors_stream_and_close_their_sessions(
-        hub: st.RunStream, viewer: tuple[zenoh.Session, st.StreamSubscriber]) -> None:
+        ray_cluster: Any, hub: st.RunStream,
+        viewer: tuple[zenoh.Session, st.StreamSubscriber]) -> None:
+    """On the session's Ray: a Ray of its own, shut down at the end, would stop the
+    session's cluster for every later test."""
     from services import actors
 
     s, sub = viewer
-    rt = actors.connect(num_cpus=1, dashboard=False)
+    pool = actors.EvaluatorPool("run-a", 1, stream_endpoint=hub.endpoint,
+                                stream_rates={"max_wall_hz": 0.0})  # every 1/30 s slot
     try:
-        pool = actors.EvaluatorPool("run-a", 1, stream_endpoint=hub.endpoint,
-                                    stream_rates={"max_wall_hz": 0.0})  # every 1/30 s slot
-        try:
-            actors.wait_until_ready(pool)
-            assert wait_for(lambda: st.worker_token("run-a", 0) in st.alive(s))
-            recs = pool.run([EvalRequest.from_dict(REQ)])
-            events = drain(sub, lambda got: any(e.data.get("state") == "done" for e in got),
-                           "frame", "meta")
-            geo = st.fetch_geometry(s, recs[REQ["candidate_id"]].robot_address)
-        finally:
-            pool.close()
-        gone = wait_for(lambda: st.worker_token("run-a", 0) not in st.alive(s))
+        actors.wait_until_ready(pool)
+        assert wait_for(lambda: st.worker_token("run-a", 0) in st.alive(s))
+        recs = pool.run([EvalRequest.from_dict(REQ)])
+        events = drain(sub, lambda got: any(e.data.get("state") == "done" for e in got),
+                       "frame", "meta")
+        geo = st.fetch_geometry(s, recs[REQ["candidate_id"]].robot_address)
     finally:
-        actors.shutdown(rt)
+        pool.close()
+    gone = wait_for(lambda: st.worker_token("run-a", 0) not in st.alive(s))
     assert recs[REQ["candidate_id"]].status.value == "ok"
     # 31 slots in 1 s (the rates reach the actor: the default cap would send about 15)
     assert sum(e.kind == "frame" for e in events) >= 25 and geo is not None and gone
