@@ -31,11 +31,14 @@ import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from legbots_core.params import ParamSpace, ParamSpec
+from legbots_core.experiment_reader import Locator
+from legbots_core.inputs import InputFileError, load_gait_file, parse_toml, read_text
+from legbots_core.params import ParameterError, ParamSpace, ParamSpec
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -366,3 +369,27 @@ def steer(previous: Steering, error_rad: float, gains: SteeringGains) -> Steerin
     turn = min(max(turn, -gains.max_turn_rad), gains.max_turn_rad)
     dx = max(0.0, 0.6 * previous.dx_mm + 0.4 * gains.dx_max_mm * math.cos(error_rad))
     return Steering(dx_mm=dx, dy_mm=0.0, dtheta_rad=turn)
+
+
+def check_gait_file(path: str | Path, n_legs: int) -> dict[str, float]:
+    """The gait file at ``path`` (:func:`legbots_core.inputs.load_gait_file`) checked
+    against the controller's parameters for ``n_legs`` legs, as experiment and robot
+    files are: an unknown name or a value out of range names the file, the line and
+    the key, and suggests the closest name.
+
+    Raises:
+        InputFileError: unreadable or invalid file, unknown name, value out of range.
+    """
+    values = load_gait_file(path)
+    text = read_text(path)
+    prefix = "gait." if isinstance(parse_toml(text, str(path)).get("gait"), dict) else ""
+    space = gait_space(n_legs, checkpoints=True)
+    locate = Locator(text)
+    out: dict[str, float] = {}
+    for name, value in values.items():
+        try:
+            out.update(space.validate({name: value}, complete=False))
+        except ParameterError as e:
+            key = f"{prefix}{name}"
+            raise InputFileError(str(path), f"{key}: {e.reason}", locate(key)) from None
+    return out

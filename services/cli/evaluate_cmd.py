@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from components import REGISTRY, corpus
+from legbots_core.gait import check_gait_file
 from legbots_core.inputs import check_duration, check_seed, load_gait_file
 from legbots_core.robot import compile_cached
 from legbots_core.scores import Status
@@ -86,6 +87,8 @@ def evaluate(
     finally:
         the_store.flush_stats()  # for `legbots store info`
     settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))
+    if gait is not None:  # its names and ranges, now that the legs are known (file:line)
+        check_gait_file(gait, len(compiled.legs))
     res = simulate(compiled, gait_values, the_task, settings, seed=seed, record=record is not None)
     if record is not None and res.recording is not None:
         write_recording(record, res.recording, {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from typer.testing import CliRunner
 
@@ -33,3 +34,16 @@ def test_a_request_table_turns_the_check_off_as_the_file_does() -> None:
     assert table["max_start_overlap_mm"] is False
     assert sim_settings(table) == off
     assert sim_settings(simulation_dict(SimSettings())).max_start_overlap_mm == 5.0
+
+
+def test_a_bad_gait_file_names_its_line_and_key_and_suggests_a_name(tmp_path: Path) -> None:
+    f = tmp_path / "gait.toml"
+    f.write_text("# r01\n[gait]\nfreq = 1.0\nlh = 30\n")
+    res = runner.invoke(app, ["evaluate", "r01", "--gait", str(f), "--duration", "0.1"])
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert f"{f}:4: gait.lh: unknown parameter (did you mean 'lH'?)" in " ".join(
+        res.output.split())
+    f.write_text("z = 900\n")
+    res = runner.invoke(app, ["evaluate", "r01", "--gait", str(f), "--duration", "0.1"])
+    assert res.exit_code == 2 and f"{f}:1: z: 900.0 is outside [0, 300] mm" in " ".join(
+        res.output.split())
