@@ -17,6 +17,8 @@ takes free ports (the dashboard 8265 when free), and a watchdog
 
 from __future__ import annotations
 
+import logging
+import math
 import os
 import secrets
 import socket
@@ -25,7 +27,8 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import ray
@@ -36,14 +39,20 @@ from ray.util.metrics import Counter, Gauge, Histogram
 
 import services
 from legbots_core.errors import LegbotsError
-from legbots_core.scores import PENALTIES, Status
+from legbots_core.scores import Status
 from services import watchdog
-from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+from services.evaluation import EvalRecord, EvalRequest, WorkerContext, evaluate_request
 from services.streaming import StreamError, WorkerStream
 
 NAMESPACE = "legbots"
 LOOPBACK_ENV = {services.RAY_CLUSTER_ENV: "0", "RAY_USAGE_STATS_ENABLED": "0"}
 DEFAULT_DASHBOARD_PORT = 8265
+STATS_EVERY_S = 5.0
+"""A worker writes its store counters (hits, misses, build time...) to the store at most
+this often, after an evaluation, and when it is closed (``legbots store info`` sums them)."""
+HANG_ENV = "LEGBOTS_TEST_HANG_CANDIDATE"
+"""Test hook: a worker asked to evaluate the candidate this names sleeps instead, for an
+hour (how the tests make a real actor hang; the pool passes it on to its workers)."""
 FIXED_PORT_ENV = ("DASHBOARD_METRIC_PORT", "AUTOSCALER_METRIC_PORT")
 """Ray's metrics servers of the dashboard and the autoscaler, on fixed ports (44227,
 44217) unless these name others: a second embedded Ray would find them taken."""
@@ -79,6 +88,17 @@ class Runtime:
     dashboard_url: str | None
     embedded: bool
     watchdog: subprocess.Popen[bytes] | None = field(default=None, compare=False, repr=False)
+
+
+AUTH_TOKEN_FILE = Path.home() / ".ray" / "auth_token"
+"""Where Ray 2.61 keeps the token its dashboard asks for (docs/ecosystem.md §2)."""
+
+
+def dashboard_line(url: str, token_file: Path = AUTH_TOKEN_FILE) -> str:
+    """``Ray dashboard: URL``, with how to get the token when the dashboard asks for one."""
+    if not token_file.is_file():
+        return f"Ray dashboard: {url}"
+    return f"Ray dashboard: {url}  (it asks for a token: paste the contents of {token_file})"
 
 
 def port_is_free(port: int, host: str = "127.0.0.1") -> bool:
@@ -123,7 +143,7 @@ def connect(address: str | None = None, *, num_cpus: int | None = None, dashboar
         return _start_embedded(num_cpus, dashboard, dashboard_port or None)
     info = ray.init(address=address, namespace=NAMESPACE, log_to_driver=False,
                     configure_logging=False)
-    return Runtime(info.address_info["gcs_address"], info.dashboard_url or None, False)
+    return Runtime(_gcs_address(info), info.dashboard_url or None, False)
 
 
 def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int | None) -> Runtime:
@@ -154,7 +174,12 @@ def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int |
         for var in session_env:
             os.environ.pop(var, None)
     url = info.dashboard_url or None
-    return Runtime(info.address_info["gcs_address"], f"http://{url}" if url else None, True, dog)
+    return Runtime(_gcs_address(info), f"http://{url}" if url else None, True, dog)
+
+
+def _gcs_address(info: Any) -> str:
+    """The GCS address of what ``ray.init`` returned (a RayContext; typed as its base)."""
+    return str(info.address_info["gcs_address"])
 
 
 def cluster_cpus() -> int:
@@ -189,6 +214,7 @@ class Evaluator:
         self.stream = _worker_stream(stream_endpoint, run_id, index, stream_rates or {})
         self.ctx = WorkerContext() if self.stream is None else self.stream.context
         self.run_id, self.index = run_id, index
+        self._stats_at = -math.inf  # monotonic s of the last flush of the store counters
         tags = {"run": run_id}
         keys = ("run",)
         self.m_evals = Counter("legbots_evaluations", "Evaluations finished", keys)
@@ -199,32 +225,47 @@ class Evaluator:
         for m in (self.m_evals, self.m_seconds, self.m_hits, self.m_misses):
             m.set_default_tags(tags)
 
-    def evaluate(self, request: Mapping[str, Any]) -> dict[str, Any]:
+    def evaluate(self, request: EvalRequest) -> EvalRecord:
         """Run one request (see services.evaluation)."""
+        if os.environ.get(HANG_ENV) and request.candidate_id == os.environ[HANG_ENV]:
+            time.sleep(3600.0)  # a hung step, for the pool's timeout (tests only)
         hits, misses = self.ctx.hits, self.ctx.misses
         if self.stream is None:
-            rec = evaluate_request(EvalRequest.from_dict(request), self.ctx)
-        else:
-            with self.stream.evaluation(request) as frames:
-                rec = evaluate_request(EvalRequest.from_dict(request), self.ctx, frames.on_frame)
+            rec = evaluate_request(request, self.ctx)
+        else:  # the wire format is JSON: the request as a dict, the outcome's summary
+            with self.stream.evaluation(request.as_dict()) as frames:
+                rec = evaluate_request(request, self.ctx, frames.on_frame)
                 # terms and error too: a watcher says what the robot did, or why it failed
-                frames.end({k: rec.get(k) for k in ("score", "status", "robot_address", "terms",
-                                                    "error")})
+                frames.end({"score": rec.score, "status": rec.status.value,
+                            "robot_address": rec.robot_address, "terms": dict(rec.terms),
+                            "error": rec.error})
         self.m_evals.inc()
-        self.m_seconds.observe(rec["timings_s"].get("total_s", 0.0))
+        self.m_seconds.observe(rec.timings_s.get("total_s", 0.0))
         if self.ctx.hits > hits:
             self.m_hits.inc(self.ctx.hits - hits)
         if self.ctx.misses > misses:
             self.m_misses.inc(self.ctx.misses - misses)
-        rec["worker"] = self.index
-        return rec
+        self._flush_stats()
+        return replace(rec, worker=self.index)
+
+    def _flush_stats(self, force: bool = False) -> None:
+        """Write the store counters (every STATS_EVERY_S at most, unless ``force``)."""
+        now = time.monotonic()
+        if force or now - self._stats_at >= STATS_EVERY_S:
+            self._stats_at = now
+            try:
+                self.ctx.cache.store.flush_stats()
+            except Exception as e:  # counters are best effort: never fail an evaluation
+                logging.getLogger("legbots.actors").warning("store counters not written: %s", e)
 
     def pid(self) -> int:
         """The worker's process id (the pool's liveness probe; tests kill it)."""
         return os.getpid()
 
     def close(self) -> None:
-        """Close the worker's zenoh session (before the actor is killed)."""
+        """Write the store counters and close the worker's zenoh session (before the actor
+        is killed)."""
+        self._flush_stats(force=True)
         if self.stream is not None:
             self.stream.close()
             self.stream = None
@@ -244,12 +285,10 @@ def _worker_stream(ep: str | None, run_id: str, index: int,
         return None
 
 
-def _failed(request: Mapping[str, Any], error: str) -> dict[str, Any]:
+def _failed(request: EvalRequest, error: str) -> EvalRecord:
     """The record of a request whose worker raised or kept dying (not memoized: retried
     when the run resumes)."""
-    return {"candidate_id": request["candidate_id"], "score": PENALTIES[Status.FAILED],
-            "status": Status.FAILED.value, "terms": {}, "timings_s": {}, "error": error,
-            "seed": request.get("seed"), "robot_address": None, "memo_key": None}
+    return EvalRecord.not_run(request, Status.FAILED, error)
 
 
 PROBE_FIRST_S = 0.05
@@ -286,6 +325,8 @@ class _Slot:
         pid: process id of the actor's last answer (None: not answered yet).
         call: (pid ref, evaluate ref, request) in flight; the pid call runs first, so
             when it answered, the process that answered took the request.
+        started: monotonic s at which the call's ``pid()`` answered (the evaluation
+            began then; its time limit counts from there), None before.
         down_since: monotonic s since a call failed; None while the actor is usable.
         taken: (request, pid) that was running when the call failed, or None.
         probe: the pid ref sent to find out whether the actor is back.
@@ -296,9 +337,10 @@ class _Slot:
     """
 
     pid: int | None = None
-    call: tuple[Any, Any, dict[str, Any]] | None = None
+    call: tuple[Any, Any, EvalRequest] | None = None
+    started: float | None = None
     down_since: float | None = None
-    taken: tuple[dict[str, Any], int] | None = None
+    taken: tuple[EvalRequest, int] | None = None
     probe: Any = None
     probe_sent: float = 0.0
     probe_at: float = 0.0
@@ -322,14 +364,18 @@ class EvaluatorPool:
     is recorded as failed (a candidate that crashes its worker every time cannot
     stall the run); the default, 12, outlasts a burst of kills that all land on one
     candidate (at the end of a generation only one may be running: the burst test's 8
-    kills in 10 s then hit it each time). Deaths, restarts and retries are reported
-    to ``on_event``.
+    kills in 10 s then hit it each time). An evaluation still running
+    ``timeout_s`` after it began (its ``pid()`` answered) is not waited for: its actor
+    is killed and replaced by a fresh process and the candidate is recorded with
+    status ``timeout`` (not retried: it would hang again), so one hung step cannot
+    stall the run. Deaths, restarts, retries and timeouts are reported to ``on_event``.
 
     Args:
         run_id: names the actors ``<run_id>-eval-<k>`` in the legbots namespace.
         workers: number of actors (one CPU each).
         recycle_after: replace an actor by a fresh process after this many evaluations.
         max_attempts: a request whose worker died this many times is recorded as failed.
+        timeout_s: wall time one evaluation may take, s (None: no limit).
         stream_endpoint: zenoh hub the workers publish live states to (None: no streaming).
         stream_rates: ``rate_hz`` and ``max_wall_hz`` of the workers' frames (the
             experiment's ``[streaming]``; missing: the defaults).
@@ -344,15 +390,20 @@ class EvaluatorPool:
     def __init__(self, run_id: str, workers: int, recycle_after: int = 500,
                  max_attempts: int = 12, stream_endpoint: str | None = None,
                  store_root: str | None = None,
-                 stream_rates: Mapping[str, float] | None = None) -> None:
+                 stream_rates: Mapping[str, float] | None = None,
+                 timeout_s: float | None = None) -> None:
+        if timeout_s is not None and not timeout_s > 0:
+            raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         self.run_id, self.recycle_after, self.max_attempts = run_id, recycle_after, max_attempts
+        self.timeout_s = timeout_s
         self.stream_endpoint = stream_endpoint
         self.stream_rates = dict(stream_rates or {})
         env = {"OPENBLAS_NUM_THREADS": "1"}  # small BLAS calls: threads only contend
         if store_root is not None:
             env["LEGBOTS_STORE"] = str(store_root)
-        if os.environ.get("LEGBOTS_STORE_OPTIONS"):  # an object store's credentials/endpoint
-            env["LEGBOTS_STORE_OPTIONS"] = os.environ["LEGBOTS_STORE_OPTIONS"]
+        for var in ("LEGBOTS_STORE_OPTIONS", HANG_ENV):  # an object store's credentials, a test
+            if os.environ.get(var):
+                env[var] = os.environ[var]
         self.runtime_env: dict[str, Any] = {"env_vars": env}
         self.actors = [self._spawn(k) for k in range(workers)]
         self.slots = [_Slot() for _ in range(workers)]
@@ -373,7 +424,8 @@ class EvaluatorPool:
             ray.kill(ray.get_actor(name, namespace=NAMESPACE), no_restart=True)
         except ValueError:
             pass
-        return Evaluator.options(name=name, namespace=NAMESPACE,
+        remote: Any = Evaluator  # an actor class: ray.remote's typing does not say so
+        return remote.options(name=name, namespace=NAMESPACE,
                                  runtime_env=self.runtime_env).remote(
             self.run_id, k, self.stream_endpoint, self.stream_rates)
 
@@ -381,10 +433,10 @@ class EvaluatorPool:
         """Process ids of the actors."""
         return list(ray.get([a.pid.remote() for a in self.actors]))
 
-    def run(self, requests: Iterable[Mapping[str, Any]],
-            on_result: Callable[[dict[str, Any]], None] | None = None,
+    def run(self, requests: Iterable[EvalRequest],
+            on_result: Callable[[EvalRecord], None] | None = None,
             on_event: Callable[[dict[str, Any]], None] | None = None
-            ) -> dict[str, dict[str, Any]]:
+            ) -> dict[str, EvalRecord]:
         """Evaluate every request; results by candidate id, each exactly once.
 
         Results are collected as they complete (any order). ``on_event`` receives
@@ -392,17 +444,18 @@ class EvaluatorPool:
         (the actor's index): ``died`` (``pid`` of the dead process; ``candidate_id``
         and ``attempt``, its deaths so far, when it was running one), ``restarted``
         (the new ``pid``, ``down_s`` unavailable), ``unavailable`` (a call failed but
-        the process lived: ``pid``, ``candidate_id``) and ``retry`` (``candidate_id``
+        the process lived: ``pid``, ``candidate_id``), ``retry`` (``candidate_id``
         dispatched again to ``worker``: ``attempt``, its dispatches so far, and
-        ``deaths``).
+        ``deaths``) and ``timeout`` (``candidate_id`` ran ``after_s`` on process ``pid``,
+        more than ``timeout_s``: the actor was killed and replaced).
         """
         emit = on_event or (lambda ev: None)
-        wanted = {str(r["candidate_id"]): dict(r) for r in requests}
+        wanted = {r.candidate_id: r for r in requests}
         queue = deque(wanted.values())
-        out: dict[str, dict[str, Any]] = {}
+        out: dict[str, EvalRecord] = {}
 
-        def finish(k: int | None, rec: dict[str, Any]) -> None:
-            cid = rec["candidate_id"]
+        def finish(k: int | None, rec: EvalRecord) -> None:
+            cid = rec.candidate_id
             if cid in out or cid not in wanted:
                 return
             out[cid] = rec
@@ -416,7 +469,7 @@ class EvaluatorPool:
             now = time.monotonic()
             for k, s in enumerate(self.slots):
                 if s.down_since is None and s.call is None:
-                    while queue and queue[0]["candidate_id"] in out:
+                    while queue and queue[0].candidate_id in out:
                         queue.popleft()  # recorded failed while it waited
                     if queue:
                         self._dispatch(k, queue.popleft(), emit)
@@ -435,6 +488,11 @@ class EvaluatorPool:
                             if s.probe is not None})
             due = [s.probe_at if s.probe is None else s.probe_sent + PROBE_TIMEOUT_S
                    for s in self.slots if s.down_since is not None]
+            if self.timeout_s is not None:  # when each evaluation began, and its deadline
+                waiting.update({s.call[0]: (k, "started") for k, s in enumerate(self.slots)
+                                if s.call and s.started is None})
+                due += [s.started + self.timeout_s for s in self.slots
+                        if s.call and s.started is not None]
             timeout = max(0.0, min(due) - now) if due else None
             if not waiting:  # every actor waits for its next probe
                 assert timeout is not None, "a request is neither queued nor in flight"
@@ -445,8 +503,15 @@ class EvaluatorPool:
                 k, kind = waiting[ref]
                 if kind == "call":
                     self._collected(k, queue, finish)
+                elif kind == "started":
+                    self.slots[k].started = time.monotonic()
                 else:
                     self._probed(k, finish, emit)
+            if self.timeout_s is not None:
+                for k, s in enumerate(self.slots):
+                    if s.call and s.started is not None \
+                            and time.monotonic() - s.started > self.timeout_s:
+                        self._timed_out(k, finish, emit)
             for s in self.slots:  # a probe lost on the way: send another
                 if s.probe is not None and time.monotonic() - s.probe_sent > PROBE_TIMEOUT_S:
                     s.probe, s.probe_at = None, time.monotonic()
@@ -456,18 +521,46 @@ class EvaluatorPool:
         self._recycle()
         return out
 
-    def _dispatch(self, k: int, req: dict[str, Any],
+    def _dispatch(self, k: int, req: EvalRequest,
                   emit: Callable[[dict[str, Any]], None]) -> None:
         """Send ``req`` to actor ``k``, after a ``pid()`` that tells which process took it."""
-        a, cid = self.actors[k], req["candidate_id"]
+        a, cid = self.actors[k], req.candidate_id
         self.slots[k].call = (a.pid.remote(), a.evaluate.remote(req), req)
+        self.slots[k].started = None
         self._sent[cid] = n = self._sent.get(cid, 0) + 1
         if n > 1:
             emit({"event": "retry", "worker": k, "candidate_id": cid, "attempt": n,
                   "deaths": self._deaths.get(cid, 0)})
 
-    def _collected(self, k: int, queue: deque[dict[str, Any]],
-                   finish: Callable[[int | None, dict[str, Any]], None]) -> None:
+    def _timed_out(self, k: int, finish: Callable[[int | None, EvalRecord], None],
+                   emit: Callable[[dict[str, Any]], None]) -> None:
+        """The evaluation on actor ``k`` passed its time limit: kill the actor (the process
+        may be stuck in native code, beyond any signal Python would see), start a fresh
+        one in its place and record the candidate ``timeout``."""
+        s = self.slots[k]
+        assert s.call is not None and s.started is not None
+        pid_ref, _, req = s.call
+        after_s = time.monotonic() - s.started
+        try:
+            pid: int | None = int(ray.get(pid_ref, timeout=0))
+        except Exception:  # the pid answered (that started the clock), or it was an error
+            pid = None
+        emit({"event": "timeout", "worker": k, "pid": pid, "candidate_id": req.candidate_id,
+              "after_s": round(after_s, 3)})
+        try:
+            ray.kill(self.actors[k], no_restart=True)
+        except Exception:  # already gone
+            pass
+        self.actors[k] = self._spawn(k)
+        self.slots[k] = _Slot()
+        self.done_by[k] = 0
+        rec = EvalRecord.not_run(req, Status.TIMEOUT, f"the evaluation took more than "
+                                 f"{self.timeout_s:g} s (budget.evaluation_timeout_s): its "
+                                 "worker was replaced", {"total_s": after_s})
+        finish(None, replace(rec, worker=k))
+
+    def _collected(self, k: int, queue: deque[EvalRequest],
+                   finish: Callable[[int | None, EvalRecord], None]) -> None:
         """The call in flight on actor ``k`` ended: a record, or the actor is down."""
         s = self.slots[k]
         assert s.call is not None
@@ -497,7 +590,7 @@ class EvaluatorPool:
         finish(k, rec)
 
     def _probed(self, k: int,
-                finish: Callable[[int | None, dict[str, Any]], None],
+                finish: Callable[[int | None, EvalRecord], None],
                 emit: Callable[[dict[str, Any]], None]) -> None:
         """A probe of the unavailable actor ``k`` answered: back (and was it a death?) or not."""
         s = self.slots[k]
@@ -515,7 +608,7 @@ class EvaluatorPool:
             self._died(k, s.pid, finish, emit)
         elif s.taken is not None:  # the process lived: a call error, not the request's death
             req = s.taken[0]
-            cid = req["candidate_id"]
+            cid = req.candidate_id
             self._errors[cid] = n = self._errors.get(cid, 0) + 1
             emit({"event": "unavailable", "worker": k, "pid": pid, "candidate_id": cid})
             if n >= 4 * self.max_attempts:  # keeps failing on live processes: give up
@@ -532,7 +625,7 @@ class EvaluatorPool:
         s.pid, s.down_since, s.respawns = pid, None, 0
 
     def _died(self, k: int, pid: int,
-              finish: Callable[[int | None, dict[str, Any]], None],
+              finish: Callable[[int | None, EvalRecord], None],
               emit: Callable[[dict[str, Any]], None]) -> None:
         """Process ``pid`` of actor ``k`` died: count it against the request it ran."""
         self.deaths += 1
@@ -542,7 +635,7 @@ class EvaluatorPool:
                   "attempt": None})
             return
         req = s.taken[0]
-        cid = req["candidate_id"]
+        cid = req.candidate_id
         self._deaths[cid] = n = self._deaths.get(cid, 0) + 1
         emit({"event": "died", "worker": k, "pid": pid, "candidate_id": cid, "attempt": n})
         if n >= self.max_attempts:

@@ -145,10 +145,11 @@ class Replay:
 
 
 class Compiler:
-    """Compiles robots and replays evaluations in the viewer (through the local store)."""
+    """Compiles robots and replays evaluations in the viewer (through the store ``store``,
+    a root; None: ``LEGBOTS_STORE`` or the default)."""
 
-    def __init__(self) -> None:
-        self.ctx = WorkerContext()
+    def __init__(self, store: str | None = None) -> None:
+        self.ctx = WorkerContext(store)
         self._lock = threading.Lock()
 
     def geometry(self, meta: dict[str, Any]) -> st.Geometry:
@@ -192,16 +193,24 @@ def _fmt(x: Any) -> str:
     return "—" if not isinstance(x, int | float) or not math.isfinite(x) else f"{x:.5g}"
 
 
+
+def _xyz(v: np.ndarray) -> tuple[float, float, float]:
+    """A (3,) array as the (x, y, z) tuple viser's camera takes."""
+    return (float(v[0]), float(v[1]), float(v[2]))
+
 class Viewer:
     """The viser server, the scene and the zenoh client feeding them.
 
     Args:
         ep: the hub's endpoint.
         run: the run to show, or ``*`` for any.
-        port: HTTP port on 127.0.0.1.
+        port: HTTP port on 127.0.0.1 (taken: viser takes the next free one; the
+            server's ``get_port()`` says which).
+        store: the store robots are compiled and replayed through (None: the default).
     """
 
-    def __init__(self, ep: str, run: str = "*", port: int = 8080) -> None:
+    def __init__(self, ep: str, run: str = "*", port: int = 8080,
+                 store: str | None = None) -> None:
         self.ep, self.run = ep, run
         self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.state = ViewState()
@@ -212,7 +221,7 @@ class Viewer:
         self.geometries: dict[str, st.Geometry | None] = {}  # None: being fetched
         self.failed: dict[str, float] = {}  # robot address -> when its geometry last failed
         self.frames_drawn = 0
-        self.compiler = Compiler()
+        self.compiler = Compiler(store)
         self.best: Replay | None = None
         self.replaying: str | None = None  # the candidate being re-simulated
         self.replay_failed: set[tuple[str, str]] = set()  # (run, candidate)
@@ -221,8 +230,8 @@ class Viewer:
         self.grid = sc.add_grid("/ground", width=GRID_M, height=GRID_M, cell_size=0.1,
                                 section_size=SECTION_M)
         start = np.array([0.0, 0.0, 0.03])  # the robot's base at the start, m
-        self.server.initial_camera.position = tuple(float(v) for v in start + CAMERA_OFFSET_M)
-        self.server.initial_camera.look_at = tuple(float(v) for v in start)
+        self.server.initial_camera.position = _xyz(start + CAMERA_OFFSET_M)
+        self.server.initial_camera.look_at = _xyz(start)
         self.camera_target: tuple[float, float, float] | None = None  # the base followed
         self._framed: dict[int, float] = {}  # client -> when its camera was first framed
         self.status = gui.add_markdown("connecting...")
@@ -320,7 +329,7 @@ class Viewer:
             for h, p in zip(self.links, poses, strict=True):
                 h.position = (float(p[0]), float(p[1]), float(p[2]))
                 h.wxyz = (float(p[6]), float(p[3]), float(p[4]), float(p[5]))
-            self.sim_time.value = round(t_s, 2)
+            self.sim_time.value = round(t_s, 2)  # type: ignore[misc]  # viser: settable
             self._follow(poses[0, :3])
         self.frames_drawn += 1
 
@@ -365,11 +374,11 @@ class Viewer:
             if now - self._framed.setdefault(cid, now) < FRAMING_S:
                 # a new browser: the initial view, on the robot, again and again for a
                 # moment (a browser still setting up its scene drops what it is sent)
-                cam.position = tuple(float(v) for v in np.asarray(target) + CAMERA_OFFSET_M)
+                cam.position = _xyz(np.asarray(target) + CAMERA_OFFSET_M)
                 cam.look_at = target
                 continue
             shift = np.asarray(target) - np.asarray(cam.look_at)
-            cam.position = tuple(float(v) for v in np.asarray(cam.position) + shift)
+            cam.position = _xyz(np.asarray(cam.position) + shift)
 
     def _step(self, session: zenoh.Session, sub: st.StreamSubscriber) -> None:
         now = time.monotonic()
@@ -379,7 +388,7 @@ class Viewer:
         options = (FOLLOW_BEST, FOLLOW_NEWEST, *sorted(self.state.last_frame)[-50:])
         if tuple(self.pick.options) != options:
             self.pick.options = options
-            self.pick.value = picked if picked in options else FOLLOW_BEST
+            self.pick.value = picked if picked in options else FOLLOW_BEST  # type: ignore[misc]
         if picked == FOLLOW_BEST:  # re-simulate only for a user who follows the best
             self._want_best()
         best = self.best if picked == FOLLOW_BEST else None

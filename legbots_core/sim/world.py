@@ -17,17 +17,58 @@ the rotor angle, as the paper's motor measured its own hinge.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import math
+import os
+import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as pb
 from numpy.typing import NDArray
 
-from legbots_core.errors import LegbotsError
 from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MM
+from legbots_core.ranges import check_ranges, ranged
 from legbots_core.robot.model import CompiledRobot, Link, matrix
+
+
+@contextlib.contextmanager
+def _quiet_stdio() -> Iterator[None]:
+    """File descriptors 1 and 2 on /dev/null for the block, C's buffers flushed there.
+
+    pybullet's C code prints ``pybullet build time: ...`` with printf (on stdout or
+    stderr, depending on the build) when the module loads and when a client connects:
+    in the middle of a command's output, its ``--json`` or its one-line errors.
+    Python's own streams are flushed first, so nothing of theirs is lost.
+    """
+    sys.stdout.flush()
+    sys.stderr.flush()
+    try:
+        saved = [os.dup(1), os.dup(2)]
+    except OSError:  # no standard streams at all: nothing to keep clean
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            try:
+                yield
+            finally:
+                _LIBC.fflush(None)
+    finally:
+        for fd, copy in zip((1, 2), saved, strict=True):
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+_LIBC = ctypes.CDLL(None)
+
+with _quiet_stdio():
+    import pybullet as pb
+
 
 Array = NDArray[np.float64]
 
@@ -66,27 +107,20 @@ class PhysicsSettings:
         fixed_base: hold the base still in the air (bench tests of the legs).
     """
 
-    dt_s: float = 1e-3
-    gravity_m_s2: float = 9.81
-    friction: float = 0.5
-    solver_iterations: int = 50
-    clearance_mm: float = 10.0
+    dt_s: float = ranged(1e-3, 0.0, 0.01, low_open=True)
+    gravity_m_s2: float = ranged(9.81, 0.0, 100.0)
+    friction: float = ranged(0.5, 0.0, 10.0)
+    solver_iterations: int = ranged(50, 1, 10_000)
+    clearance_mm: float = ranged(10.0, 0.0, 1000.0)
     self_collision: bool = True
     parent_child_collision: bool = False
     backlash: bool = True
-    backlash_rad: float = 0.04
-    rotor_inertia_kgm2: float = REFLECTED_INERTIA_KGM2
+    backlash_rad: float = ranged(0.04, 0.0, 0.5, low_open=True)
+    rotor_inertia_kgm2: float = ranged(REFLECTED_INERTIA_KGM2, 0.0, 1.0, low_open=True)
     fixed_base: bool = False
 
     def __post_init__(self) -> None:
-        checks = {"dt_s": self.dt_s > 0, "gravity_m_s2": self.gravity_m_s2 >= 0,
-                  "friction": self.friction >= 0, "solver_iterations": self.solver_iterations > 0,
-                  "clearance_mm": self.clearance_mm >= 0, "backlash_rad": self.backlash_rad > 0,
-                  "rotor_inertia_kgm2": self.rotor_inertia_kgm2 > 0}
-        for name, ok in checks.items():
-            if not ok:
-                raise LegbotsError(f"physics setting {name} is out of range: "
-                                   f"{getattr(self, name)!r}")
+        check_ranges(self, "physics setting")  # the bounds the experiment files are held to
 
 
 def quaternion_xyzw(rot: Array) -> tuple[float, float, float, float]:
@@ -220,7 +254,8 @@ class World:
         self.robot, self.settings = robot, settings
         self.n_joints = len(robot.joints)
         self._q0 = np.zeros(self.n_joints) if q0 is None else np.asarray(q0, dtype=np.float64)
-        self._c: int = pb.connect(pb.DIRECT)
+        with _quiet_stdio():  # pybullet prints its build time on every connect
+            self._c: int = pb.connect(pb.DIRECT)
         try:
             self._build(self._q0)
         except BaseException:

@@ -114,8 +114,8 @@ def phases(runs: Sequence[RunInfo], min_runs: int = 6) -> Claim:
 
 def locus_x(runs: Sequence[RunInfo], min_runs: int = 5) -> Claim:
     """Claim 2: lX mostly in [0, 0.5]."""
-    rows = [(r.run_id, r.robot, r.task, r.value(b, "lX")) for r in runs
-            if (b := _ok_best(r)) is not None and r.value(b, "lX") is not None]
+    rows = [(r.run_id, r.robot, r.task, lx) for r in runs
+            if (b := _ok_best(r)) is not None and (lx := r.value(b, "lX")) is not None]
     table = DataTable("claim2_locus_x", ("run", "robot", "task", "lX"), tuple(rows))
     paper, rule = ("the raised locus X of the optimized gaits is mostly in [0, 0.5]",
                    f"at least {min_runs} runs; reproduced when more than half of the bests "

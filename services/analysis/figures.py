@@ -18,6 +18,7 @@ matplotlib.use("Agg")  # headless: no display, no GUI toolkit
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle
 
 from legbots_core.scores import REACH_RADIUS_MM, WAYPOINTS_MM
 from services.analysis.claims import Claim
@@ -182,7 +183,7 @@ def body_path(table: DataTable, checkpoints: bool) -> bytes:
         ax.plot(x[-1], y[-1], "s", color="#e76f51", label="end")
     if checkpoints:
         for k, (wx, wy) in enumerate(WAYPOINTS_MM, start=1):
-            ax.add_patch(plt.Circle((wx, wy), REACH_RADIUS_MM, fill=False, color="#c0189f"))
+            ax.add_patch(Circle((wx, wy), REACH_RADIUS_MM, fill=False, color="#c0189f"))
             ax.text(wx, wy, str(k), ha="center", va="center", color="#c0189f")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (mm), forward")
@@ -235,7 +236,7 @@ def claim_figure(c: Claim) -> bytes | None:
         return _png(fig)
     if c.key == "claim2_locus_x":
         fig, ax = plt.subplots(figsize=(6, 3))
-        ax.hist(t.floats("lX"), bins=np.linspace(-1, 1, 21), color="#264653")
+        ax.hist(t.floats("lX"), bins=[float(v) for v in np.linspace(-1, 1, 21)], color="#264653")
         ax.axvspan(0, 0.5, color="#2a9d8f", alpha=0.2, label="[0, 0.5]")
         ax.set_xlabel("lX (raised locus fore-aft position, × step)")
         ax.set_ylabel("runs")

@@ -232,8 +232,8 @@ def _page(title: str, infos: list[RunInfo], claims: list[Claim], sections: list[
                 DataTable("parameters", ("parameter", "value", "unit", "meaning"), rows))
                 + "</details>")
         for title, caption, png, table in s.figures:
-            csv = None if table is None else f"data/{i.run_id}/{table.name}.csv"
-            parts.append(_fig(title, caption, png, csv))
+            link = None if table is None else f"data/{i.run_id}/{table.name}.csv"
+            parts.append(_fig(title, caption, png, link))
     parts.append("</body></html>")
     return "\n".join(parts)
 

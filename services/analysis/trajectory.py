@@ -108,8 +108,8 @@ def best_trajectory(records: tuple[dict[str, Any], ...], run: str, store: str | 
         float(rec["score"]) if isinstance(rec.get("score"), int | float) else None,
         arrays, tuple(j.name for j in robot.joints),
         tuple(tuple(leg.joints) for leg in robot.legs),
-        tuple((robot.tips[leg.tip].link, tuple(robot.tips[leg.tip].position_mm))
-              for leg in robot.legs))  # type: ignore[misc]
+        tuple((robot.tips[leg.tip].link, _xyz(robot.tips[leg.tip].position_mm))
+              for leg in robot.legs))
 
 
 def _rotations(q: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -165,3 +165,8 @@ def stance_fraction(b: BestTrajectory) -> list[float]:
     """Per leg, the fraction of the recorded time its foot is on the ground."""
     feet = np.asarray(b.arrays["feet"], dtype=bool)
     return [float(v) if math.isfinite(v) else 0.0 for v in feet.mean(axis=0)]
+
+
+def _xyz(v: Any) -> tuple[float, float, float]:
+    """A (3,) position as an (x, y, z) tuple."""
+    return (float(v[0]), float(v[1]), float(v[2]))

@@ -10,6 +10,7 @@ import typer
 from rich.table import Table
 
 from components import REGISTRY, corpus
+from legbots_core.gait import check_gait_file
 from legbots_core.inputs import check_duration, check_seed, load_gait_file
 from legbots_core.robot import compile_cached
 from legbots_core.scores import Status
@@ -68,8 +69,14 @@ def evaluate(
     gait_values.update(load_gait_file(gait) if gait is not None else {})
     gait_values.update(parse_assignments(gait_set, "--gait-set"))
     values = parse_assignments(set_)
-    _, compiled = compile_cached(spec, REGISTRY, StoreCache(open_store(store)), values)
+    the_store = open_store(store)
+    try:
+        _, compiled = compile_cached(spec, REGISTRY, StoreCache(the_store), values)
+    finally:
+        the_store.flush_stats()  # for `legbots store info`
     settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))
+    if gait is not None:  # its names and ranges, now that the legs are known (file:line)
+        check_gait_file(gait, len(compiled.legs))
     res = simulate(compiled, gait_values, the_task, settings, seed=seed, record=record is not None)
     if record is not None and res.recording is not None:
         write_recording(record, res.recording, {

@@ -18,6 +18,7 @@ from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.evaluation import ledger_request
 from services.quantities import fmt_score, outcome, physical
 from services.replay import pick_evaluation, replay_evaluation
+from services.runs import resolve_run
 from store import ledger as ledgers
 from store.roots import open_root
 
@@ -30,15 +31,17 @@ EndpointOpt = Annotated[str | None, typer.Option(
 def view(
     connect: EndpointOpt = None,
     run: Annotated[str | None, typer.Option("--run", help="Show only this run.")] = None,
-    port: Annotated[int, typer.Option("--port", help="HTTP port (on 127.0.0.1).")] = 8080,
+    port: Annotated[int, typer.Option("--port", help="HTTP port on 127.0.0.1 (taken: the next "
+                                      "free one; 0: any free one).")] = 8080,
+    store: StoreOpt = None,
 ) -> None:
     """Open the web 3D viewer of live evaluations (http://127.0.0.1:PORT)."""
     from services.viewer import Viewer  # viser loads only for this command
 
     ep = st.endpoint(connect)
-    v = Viewer(ep, st.chunk(run) if run else "*", port)
-    console.print(f"viewer: http://127.0.0.1:{port}/  (zenoh hub {ep}; Ctrl-C stops)",
-                  highlight=False)
+    v = Viewer(ep, st.chunk(run) if run else "*", port, store=store)
+    console.print(f"viewer: http://127.0.0.1:{v.server.get_port()}/  (zenoh hub {ep}; "
+                  "Ctrl-C stops)", highlight=False)
     try:
         v.serve()
     except KeyboardInterrupt:
@@ -128,7 +131,7 @@ def _as_logged(terms: Mapping[str, float]) -> dict[str, Any]:
 
 @user_errors
 def replay(
-    run: Annotated[str, typer.Argument(help="The run id (see the run directory).")],
+    run: Annotated[str, typer.Argument(help="The run id, or its beginning (see `legbots runs`).")],
     eval_id: Annotated[str | None, typer.Option(
         "--eval", help="Candidate id of the evaluation (default: the best).")] = None,
     best: Annotated[bool, typer.Option("--best", help="The best evaluation (default).")] = False,
@@ -149,6 +152,7 @@ def replay(
         raise LegbotsError("--best and --eval exclude each other")
     st.chunk(run)
     root = open_root(store)
+    run = resolve_run(root, run)
     got = ledgers.verify(root, run)
     records = got.records
     if got.fault is not None:  # replay is the independent check: go on, say it is not trusted

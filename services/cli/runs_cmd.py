@@ -20,9 +20,9 @@ from services.quantities import (
     term_unit,
     why,
 )
-from services.runs import RunSummary, all_runs, summarize
+from services.runs import RunSummary, all_runs, resolve_run, summarize
 
-RunArg = Annotated[str, typer.Argument(help="Run id (see `legbots runs`).")]
+RunArg = Annotated[str, typer.Argument(help="Run id, or its beginning (see `legbots runs`).")]
 
 
 def _warn_fault(s: RunSummary) -> None:
@@ -98,7 +98,8 @@ def runs(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
 @user_errors
 def status(run: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> None:
     """A run's progress: generations, the best so far in physical units, failures."""
-    s = summarize(existing_root(store), run)
+    root = existing_root(store)
+    s = summarize(root, resolve_run(root, run))
     _warn_fault(s)
     so_far = s.best_by_generation()
     if as_json:
@@ -153,7 +154,9 @@ def replay_command(s: RunSummary) -> list[str]:
 def best(run: RunArg, store: StoreOpt = None,
          as_json: JsonOpt = False) -> None:
     """The best evaluation of a run: parameters, score terms, commands to replay and export."""
-    s = summarize(existing_root(store), run)
+    root = existing_root(store)
+    run = resolve_run(root, run)
+    s = summarize(root, run)
     _warn_fault(s)
     if s.best is None:
         raise LegbotsError(f"run {run!r} has no scored evaluation yet")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import shlex
 from pathlib import Path
@@ -22,7 +23,7 @@ from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.progress import Display, PlainProgress
 from services.quantities import physical
-from services.runs import run_status
+from services.runs import run_status, summarize
 from store import ledger as ledgers
 from store.roots import FsspecRoot, LocalRoot, open_root
 
@@ -41,6 +42,12 @@ def _workers(exp: Experiment, override: int | None) -> int:
     if exp.workers == "auto":
         return max(1, os.cpu_count() or 1)
     return int(exp.workers)
+
+
+def store_flag(root: LocalRoot | FsspecRoot) -> str:
+    """`` --store ROOT`` for the follow-up commands printed, unless ``root`` is the one
+    they open without it (``$LEGBOTS_STORE`` or the default)."""
+    return "" if root.url == open_root(None).url else f" --store {shlex.quote(root.url)}"
 
 
 def check_ledger(root: LocalRoot | FsspecRoot, rid: str, repair: bool) -> None:
@@ -65,6 +72,24 @@ def check_ledger(root: LocalRoot | FsspecRoot, rid: str, repair: bool) -> None:
     console.print(escape(f"warning: run {rid}: ledger {fault}; resuming from the {fault.seq} "
                          f"records before it (the whole ledger was kept as {aside})"),
                   highlight=False)
+
+
+def _finished(root: LocalRoot | FsspecRoot, rid: str, run_path: str) -> dict[str, Any] | None:
+    """The summary of a finished run, from its ledger (None if the run is not finished).
+
+    The run id holds the budget, so a finished run has nothing left to evaluate:
+    submitting it again prints its result without starting Ray.
+    """
+    s = summarize(root, rid)
+    if s.status != "finished":
+        return None
+    console.print(f"run [bold]{rid}[/] (resumed): finished already, nothing to evaluate; "
+                  "its ledger holds the result", highlight=False)
+    best = s.best or {}
+    return {"run_id": rid, "run_dir": str(run_path), "store_flag": store_flag(root),
+            "best_score": best.get("score", math.inf), "best_terms": best.get("terms") or {},
+            "best_candidate": best.get("candidate_id", ""), "evaluations": s.evaluations,
+            "finished": True, "interrupted": False}
 
 
 class StartupInterrupted(Exception):
@@ -96,6 +121,9 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
         resumed = ledgers.exists(root, rid)
         if resumed:
             check_ledger(root, rid, repair_ledger)
+            done = _finished(root, rid, run_path)
+            if done is not None:  # no Ray to start: the ledger has the result
+                return done
         problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
                           _simulation_table(exp), exp.seed)
         rt = actors.connect(num_cpus=None, dashboard=dashboard, dashboard_port=dashboard_port)
@@ -122,13 +150,13 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
     console.print(f"run [bold]{rid}[/] ({'resumed' if resumed else 'new'}): {exp.robot.ref}, "
                   f"{exp.task.name}, dimension {space.dimension}, {n} workers", highlight=False)
     if rt.dashboard_url:
-        console.print(f"Ray dashboard: {rt.dashboard_url}", highlight=False)
+        console.print(actors.dashboard_line(rt.dashboard_url), highlight=False)
     console.print(f"run directory: {run_path}", highlight=False)
     live = streaming.open_run_stream(exp.streaming.enabled, rid, exp.streaming.endpoint, stream)
     if live is not None:
         console.print(f"live: legbots view --connect {live.endpoint} --run {rid}", highlight=False)
     pool = actors.EvaluatorPool(rid, n, stream_endpoint=live.endpoint if live else None,
-                                store_root=root.url,
+                                store_root=root.url, timeout_s=exp.budget.evaluation_timeout_s,
                                 stream_rates={"rate_hz": exp.streaming.rate_hz,
                                               "max_wall_hz": exp.streaming.max_wall_hz})
     # a terminal gets the live display; a log or a pipe gets one plain line per generation
@@ -151,7 +179,7 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
                               + [n for n, _ in space.morphology_fixed]})
     interrupted = False
     try:
-        if live_display:
+        if isinstance(display, Display):
             with Live(display, console=console, refresh_per_second=4, transient=False):
                 strategy = coord.run()
         else:
@@ -168,9 +196,10 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
         console.print(f"note: {coord.rebuilt}: the strategy was rebuilt from the ledger",
                       highlight=False)
     if interrupted:
-        console.print(f"stopped at a resumable point: run `legbots submit {exp.source}` again "
-                      "to resume", highlight=False)
-    summary = {"run_id": rid, "run_dir": str(run_path), "best_score": st.best_score,
+        console.print(f"stopped at a resumable point: run `legbots submit {exp.source}"
+                      f"{store_flag(root)}` again to resume", highlight=False)
+    summary = {"run_id": rid, "run_dir": str(run_path), "store_flag": store_flag(root),
+               "best_score": st.best_score,
                "best_terms": st.best_terms, "best_candidate": st.best_candidate,
                "evaluations": st.evaluations, "finished": bool(strategy and strategy.finished),
                "interrupted": interrupted}
@@ -227,7 +256,8 @@ def submit(
                                 working_dir=str(file.resolve().parent))
         console.print(f"submitted {len(runs)} run(s) as Ray job {sid}; follow it with\n"
                       f"  RAY_ADDRESS={address} ray job logs --follow {sid}\n"
-                      f"  legbots runs", highlight=False)
+                      f"  legbots runs{' --store ' + shlex.quote(store) if store else ''}",
+                      highlight=False)
         return
     for run in runs:
         try:
@@ -249,6 +279,7 @@ def submit(
                           f"{best['impulse_ns']:.2f} N·s", highlight=False)
         elif "reached" in best:
             console.print(f"  best: {physical(best)}", highlight=False)
-        console.print(f"  results: {s['run_dir']}\n  next: legbots best {s['run_id']}   "
+        console.print(f"  results: {s['run_dir']}\n  next: legbots best {s['run_id']}"
+                      f"{s['store_flag']}   "
                       f"(parameters, and the commands to replay or export it)",
-                      highlight=False)
+                      highlight=False, soft_wrap=True)  # a command to copy: never wrapped

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import re
 import subprocess
 import sys
 import tomllib
@@ -24,8 +26,11 @@ from legbots_core.experiment_reader import (
     UnknownKeyError,
     WrongTypeError,
 )
+from legbots_core.ranges import Range, RangeError, ranges
 from legbots_core.robot import RobotSpec, parse_robot
-from legbots_core.sim.episode import TASKS
+from legbots_core.servo import ServoParams
+from legbots_core.sim.episode import TASKS, SimSettings
+from legbots_core.sim.world import PhysicsSettings
 from tests.legbots_core.robot.toy import TOY_ROBOT
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -256,6 +261,45 @@ def test_an_empty_budget_is_refused() -> None:
         "[budget]") + 1
 
 
+def test_an_evaluation_time_limit_is_positive_round_trips_and_keeps_the_run_id() -> None:
+    timed = MINIMAL.replace("max_evaluations = 100", "max_evaluations = 100\n"
+                            "evaluation_timeout_s = 30")
+    e = parse_experiment(timed)
+    assert e.budget.evaluation_timeout_s == 30.0
+    assert parse_mapping(to_dict(e)) == e
+    assert run_id(e) == run_id(parse_experiment(MINIMAL))
+    with pytest.raises(OutOfRangeError, match=r"budget.evaluation_timeout_s"):
+        parse_experiment(timed.replace("= 30", "= 0"))
+    with pytest.raises(ExperimentError, match="empty budget"):
+        parse_experiment(timed.replace("max_evaluations = 100\n", ""))
+
+
+def _outside(r: Range) -> list[float]:
+    """Values just outside ``r`` on each bounded side."""
+    out = []
+    if r.low is not None:
+        out.append(r.low if r.low_open else r.low - 1)
+    if r.high is not None:
+        out.append(r.high if r.high_open else r.high + 1)
+    return out
+
+
+@pytest.mark.parametrize(("cls", "section"), [(PhysicsSettings, "simulation"),
+                                              (SimSettings, "simulation"),
+                                              (ServoParams, "simulation.servo")])
+def test_a_files_bounds_are_the_settings_own(cls: type, section: str) -> None:
+    """Every bounded setting refuses the same values in a file and in code."""
+    declared = {n: r for n, r in ranges(cls).items() if (cls, n) != (ServoParams, "dt_s")}
+    assert declared
+    for name, r in declared.items():
+        for bad in _outside(r):
+            interval = re.escape(r.text())
+            with pytest.raises(OutOfRangeError, match=rf"{section}.{name}: .* {interval}"):
+                parse_experiment(with_lines(MINIMAL, section, f"{name} = {bad!r}"))
+            with pytest.raises(RangeError, match=rf"{name} = .* {interval}"):
+                cls(**{name: bad})
+
+
 def test_invalid_toml_gives_the_line() -> None:
     text = MINIMAL.replace('name = "walk"', 'name = walk')
     with pytest.raises(ExperimentSyntaxError, match="invalid TOML") as info:
@@ -308,6 +352,31 @@ def test_narrowed_ranges_and_fixed_values_shape_the_space(toy: RobotSpec) -> Non
     robot, gait = space.decode(np.ones(space.dimension))
     assert robot == {"BODY": 40.0, "L1": 60.0, "L2": 120.0}
     assert gait == {"freq": 0.5, "x": 3.0, "z": 300.0, "dx": 300.0, "p3": 1.0}
+
+
+RATIO_ROBOT = TOY_ROBOT.replace(
+    "[params]\n", '[params]\nR = { default = 0.5, min = 0, max = 1, unit = "ratio" }\n')
+"""The toy robot with a dimensionless parameter in [0, 1] (a ratio: never rounded)."""
+
+
+def test_a_ratio_parameter_is_decoded_continuously_and_lengths_in_whole_mm() -> None:
+    spec = parse_robot(tomllib.loads(RATIO_ROBOT), "toy.toml")
+    space = bind(parse_experiment(MINIMAL), spec, 4)
+    assert space.morphology.names == ("R", "BODY", "L1", "L2")
+    assert [s.quantum for s in space.morphology.specs] == [0.0, 1.0, 1.0, 1.0]
+    for u in (0.37, 0.5004, 0.81):
+        robot, _ = space.decode(np.full(space.dimension, u))
+        assert robot["R"] == u  # not 0 or 1
+        assert robot["L1"] == math.floor(25 + u * 55 + 0.5)  # whole mm, half away from zero
+        assert spec.resolve(robot) == robot  # what the compiler builds is what was decoded
+
+
+def test_a_fixed_ratio_keeps_its_value_and_a_fixed_length_is_rounded() -> None:
+    spec = parse_robot(tomllib.loads(RATIO_ROBOT), "toy.toml")
+    exp = parse_experiment(MINIMAL.replace('id = "toy"\n', 'id = "toy"\nfixed = { R = 0.25, '
+                                           'BODY = 40.5 }\n'))
+    space = bind(exp, spec, 4)
+    assert dict(space.morphology_fixed) == {"R": 0.25, "BODY": 41.0}
 
 
 def test_checkpoints_add_the_steering_parameters(toy: RobotSpec) -> None:

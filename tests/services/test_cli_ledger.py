@@ -13,7 +13,6 @@ from services.evaluation import EvalRequest, WorkerContext, evaluate_request, si
 from store import ledger as ledgers
 from store.ledger import LedgerWriter
 from store.ledger_chain import seal
-from tests.services.conftest import TINY
 from tests.services.test_service import setup
 
 runner = CliRunner()
@@ -33,13 +32,13 @@ def replayable(tmp_path_factory: pytest.TempPathFactory) -> Path:
     req = EvalRequest("r000.default.g0000.c000", "r01", {"L1": 60.0}, {"freq": 1.7}, "walk",
                       0.3)
     rec = evaluate_request(req, WorkerContext(str(root)))
-    assert rec["status"] == "ok"
+    assert rec.status.value == "ok"
     with LedgerWriter(root, RUN) as log:
         log.append("problem", {"robot": req.robot, "task": req.task,
                                "duration_s": req.duration_s, "simulation": {},
                                "seed": req.seed})
-        log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec["score"],
-                                  "terms": rec["terms"], "status": rec["status"],
+        log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec.score,
+                                  "terms": rec.terms, "status": rec.status.value,
                                   "seed": req.seed, "params": {"L1": 60.0, "freq": 1.7}})
     return root
 
@@ -87,10 +86,10 @@ def test_replay_fails_when_the_ledger_score_differs(replayable: Path, tmp_path: 
         assert "ledger.jsonl line 2 (record 1): digest mismatch" in out
 
 
-def test_submit_refuses_a_ledger_edited_by_hand_naming_the_line(tmp_path: Path) -> None:
+def test_submit_refuses_a_ledger_edited_by_hand_naming_the_line(tmp_path: Path,
+                                                                tiny_experiment: Path) -> None:
     """Refused before anything runs (no Ray is needed to find out)."""
-    exp = tmp_path / "tiny.toml"
-    exp.write_text(TINY)
+    exp = tiny_experiment
     store = tmp_path / "store"
     rid = setup()[0]
     with LedgerWriter(store, rid) as log:
@@ -117,3 +116,29 @@ def test_status_and_best_warn_of_a_ledger_that_does_not_verify(replayable: Path,
         code, out = cli(cmd, RUN, "--store", str(root))
         assert code == 0, out
         assert f"warning: run {RUN}: ledger" in out and "line 2 (record 1): digest" in out
+
+
+def test_a_run_is_named_by_the_beginning_of_its_id(replayable: Path) -> None:
+    code, out = cli("best", "replay-r", "--store", str(replayable), "--json")
+    assert code == 0 and json.loads(out)["run_id"] == RUN
+    code, out = cli("status", "replay", "--store", str(replayable))
+    assert code == 0 and RUN in out
+    code, out = cli("replay", "replay-", "--best", "--fast", "--no-stream", "--store",
+                    str(replayable))
+    assert code == 0 and "bit-identical" in out, out
+
+
+def test_an_unknown_or_ambiguous_run_is_one_error_line_with_the_candidates(
+        replayable: Path, tmp_path: Path) -> None:
+    code, out = cli("best", "replay-rum", "--store", str(replayable))
+    assert code == 2 and out.startswith("error: no run 'replay-rum'")
+    assert "(did you mean 'replay-run'?)" in out and "Traceback" not in out
+    root = tmp_path / "two"
+    for rid in (RUN, RUN + "-2"):
+        ledgers.run_dir(root, rid).mkdir(parents=True)
+        (ledgers.run_dir(root, rid) / ledgers.LEDGER).write_bytes(
+            (ledgers.run_dir(replayable, RUN) / ledgers.LEDGER).read_bytes())
+    code, out = cli("status", "replay-r", "--store", str(root))
+    assert code == 2 and "is ambiguous" in out and f"{RUN}, {RUN}-2" in out
+    code, out = cli("status", RUN, "--store", str(root))  # a whole id is never ambiguous
+    assert code == 0

@@ -9,7 +9,6 @@ import pytest
 from typer.testing import CliRunner
 
 from services.cli.app import app
-from tests.services.conftest import TINY
 
 runner = CliRunner()
 
@@ -20,14 +19,16 @@ def run(*args: str) -> tuple[int, str]:
 
 
 @pytest.mark.slow
-def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path) -> None:
-    exp = tmp_path / "tiny.toml"
-    exp.write_text(TINY)
+def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path,
+                                          tiny_experiment: Path) -> None:
+    exp = tiny_experiment
     store = str(tmp_path / "store")
     code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
     assert code == 0, out
     assert "15 evaluations" in out and "legbots best tiny-" in out
     rid = out.split("legbots best ")[1].split()[0]
+    resolved = str(Path(store).resolve())
+    assert f"legbots best {rid} --store {resolved}" in out  # the follow-up keeps the store
     code, out = run("runs", "--store", store)
     assert code == 0 and rid in out and "finished" in out and "r01" in out
     code, out = run("status", rid, "--store", store)
@@ -42,6 +43,7 @@ def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path) -> N
     # Submitting again resumes the finished run: nothing is evaluated twice.
     code, out = run("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
     assert code == 0 and "(resumed)" in out and "15 evaluations" in out
+    assert "finished already, nothing to evaluate" in out  # and no Ray was started for it
 
 
 @pytest.mark.parametrize(("args", "needle"), [
@@ -56,9 +58,8 @@ def test_bad_input_exits_2_without_traceback(tmp_path: Path, args: list[str],
     assert needle in out and "Traceback" not in out
 
 
-def test_an_unreachable_cluster_address_exits_2(tmp_path: Path) -> None:
-    exp = tmp_path / "tiny.toml"
-    exp.write_text(TINY)
+def test_an_unreachable_cluster_address_exits_2(tiny_experiment: Path) -> None:
+    exp = tiny_experiment
     code, out = run("submit", str(exp), "--address", "http://127.0.0.1:9")
     assert code == 2, out
     assert "127.0.0.1:9" in out and "Traceback" not in out

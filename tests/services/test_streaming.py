@@ -6,7 +6,6 @@ import json
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,26 +21,9 @@ import zenoh
 from services import streaming as st
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from store.recording import read_recording
+from tests.support import free_endpoint, wait_for
 
 REQ = EvalRequest("r000.default.g0000.c000", "r01", {}, {}, "walk", 1.0).as_dict()
-
-
-def free_endpoint() -> str:
-    """A loopback TCP endpoint nobody listens on (the OS picks the port)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0) -> Any:
-    """Poll ``cond`` until it is truthy (zenoh declarations take a moment to propagate)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = cond()
-        if v:
-            return v
-        time.sleep(0.01)
-    return cond()
 
 
 def drain(sub: st.StreamSubscriber, enough: Callable[[list[st.Event]], bool],
@@ -56,20 +38,12 @@ def drain(sub: st.StreamSubscriber, enough: Callable[[list[st.Event]], bool],
 
 
 @pytest.fixture
-def hub() -> Iterator[st.RunStream]:
-    with st.RunStream("run-a", free_endpoint()) as run:
-        yield run
-
-
-@pytest.fixture
-def viewer(hub: st.RunStream) -> Iterator[tuple[zenoh.Session, st.StreamSubscriber]]:
-    s = st.open_client(hub.endpoint)
-    try:
-        sub = st.StreamSubscriber(s, "run-a", frames=256)
-        yield s, sub
-        sub.close()
-    finally:
-        s.close()
+def viewer(zenoh_pair: tuple[st.RunStream, zenoh.Session]
+           ) -> Iterator[tuple[zenoh.Session, st.StreamSubscriber]]:
+    _, s = zenoh_pair
+    sub = st.StreamSubscriber(s, "run-a", frames=256)
+    yield s, sub
+    sub.close()
 
 
 def test_frame_codec_round_trips_float32_poses() -> None:
@@ -103,10 +77,10 @@ def test_frames_decode_to_the_simulated_poses(
                 fp.on_frame(t, poses)
 
             rec = evaluate_request(EvalRequest.from_dict(REQ), ws.context, on_frame=on_frame)
-            fp.end(rec)
+            fp.end({"score": rec.score, "status": rec.status.value})
         events = drain(sub, lambda got: len(got) >= fp.sent, "frame")
     # one frame per 1/30 s slot: ticks at 0.02, 0.04 ... 1.0 s fill the slots 0..30
-    assert rec["status"] == "ok" and fp.sent == len(events) == 31
+    assert rec.status.value == "ok" and fp.sent == len(events) == 31
     for e in events:
         assert e.ev == REQ["candidate_id"] and e.frame is not None
         np.testing.assert_array_equal(e.frame.poses, produced[e.frame.t_s].astype(np.float32))
@@ -158,7 +132,7 @@ def test_a_late_viewer_fetches_the_geometry_and_the_meta(hub: st.RunStream) -> N
         # the evaluation is over; a viewer joins now
         s = st.open_client(hub.endpoint)
         try:
-            geo = wait_for(lambda: st.fetch_geometry(s, rec["robot_address"], 2.0))
+            geo = wait_for(lambda: st.fetch_geometry(s, rec.robot_address, 2.0))
         finally:
             s.close()
     robot, _, _ = WorkerContext().robot("r01", {})
@@ -167,7 +141,7 @@ def test_a_late_viewer_fetches_the_geometry_and_the_meta(hub: st.RunStream) -> N
     for key, mesh in robot.meshes.items():
         np.testing.assert_array_equal(geo.meshes[key][0], mesh.vertices.astype(np.float32))
         np.testing.assert_array_equal(geo.meshes[key][1], mesh.faces)
-    assert fp.meta["robot_address"] == rec["robot_address"] and fp.meta["state"] == "running"
+    assert fp.meta["robot_address"] == rec.robot_address and fp.meta["state"] == "running"
 
 
 def test_liveliness_appears_and_disappears_with_a_run() -> None:
@@ -260,7 +234,7 @@ def test_a_crashing_subscriber_does_not_disturb_the_run(hub: st.RunStream) -> No
             proc.kill()
         proc.wait()
     assert proc.returncode == -signal.SIGKILL and fp.sent > 10
-    assert streamed["score"] == alone["score"] and streamed["terms"] == alone["terms"]
+    assert streamed.score == alone.score and streamed.terms == alone.terms
 
 
 def test_a_second_hub_on_a_taken_endpoint_becomes_a_client(hub: st.RunStream) -> None:
@@ -278,14 +252,15 @@ import json, sys
 from pathlib import Path
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from store.recording import read_recording
+from tests.support import free_endpoint, wait_for
 from store.ledger import LedgerWriter
 req = EvalRequest.from_dict(json.loads(sys.argv[2]))
 rec = evaluate_request(req, WorkerContext())
 with LedgerWriter(Path(sys.argv[1]), "replay-run") as log:
     log.append("problem", {"robot": req.robot, "task": req.task, "duration_s": req.duration_s,
                            "simulation": {}, "seed": req.seed})
-    log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec["score"],
-                              "terms": rec["terms"], "status": rec["status"], "seed": req.seed,
+    log.append("evaluation", {"candidate_id": req.candidate_id, "score": rec.score,
+                              "terms": rec.terms, "status": rec.status.value, "seed": req.seed,
                               "params": {**req.robot_values, **req.gait_values}})
 """
 
@@ -323,27 +298,26 @@ def test_replay_re_simulates_the_ledger_bit_identically_and_streams_it(
 
 @pytest.mark.slow
 def test_evaluator_actors_stream_and_close_their_sessions(
-        hub: st.RunStream, viewer: tuple[zenoh.Session, st.StreamSubscriber]) -> None:
+        ray_cluster: Any, hub: st.RunStream,
+        viewer: tuple[zenoh.Session, st.StreamSubscriber]) -> None:
+    """On the session's Ray: a Ray of its own, shut down at the end, would stop the
+    session's cluster for every later test."""
     from services import actors
 
     s, sub = viewer
-    rt = actors.connect(num_cpus=1, dashboard=False)
+    pool = actors.EvaluatorPool("run-a", 1, stream_endpoint=hub.endpoint,
+                                stream_rates={"max_wall_hz": 0.0})  # every 1/30 s slot
     try:
-        pool = actors.EvaluatorPool("run-a", 1, stream_endpoint=hub.endpoint,
-                                    stream_rates={"max_wall_hz": 0.0})  # every 1/30 s slot
-        try:
-            actors.wait_until_ready(pool)
-            assert wait_for(lambda: st.worker_token("run-a", 0) in st.alive(s))
-            recs = pool.run([REQ])
-            events = drain(sub, lambda got: any(e.data.get("state") == "done" for e in got),
-                           "frame", "meta")
-            geo = st.fetch_geometry(s, recs[REQ["candidate_id"]]["robot_address"])
-        finally:
-            pool.close()
-        gone = wait_for(lambda: st.worker_token("run-a", 0) not in st.alive(s))
+        actors.wait_until_ready(pool)
+        assert wait_for(lambda: st.worker_token("run-a", 0) in st.alive(s))
+        recs = pool.run([EvalRequest.from_dict(REQ)])
+        events = drain(sub, lambda got: any(e.data.get("state") == "done" for e in got),
+                       "frame", "meta")
+        geo = st.fetch_geometry(s, recs[REQ["candidate_id"]].robot_address)
     finally:
-        actors.shutdown(rt)
-    assert recs[REQ["candidate_id"]]["status"] == "ok"
+        pool.close()
+    gone = wait_for(lambda: st.worker_token("run-a", 0) not in st.alive(s))
+    assert recs[REQ["candidate_id"]].status.value == "ok"
     # 31 slots in 1 s (the rates reach the actor: the default cap would send about 15)
     assert sum(e.kind == "frame" for e in events) >= 25 and geo is not None and gone
     done = [e.data for e in events if e.kind == "meta" and e.data.get("state") == "done"]
