@@ -51,9 +51,11 @@ against a component registry.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -202,6 +204,18 @@ class RobotSpec:
         """The min and the max corners of the parameter box."""
         return ({p.name: p.min for p in self.params}, {p.name: p.max for p in self.params})
 
+
+def spec_digest(spec: RobotSpec) -> str:
+    """sha256 (hex) of what a robot file says: its parameters, nodes and default gait.
+
+    Comments, layout, the file's place and its one-line doc do not count. A run records
+    it, so that a run resumed after its robot file changed is refused instead of mixing
+    two robots in one ledger.
+    """
+    d = asdict(spec)
+    d.pop("source")
+    d.pop("doc")
+    return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
 _TOP_KEYS = {"name", "doc", "params", "node", "chain", "gait"}
 _PARAM_KEYS = {"default", "min", "max", "unit", "doc"}

@@ -17,6 +17,7 @@ from legbots_core.errors import LegbotsError
 from legbots_core.experiment_bind import strategy_settings
 from legbots_core.experiment_campaign import Run, load_runs
 from legbots_core.experiment_model import Experiment, run_id, simulation_dict, to_dict
+from legbots_core.robot.spec import spec_digest
 from services import actors, streaming
 from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.cli.validate_cmd import check_run
@@ -92,6 +93,25 @@ def _finished(root: LocalRoot | FsspecRoot, rid: str, run_path: str) -> dict[str
             "finished": True, "interrupted": False}
 
 
+def check_robot(root: LocalRoot | FsspecRoot, rid: str, robot: str, digest: str) -> None:
+    """Resume only with the robot file the run started with (its :func:`spec_digest`).
+
+    The run id names the robot, not what its file says: a run resumed after the file
+    changed would mix two robots in one ledger and one search. A ledger from before
+    runs recorded the digest is resumed as it is.
+
+    Raises:
+        LegbotsError: the run recorded another digest.
+    """
+    recorded = summarize(root, rid).meta.get("robot_digest")
+    if recorded is not None and recorded != digest:
+        raise LegbotsError(f"run {rid}: robot {robot}'s file changed since the run started "
+                           f"(parameters, nodes or default gait: digest {digest[:12]}, the "
+                           f"run has {str(recorded)[:12]}); resuming would mix two robots: "
+                           "submit with --restart to start it afresh, or give the experiment "
+                           "another name to keep both")
+
+
 class StartupInterrupted(Exception):
     """Ctrl-C before the run started (while Ray was starting): nothing was evaluated."""
 
@@ -108,7 +128,9 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
     """
     exp = run.experiment
     try:
-        space, _ = check_run(run, {})
+        robots: dict[str, Any] = {}
+        space, _ = check_run(run, robots)
+        robot_digest = spec_digest(robots[exp.robot.ref][0])
         settings = strategy_settings(exp, space)
         rid = run_id(exp)
         root = store_root(store, exp)
@@ -121,6 +143,7 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
         resumed = ledgers.exists(root, rid)
         if resumed:
             check_ledger(root, rid, repair_ledger)
+            check_robot(root, rid, exp.robot.ref, robot_digest)
             done = _finished(root, rid, run_path)
             if done is not None:  # no Ray to start: the ledger has the result
                 return done
@@ -131,7 +154,7 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
         raise StartupInterrupted() from None
     try:
         return _run_connected(run, rt, root, rid, run_path, resumed, problem, settings, space,
-                              _workers(exp, workers), quiet, stream)
+                              _workers(exp, workers), quiet, stream, robot_digest)
     finally:
         if rt.embedded:
             actors.shutdown(rt)
@@ -140,7 +163,7 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
 def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, rid: str,
                    run_path: str,
                    resumed: bool, problem: Problem, settings: Any, space: Any, n: int,
-                   quiet: bool, stream: str | None) -> dict[str, Any]:
+                   quiet: bool, stream: str | None, robot_digest: str) -> dict[str, Any]:
     exp = run.experiment
     cpus = actors.cluster_cpus()
     if n > cpus:
@@ -175,6 +198,7 @@ def _run_connected(run: Run, rt: actors.Runtime, root: LocalRoot | FsspecRoot, r
     coord = Coordinator(rid, problem, settings, pool, root, exp.budget.max_wall_s,
                         on_progress=on_progress,
                         meta={"experiment": to_dict(exp), "source": exp.source,
+                              "robot_digest": robot_digest,
                               "robot_params": list(space.morphology.names)
                               + [n for n, _ in space.morphology_fixed]})
     interrupted = False

@@ -38,7 +38,11 @@ def test_a_candidate_whose_worker_dies_every_time_is_recorded_failed(ray_cluster
     assert out["c0"].status.value == "failed" and out["c0"].error == "worker died 3 times"
     died = [e for e in events if e["event"] == "died"]
     assert [(e["candidate_id"], e["attempt"]) for e in died] == [("c0", 1), ("c0", 2), ("c0", 3)]
-    assert [e["pid"] for e in died] == burst.killed[:3]
+    # each death is a process the burst killed, in order (a kill that lands before the
+    # candidate reached the new process is no death of its own: on a loaded machine the
+    # first kill can)
+    pids = [e["pid"] for e in died]
+    assert pids == [p for p in burst.killed if p in pids] and len(set(pids)) == 3
     assert [e["attempt"] for e in events if e["event"] == "retry"] == [2, 3]
 
 

@@ -63,3 +63,29 @@ def test_an_unreachable_cluster_address_exits_2(tiny_experiment: Path) -> None:
     code, out = run("submit", str(exp), "--address", "http://127.0.0.1:9")
     assert code == 2, out
     assert "127.0.0.1:9" in out and "Traceback" not in out
+
+
+@pytest.mark.slow
+def test_a_run_is_not_resumed_after_its_robot_file_changed(ray_cluster: Any, tmp_path: Path,
+                                                           tiny_experiment: Path) -> None:
+    # The run id names the robot file, not what it says: resuming after an edit would
+    # mix two robots in one ledger. Comments do not count; parameters, nodes and the
+    # default gait do.
+    robot = tmp_path / "mine.toml"
+    robot.write_text((Path(__file__).parents[2] / "components" / "robots" / "r01.toml")
+                     .read_text())
+    exp = tmp_path / "mine-exp.toml"
+    exp.write_text(tiny_experiment.read_text().replace('id = "r01"', 'path = "mine.toml"'))
+    store = str(tmp_path / "store")
+    args = ("submit", str(exp), "--store", store, "--quiet", "--no-dashboard")
+    code, out = run(*args)
+    assert code == 0 and "15 evaluations" in out, out
+    robot.write_text(robot.read_text() + "\n# a comment changes nothing\n")
+    code, out = run(*args)
+    assert code == 0 and "finished already" in out, out
+    assert "[gait]" not in robot.read_text()
+    robot.write_text(robot.read_text() + "\n[gait]\nlX = 0.25\n")  # another default gait
+    code, out = run(*args)
+    assert code == 2, out
+    assert "file changed since the run started" in out and "--restart" in out
+    assert "Traceback" not in out
