@@ -321,7 +321,7 @@ def test_evaluator_actors_stream_and_close_their_sessions(
     # 31 slots in 1 s (the rates reach the actor: the default cap would send about 15)
     assert sum(e.kind == "frame" for e in events) >= 25 and geo is not None and gone
     done = [e.data for e in events if e.kind == "meta" and e.data.get("state") == "done"]
-    assert done[-1]["terms"]["x_mm"] == recs[REQ["candidate_id"]]["terms"]["x_mm"]  # watch's
+    assert done[-1]["terms"]["x_mm"] == recs[REQ["candidate_id"]].terms["x_mm"]  # watch's
 
 
 def test_watch_prints_progress_and_live_evaluations_in_physical_units_and_why_they_failed(
