@@ -8,7 +8,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,6 +19,7 @@ from services import streaming as st
 from services.coordinator import Progress
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from services.viewer import FOLLOW_NEWEST, Viewer
+from tests.services.viewer_drive import drive
 from tests.support import free_endpoint, free_port
 
 
@@ -37,24 +37,6 @@ def hub_and_viewer() -> Iterator[tuple[st.RunStream, Viewer]]:
             v.server.stop()
 
 
-def _drive(v: Viewer, hub: st.RunStream, p: Progress, until: object,
-           timeout_s: float = 90.0) -> None:
-    session = st.open_client(v.ep)
-    try:
-        sub = st.StreamSubscriber(session, "*", frames=16)
-        try:
-            deadline = time.monotonic() + timeout_s
-            while not until() and time.monotonic() < deadline:  # type: ignore[operator]
-                hub.progress(p)  # as the coordinator does after every evaluation
-                v._step(session, sub)
-                time.sleep(0.05)
-            v._step(session, sub)
-        finally:
-            sub.close()
-    finally:
-        session.close()
-
-
 def test_the_viewer_replays_the_current_best_exactly_and_switches_to_a_better_one(
         hub_and_viewer: tuple[st.RunStream, Viewer]) -> None:
     hub, v = hub_and_viewer
@@ -65,7 +47,7 @@ def test_the_viewer_replays_the_current_best_exactly_and_switches_to_a_better_on
     assert rec1.score != rec2.score
     p = Progress(evaluations=1, best_score=rec1.score, best_candidate=first.candidate_id,
                  best_request=first.as_dict())
-    _drive(v, hub, p, lambda: v.best is not None and v.frames_drawn > 3)
+    drive(v, hub, p, lambda: v.best is not None and v.frames_drawn > 3)
     assert v.best is not None and v.best.candidate == first.candidate_id
     assert v.best.score == rec1.score == v.best.expected  # bit-identical replay
     assert v.shown == f"best {first.candidate_id}"
@@ -78,12 +60,12 @@ def test_the_viewer_replays_the_current_best_exactly_and_switches_to_a_better_on
     # a better evaluation becomes the best: the viewer replays and shows it instead
     p2 = Progress(evaluations=2, best_score=rec2.score, best_candidate=second.candidate_id,
                   best_request=second.as_dict())
-    _drive(v, hub, p2, lambda: v.best is not None and v.best.candidate == second.candidate_id)
+    drive(v, hub, p2, lambda: v.best is not None and v.best.candidate == second.candidate_id)
     assert v.best is not None and v.best.score == rec2.score
     assert v.shown == f"best {second.candidate_id}"
     # follow newest: no live evaluation, so nothing is followed
     v.pick.value = FOLLOW_NEWEST
-    _drive(v, hub, p2, lambda: False, timeout_s=0.3)
+    drive(v, hub, p2, lambda: False, timeout_s=0.3)
     assert v.shown is None
 
 
@@ -93,7 +75,7 @@ def test_a_best_that_cannot_be_replayed_is_skipped_not_fatal(
     bad = EvalRequest("r000.default.g0000.c003", "no-such-robot", {}, {}, "walk", 1.0)
     p = Progress(evaluations=1, best_score=1.0, best_candidate=bad.candidate_id,
                  best_request=bad.as_dict())
-    _drive(v, hub, p, lambda: ("run-v", bad.candidate_id) in v.replay_failed, timeout_s=30.0)
+    drive(v, hub, p, lambda: ("run-v", bad.candidate_id) in v.replay_failed, timeout_s=30.0)
     assert ("run-v", bad.candidate_id) in v.replay_failed and v.best is None
 
 

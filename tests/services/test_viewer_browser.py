@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import base64
-import json
-import shutil
 import signal
 import subprocess
 import sys
@@ -13,7 +11,6 @@ import time
 import urllib.request
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -22,9 +19,9 @@ from legbots_core.sim.episode import simulate, task
 from services import streaming as st
 from services.evaluation import EvalRequest, WorkerContext, sim_settings
 from services.viewer import PART_RGB
+from tests.services.cdp import CHROMIUM, chromium
 from tests.support import free_port
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed "
                                 "(apt-get install chromium; .ci/run installs it)")
 REQ = EvalRequest("r000.default.g0000.c000", "r01", {}, {}, "walk", 1.0).as_dict()
@@ -48,49 +45,14 @@ def screenshot_until(url: str, png: Path, profile: Path, done: Callable[[Path], 
                      timeout_s: float = 45.0) -> int:
     """Open ``url`` in headless Chromium (DevTools protocol) and screenshot it every
     second until ``done(png)``; returns the robot-coloured pixels of the last shot."""
-    from websockets.sync.client import connect  # a dependency of viser
-
-    assert CHROMIUM is not None
-    cdp = free_port()
-    browser = subprocess.Popen(
-        [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
-         "--use-angle=swiftshader", "--enable-unsafe-swiftshader", f"--user-data-dir={profile}",
-         "--window-size=1280,800", f"--remote-debugging-port={cdp}", "about:blank"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + timeout_s
-        pages: list[dict[str, Any]] = []
-        while not pages and time.monotonic() < deadline:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{cdp}/json/list", timeout=1) as r:
-                    pages = [p for p in json.load(r) if p.get("type") == "page"]
-            except OSError:
-                time.sleep(0.2)
-        assert pages, "chromium did not open its DevTools port"
-        with connect(pages[0]["webSocketDebuggerUrl"], max_size=2**26) as ws:
-            ids = iter(range(1, 10**6))
-
-            def call(method: str, **params: Any) -> dict[str, Any]:
-                k = next(ids)
-                ws.send(json.dumps({"id": k, "method": method, "params": params}))
-                while True:
-                    msg = json.loads(ws.recv(timeout=30))
-                    if msg.get("id") == k:
-                        return dict(msg.get("result", {}))
-
-            call("Page.navigate", url=url)
-            while True:
-                time.sleep(1.0)
-                png.write_bytes(base64.b64decode(call("Page.captureScreenshot")["data"]))
-                if done(png) or time.monotonic() > deadline:
-                    return magenta_pixels(png)
-    finally:
-        browser.terminate()
-        try:
-            browser.wait(10)
-        except subprocess.TimeoutExpired:
-            browser.kill()
-            browser.wait()
+    deadline = time.monotonic() + timeout_s
+    with chromium(profile, timeout_s) as page:
+        page.call("Page.navigate", url=url)
+        while True:
+            time.sleep(1.0)
+            png.write_bytes(base64.b64decode(page.call("Page.captureScreenshot")["data"]))
+            if done(png) or time.monotonic() > deadline:
+                return magenta_pixels(png)
 
 
 @pytest.fixture

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,6 +15,13 @@ from services.coordinator import Progress
 from services.evaluation import EvalRequest
 from services.viewer import CHART_SCORE, Viewer, chart_data, chart_history
 from tests.services.cdp import CHROMIUM, chromium, free_port
+from tests.services.viewer_drive import drive as drive_every
+
+
+def drive(*args: Any, **kwargs: Any) -> None:
+    """The viewer stepped every 0.03 s (a frame a browser sees soon)."""
+    drive_every(*args, period_s=0.03, **kwargs)
+
 
 WALK = {"x_mm": 240.0, "speed_mm_s": 120.0, "energy_nms": 1.0, "impulse_ns": 0.0}
 
@@ -31,24 +39,6 @@ def hub_and_viewer(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
             v.server.stop()
 
 
-def _drive(v: Viewer, hub: st.RunStream, p: Progress, until: object,
-           timeout_s: float = 90.0) -> None:
-    session = st.open_client(v.ep)
-    try:
-        sub = st.StreamSubscriber(session, "*", frames=16)
-        try:
-            deadline = time.monotonic() + timeout_s
-            while not until() and time.monotonic() < deadline:  # type: ignore[operator]
-                hub.progress(p)
-                v._step(session, sub)
-                time.sleep(0.03)
-            v._step(session, sub)
-        finally:
-            sub.close()
-    finally:
-        session.close()
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
 def test_the_camera_follows_the_robot_and_the_replay_pauses_scrubs_and_speeds_up(
@@ -59,11 +49,11 @@ def test_the_camera_follows_the_robot_and_the_replay_pauses_scrubs_and_speeds_up
                  best_candidate=req.candidate_id, best_request=req.as_dict())
     with chromium(tmp_path / "profile") as page:
         page.call("Page.navigate", url=f"http://127.0.0.1:{v.server.get_port()}/")
-        _drive(v, hub, p, lambda: v.best is not None and len(v.server.get_clients()) > 0
+        drive(v, hub, p, lambda: v.best is not None and len(v.server.get_clients()) > 0
                and v.frames_drawn > 3)
         assert v.best is not None and v.server.get_clients()
         v.speed.value = "2"  # 2 s of walking in one (then half a second of rest, a new lap)
-        _drive(v, hub, p, lambda: v.sim_time.value >= 1.5, timeout_s=30)
+        drive(v, hub, p, lambda: v.sim_time.value >= 1.5, timeout_s=30)
         base = np.array(v.links[0].position)  # the base as drawn in a late frame
         assert 1.5 <= v.sim_time.value <= 2.0 and np.hypot(*base[:2]) > 0.05  # walked away
         client = next(iter(v.server.get_clients().values()))
@@ -75,13 +65,13 @@ def test_the_camera_follows_the_robot_and_the_replay_pauses_scrubs_and_speeds_up
         assert np.abs(grid[:2] - base[:2]).max() <= 0.25 + 1e-9  # the ground stays under it
         # pause: the shown time stops
         v.paused.value = True
-        _drive(v, hub, p, lambda: False, timeout_s=0.2)
+        drive(v, hub, p, lambda: False, timeout_s=0.2)
         held = v.sim_time.value
-        _drive(v, hub, p, lambda: False, timeout_s=0.5)
+        drive(v, hub, p, lambda: False, timeout_s=0.5)
         assert v.sim_time.value == held
         # scrub: the slider's callback takes the replay to 0.5 s, paused there
         v.scrub_to(0.5)
-        _drive(v, hub, p, lambda: False, timeout_s=0.2)
+        drive(v, hub, p, lambda: False, timeout_s=0.2)
         assert abs(v.sim_time.value - 0.5) <= 0.03
         assert np.linalg.norm(np.array(v.links[0].position) - base) > 0.01
         errors = page.errors()
