@@ -1,0 +1,61 @@
+"""A strategy checkpoint written by an earlier legbots restores and resumes exactly.
+
+``data/strategy_checkpoint_v2.bin`` was written by the code of main at a96459f (checkpoint
+version 2, before the strategy modules became the ``legbots_core.strategy`` package), so
+its pickle names the classes by their module paths of then (``legbots_core.strategy``,
+``legbots_core.strategy_bipop``, ``legbots_core.strategy_settings``). Run ledgers hold
+such blobs: moving a pickled class must keep them readable. The recipe: sphere
+Σ(x − 0.3)², one finished run, one generation told of the next, one asked and not told,
+then the checkpoint; ``.json`` holds what that code saw then, and a digest of the rest of
+the run it went on to ask (written under ``PYTHONHASHSEED=0``: a restored strategy asks
+what the live one would have only under the writer's hash seed, so the resumption is
+checked in a child process with that seed). Rewrite both only with a new
+``CHECKPOINT_VERSION``, whose older blobs are refused anyway.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from legbots_core.strategy import Strategy, StrategySettings
+
+DATA = Path(__file__).parent / "data"
+BLOB = DATA / "strategy_checkpoint_v2.bin"
+SEEN = json.loads((DATA / "strategy_checkpoint_v2.json").read_text())
+ROOT = Path(__file__).resolve().parents[2]
+
+RESUME = """
+import hashlib, json, sys
+from pathlib import Path
+import numpy as np
+from legbots_core.strategy import Strategy
+s = Strategy.restore(Path(sys.argv[1]).read_bytes())
+trace = []
+while not s.finished:
+    cands = s.ask()
+    s.tell({c.id: float(np.sum((np.asarray(c.x) - 0.3) ** 2)) for c in cands})
+    trace += [[c.id, list(c.x)] for c in cands]
+print(json.dumps({"sha256": hashlib.sha256(json.dumps(trace).encode()).hexdigest(),
+                  "length": len(trace), "best_f": s.status.best_f}))
+"""
+
+
+def test_an_earlier_checkpoint_restores_where_it_stood() -> None:
+    s = Strategy.restore(BLOB.read_bytes(), expected=StrategySettings(**SEEN["settings"]))
+    assert len(s.runs) == SEEN["runs"]
+    assert s.status.best_f == SEEN["best_f"]
+    assert [[c.id, list(c.x)] for c in s.ask()] == SEEN["pending"]  # the pending generation
+
+
+def test_an_earlier_checkpoint_resumes_as_the_live_strategy_went_on() -> None:
+    r = subprocess.run([sys.executable, "-c", RESUME, str(BLOB)], capture_output=True,
+                       text=True, timeout=120, cwd=ROOT,
+                       env={**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == {"sha256": SEEN["continuation_sha256"],
+                                    "length": SEEN["continuation_length"],
+                                    "best_f": SEEN["final_best_f"]}
