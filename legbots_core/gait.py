@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from legbots_core.experiment_reader import Locator
+from legbots_core.experiment.reader import Locator
 from legbots_core.inputs import InputFileError, load_gait_file, parse_toml, read_text
 from legbots_core.params import ParameterError, ParamSpace, ParamSpec
 

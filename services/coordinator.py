@@ -37,7 +37,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from legbots_core.experiment_bind import SearchSpace
+from legbots_core.experiment.binding import SearchSpace
 from legbots_core.scores import Status
 from legbots_core.strategy import Candidate, Strategy, StrategySettings
 from services.evaluation import CODE_VERSION, EvalRecord, EvalRequest, ledger_request
@@ -70,7 +70,7 @@ class Problem:
 
     Attributes:
         robot: corpus id or robot file path.
-        space: what is searched and what is fixed (legbots_core.experiment_bind).
+        space: what is searched and what is fixed (legbots_core.experiment.binding).
         task: task name.
         duration_s: episode length (None: the task's).
         simulation: the experiment's ``[simulation]`` table.
@@ -92,7 +92,7 @@ class Problem:
 
     def decode(self, x: tuple[float, ...]) -> tuple[dict[str, float], dict[str, float]]:
         """(robot values, gait values) of a normalized vector; morphology rounded to each
-        parameter's quantum (:meth:`legbots_core.experiment_bind.SearchSpace.decode`)."""
+        parameter's quantum (:meth:`legbots_core.experiment.binding.SearchSpace.decode`)."""
         return self.space.decode(np.asarray(x))
 
     def request(self, c: Candidate) -> EvalRequest:

@@ -84,7 +84,7 @@ class EvalRequest:
         task: task name (legbots_core.sim.episode.TASKS).
         duration_s: episode length, s (None: the task's).
         simulation: the ``[simulation]`` table of the experiment (see
-            legbots_core.experiment_model.simulation_dict); missing keys take defaults.
+            legbots_core.experiment.model.simulation_dict); missing keys take defaults.
         seed: the evaluation's seed.
     """
 

@@ -37,7 +37,7 @@ import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
-from legbots_core.experiment_model import DEFAULT_ENDPOINT
+from legbots_core.experiment.model import DEFAULT_ENDPOINT
 from legbots_core.inputs import ENV_OPEN, is_loopback, listen_refusal
 from legbots_core.robot import CompiledRobot
 from legbots_core.scores import OK_SCORE_BOUND

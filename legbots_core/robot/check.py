@@ -15,7 +15,7 @@ from pathlib import Path
 from legbots_core import inputs
 from legbots_core.component import Build, Component, Registry
 from legbots_core.errors import ComponentError
-from legbots_core.experiment_reader import Locator, suggestion
+from legbots_core.experiment.reader import Locator, suggestion
 from legbots_core.geometry import csg
 from legbots_core.robot.spec import (
     NodeSpec,

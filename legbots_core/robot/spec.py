@@ -62,7 +62,7 @@ from typing import Any
 from legbots_core import inputs
 from legbots_core.component import UNITS, Param, Unit
 from legbots_core.errors import LegbotsError
-from legbots_core.experiment_reader import Locator, no_lines, suggestion
+from legbots_core.experiment.reader import Locator, no_lines, suggestion
 from legbots_core.gait import gait_space
 from legbots_core.params import ParameterError
 
@@ -228,7 +228,7 @@ class _Reader:
     """Typed access to a parsed TOML table with key paths (and their lines) in the errors.
 
     The lines and the suggestions come from the experiment files' reader
-    (``Locator`` and ``suggestion`` of :mod:`legbots_core.experiment_reader`), so both
+    (``Locator`` and ``suggestion`` of :mod:`legbots_core.experiment.reader`), so both
     kinds of file point at a mistake the same way.
     """
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from legbots_core.errors import LegbotsError
-from legbots_core.experiment_campaign import load_runs
-from legbots_core.experiment_model import run_id
+from legbots_core.experiment.campaign import load_runs
+from legbots_core.experiment.model import run_id
 from services.analysis import figures
 from services.analysis import trajectory as traj
 from services.analysis.claims import NOT_REPRODUCED, REPRODUCED, Claim, all_claims

@@ -14,9 +14,9 @@ from rich.live import Live
 from rich.markup import escape
 
 from legbots_core.errors import LegbotsError
-from legbots_core.experiment_bind import strategy_settings
-from legbots_core.experiment_campaign import Run, load_runs
-from legbots_core.experiment_model import Experiment, run_id, simulation_dict, to_dict
+from legbots_core.experiment.binding import strategy_settings
+from legbots_core.experiment.campaign import Run, load_runs
+from legbots_core.experiment.model import Experiment, run_id, simulation_dict, to_dict
 from legbots_core.robot.spec import spec_digest
 from services import actors, streaming
 from services.cli.common import StoreOpt, console, err_console, user_errors

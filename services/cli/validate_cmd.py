@@ -11,16 +11,16 @@ from rich.markup import escape
 
 from components import corpus
 from legbots_core.errors import LegbotsError
-from legbots_core.experiment_bind import SearchSpace, bind
-from legbots_core.experiment_campaign import Run, load_runs
-from legbots_core.experiment_model import (
+from legbots_core.experiment.binding import SearchSpace, bind
+from legbots_core.experiment.campaign import Run, load_runs
+from legbots_core.experiment.model import (
     BudgetSection,
     digest,
     run_id,
     simulation_dict,
     to_dict,
 )
-from legbots_core.experiment_reader import ExperimentError, InvalidValueError
+from legbots_core.experiment.reader import ExperimentError, InvalidValueError
 from legbots_core.robot import RobotSpec
 from legbots_core.sim.selfcheck import CHECK_PITCH_MM, FIX_HINT, SelfCheck, self_check
 from legbots_core.solid import CompileSettings

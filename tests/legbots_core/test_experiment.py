@@ -13,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from legbots_core.experiment import load_experiment, parse_experiment, parse_mapping
-from legbots_core.experiment_bind import bind, strategy_settings
-from legbots_core.experiment_campaign import load_runs, merge, parse_runs
-from legbots_core.experiment_model import canonical_json, digest, identity, run_id, to_dict
-from legbots_core.experiment_reader import (
+from legbots_core.experiment.binding import bind, strategy_settings
+from legbots_core.experiment.campaign import load_runs, merge, parse_runs
+from legbots_core.experiment.model import canonical_json, digest, identity, run_id, to_dict
+from legbots_core.experiment.parse import load_experiment, parse_experiment, parse_mapping
+from legbots_core.experiment.reader import (
     ExperimentError,
     ExperimentSyntaxError,
     InvalidValueError,
@@ -561,11 +561,21 @@ def test_digest_covers_what_determines_the_result_only() -> None:
 
 def test_digest_is_stable_across_processes() -> None:
     path = ROOT / "experiments" / "walk.toml"
-    code = ("import sys; from legbots_core.experiment import load_experiment; "
-            "from legbots_core.experiment_model import digest; "
+    code = ("import sys; from legbots_core.experiment.parse import load_experiment; "
+            "from legbots_core.experiment.model import digest; "
             "print(digest(load_experiment(sys.argv[1])))")
     outs = {subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
                            text=True, check=True, cwd=ROOT,
                            env={"PYTHONHASHSEED": seed, "PATH": ""}).stdout.split()[-1]
             for seed in ("1", "2")}
     assert outs == {digest(load_experiment(path))}
+
+
+def test_the_package_exports_what_the_one_module_did_and_left_nothing_at_the_old_paths(
+) -> None:
+    import legbots_core.experiment as package
+    from legbots_core.experiment import model, parse
+    for name in package.__all__:
+        assert getattr(package, name) is getattr(model if name == "Experiment" else parse, name)
+    core = Path(package.__file__).parents[1]
+    assert not [p.name for p in core.glob("experiment*.py")]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from legbots_core.experiment_model import simulation_dict
+from legbots_core.experiment.model import simulation_dict
 from legbots_core.scores import PENALTIES, Status
 from legbots_core.sim.episode import SimSettings
 from services.cli.app import app

@@ -27,8 +27,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from components import corpus
-from legbots_core.experiment import parse_experiment, parse_mapping
-from legbots_core.experiment_model import digest, run_id
+from legbots_core.experiment.model import digest, run_id
+from legbots_core.experiment.parse import parse_experiment, parse_mapping
 from services.cli.app import app
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from components import corpus
-from legbots_core.experiment import parse_experiment
-from legbots_core.experiment_bind import bind, strategy_settings
+from legbots_core.experiment.binding import bind, strategy_settings
+from legbots_core.experiment.parse import parse_experiment
 from legbots_core.robot import parse_robot
 from legbots_core.scores import Status, penalty
 from services.coordinator import Coordinator, Problem

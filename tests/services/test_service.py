@@ -14,9 +14,9 @@ from typing import Any
 
 import pytest
 
-from legbots_core.experiment_bind import strategy_settings
-from legbots_core.experiment_campaign import parse_runs
-from legbots_core.experiment_model import run_id, simulation_dict
+from legbots_core.experiment.binding import strategy_settings
+from legbots_core.experiment.campaign import parse_runs
+from legbots_core.experiment.model import run_id, simulation_dict
 from legbots_core.scores import Status, penalty
 from services import actors
 from services.cli.validate_cmd import check_run

@@ -18,8 +18,8 @@ Sections (``experiments/README.md`` lists the examples)::
 of names (each on its full range) or a table ``NAME = "full" | [low, high]`` (a
 narrower range, in the parameter's unit). Required: [experiment] name, [robot],
 [task] name, [budget]. Gait names are checked here; robot parameter names need the
-robot (:mod:`legbots_core.experiment_bind`). A file with a ``[campaign]`` section
-is a campaign (:mod:`legbots_core.experiment_campaign`).
+robot (:mod:`legbots_core.experiment.binding`). A file with a ``[campaign]`` section
+is a campaign (:mod:`legbots_core.experiment.campaign`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, Literal, cast
 
 from legbots_core import inputs
-from legbots_core.experiment_model import (
+from legbots_core.experiment.model import (
     BudgetSection,
     Experiment,
     GaitSection,
@@ -44,7 +44,7 @@ from legbots_core.experiment_model import (
     StreamingSection,
     TaskSection,
 )
-from legbots_core.experiment_reader import (
+from legbots_core.experiment.reader import (
     Context,
     InvalidValueError,
     Locator,
@@ -394,7 +394,7 @@ def parse_experiment(text: str, source: str = "<experiment>",
     if "campaign" in data:
         raise Context(source, Locator(text)).error(
             InvalidValueError, "campaign", "this is a campaign file: expand it with "
-            "legbots_core.experiment_campaign.load_runs")
+            "legbots_core.experiment.campaign.load_runs")
     return parse_mapping(data, Context(source, Locator(text)), base_dir)
 
 

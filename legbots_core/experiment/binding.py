@@ -15,9 +15,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from legbots_core.experiment import gait_specs, key_part
-from legbots_core.experiment_model import Experiment, Fixed, Search
-from legbots_core.experiment_reader import (
+from legbots_core.experiment.model import Experiment, Fixed, Search
+from legbots_core.experiment.parse import gait_specs, key_part
+from legbots_core.experiment.reader import (
     Context,
     InvalidValueError,
     OutOfRangeError,

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from legbots_core.experiment import NAME_PATTERN, SECTIONS, parse_mapping, read_text
-from legbots_core.experiment_model import Experiment
-from legbots_core.experiment_reader import (
+from legbots_core.experiment.model import Experiment
+from legbots_core.experiment.parse import NAME_PATTERN, SECTIONS, parse_mapping, read_text
+from legbots_core.experiment.reader import (
     Context,
     ExperimentError,
     InvalidValueError,
@@ -53,7 +53,7 @@ class Run:
 
     Attributes:
         experiment: the parsed experiment.
-        context: file name and line finder (for :func:`legbots_core.experiment_bind.bind`).
+        context: file name and line finder (for :func:`legbots_core.experiment.binding.bind`).
         robot_key: key path where the file names the robot (``robot.id``,
             ``campaign.robots[2]``), for errors about loading it.
     """
