@@ -39,7 +39,7 @@ import numpy as np
 
 from legbots_core.experiment.binding import SearchSpace
 from legbots_core.scores import Status
-from legbots_core.strategy import Candidate, Strategy, StrategySettings
+from legbots_core.strategy.cmaes import Candidate, Strategy, StrategySettings
 from services.evaluation import CODE_VERSION, EvalRecord, EvalRequest, ledger_request
 from store import ledger as ledgers
 from store.ledger import CheckpointError, LedgerCorrupt, LedgerRoot

@@ -27,8 +27,8 @@ from legbots_core.experiment.reader import (
 from legbots_core.params import ParamSpace, ParamSpec
 from legbots_core.robot.spec import RobotSpec
 from legbots_core.sim.episode import TASKS
-from legbots_core.strategy_bipop import default_popsize
-from legbots_core.strategy_settings import StrategySettings
+from legbots_core.strategy.bipop import default_popsize
+from legbots_core.strategy.settings import StrategySettings
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from legbots_core.experiment.reader import ExperimentError, InvalidValueError
 from legbots_core.robot import RobotSpec
 from legbots_core.sim.selfcheck import CHECK_PITCH_MM, FIX_HINT, SelfCheck, self_check
 from legbots_core.solid import CompileSettings
-from legbots_core.strategy_bipop import default_popsize
+from legbots_core.strategy.bipop import default_popsize
 from services.cli.common import USER_ERROR, console, err_console, print_error
 
 FilesArg = Annotated[list[Path], typer.Argument(

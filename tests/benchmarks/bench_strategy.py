@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from legbots_core.strategy import Strategy
-from legbots_core.strategy_reference import (
+from legbots_core.strategy.cmaes import Strategy
+from legbots_core.strategy.reference import (
     PLATEAU_EDGE,
     PLATEAU_VALUE,
     Objective,
@@ -52,7 +52,7 @@ from legbots_core.strategy_reference import (
     run_pycma,
     sphere01,
 )
-from legbots_core.strategy_settings import StrategySettings
+from legbots_core.strategy.settings import StrategySettings
 from tests.benchmarks.common import write
 
 DIMENSION = 16

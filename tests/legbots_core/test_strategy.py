@@ -18,7 +18,8 @@ import pytest
 from numpy.typing import ArrayLike
 
 from legbots_core.errors import LegbotsError
-from legbots_core.strategy import (
+from legbots_core.strategy.bipop import small_popsize, small_sigma
+from legbots_core.strategy.cmaes import (
     MEAN_INDEX,
     Strategy,
     StrategyError,
@@ -27,8 +28,7 @@ from legbots_core.strategy import (
     flat_sigma_factor,
     is_flat,
 )
-from legbots_core.strategy_bipop import small_popsize, small_sigma
-from legbots_core.strategy_reference import (
+from legbots_core.strategy.reference import (
     PLATEAU_EDGE,
     PLATEAU_VALUE,
     plateau01,
@@ -372,8 +372,8 @@ def test_a_checkpoint_resumes_exactly_in_another_process(tmp_path: Path) -> None
     code = textwrap.dedent(f"""
         import json, sys
         from pathlib import Path
-        from legbots_core.strategy import Strategy
-        from legbots_core.strategy_reference import rastrigin01
+        from legbots_core.strategy.cmaes import Strategy
+        from legbots_core.strategy.reference import rastrigin01
         s = Strategy.restore(Path({str(tmp_path / "ckpt")!r}).read_bytes())
         trace = []
         while not s.finished:
@@ -506,3 +506,17 @@ def test_comparable_to_pycmas_own_bipop(f: Callable[[ArrayLike], float], d: int,
         theirs.append(run_pycma(f, x0, 0.25, seed=seed, restarts=9,
                                 max_evaluations=budget).best_f)
     assert statistics.median(ours) <= factor * statistics.median(theirs) + eps, (ours, theirs)
+
+
+def test_the_package_serves_the_one_modules_names_and_left_nothing_at_the_old_paths() -> None:
+    import legbots_core.strategy as package
+    from legbots_core.strategy import cmaes
+    from legbots_core.strategy import settings as values
+    for name in ("Candidate", "StrategyError", "StrategySettings", "StrategyStatus",
+                 "TellError"):
+        assert getattr(package, name) is getattr(values, name)
+    for name in ("Strategy", "Randn", "MEAN_INDEX", "X0_INDEX", "is_flat", "candidate_id",
+                 "CHECKPOINT_VERSION"):
+        assert getattr(package, name) is getattr(cmaes, name)
+    core = Path(package.__file__).parents[1]
+    assert not [p.name for p in core.glob("strategy*.py")]

@@ -21,7 +21,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from legbots_core.strategy import Strategy, StrategySettings
+from legbots_core.strategy.cmaes import Strategy, StrategySettings
 
 DATA = Path(__file__).parent / "data"
 BLOB = DATA / "strategy_checkpoint_v2.bin"
@@ -49,6 +49,7 @@ def test_an_earlier_checkpoint_restores_where_it_stood() -> None:
     assert len(s.runs) == SEEN["runs"]
     assert s.status.best_f == SEEN["best_f"]
     assert [[c.id, list(c.x)] for c in s.ask()] == SEEN["pending"]  # the pending generation
+    assert not {"legbots_core.strategy_bipop", "legbots_core.strategy_settings"} & set(sys.modules)
 
 
 def test_an_earlier_checkpoint_resumes_as_the_live_strategy_went_on() -> None:

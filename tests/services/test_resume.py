@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from legbots_core.strategy import Strategy
+from legbots_core.strategy.cmaes import Strategy
 from services import actors
 from services.cli.app import app
 from services.coordinator import Coordinator, Progress, rebuild_strategy

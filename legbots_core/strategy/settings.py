@@ -1,6 +1,6 @@
 """Values of the optimizer strategy: settings, candidates, status, errors and penalties.
 
-No pycma here; :mod:`legbots_core.strategy` is the one module that drives it.
+No pycma here; :mod:`legbots_core.strategy.cmaes` is the one module that drives it.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass
 
 from legbots_core.errors import LegbotsError
-from legbots_core.strategy_bipop import Regime, default_popsize
+from legbots_core.strategy.bipop import Regime, default_popsize
 
 
 class StrategyError(LegbotsError):

@@ -1,9 +1,9 @@
-"""Ask/tell BIPOP CMA-ES on the normalized box [0, 1]^d (pycma lives here and nowhere else).
+"""Ask/tell BIPOP CMA-ES on the normalized box [0, 1]^d (pycma lives in this package only).
 
 Defaults follow the paper (docs/facts.md, Optimization): BIPOP, 3 restarts, initial elitism
 (x0 re-injected until beaten: pycma's ``CMA_elitist="initial"``), tolfun 1e-6, tolx 1e-3,
 σ0 = 1/d (the paper's implementation), λ from pycma (4 + ⌊3 ln d⌋). The restart schedule
-is :mod:`legbots_core.strategy_bipop`.
+is :mod:`legbots_core.strategy.bipop`.
 
 Usage (minimization; the coordinator negates a score to maximize it)::
 
@@ -39,10 +39,14 @@ larger σ changes nothing) ends with the reason ``flat`` and BIPOP restarts.
 Randomness: each run samples from its own picklable generator (``randn`` option, pycma's
 ``seed`` set to NaN), so pycma never touches the global ``np.random`` and the whole state,
 pickled by :meth:`Strategy.checkpoint`, resumes exactly, even between ask and tell.
+Checkpoints written before the strategy modules became a package name their classes by
+the old flat modules; :meth:`Strategy.restore` reads them at their new homes
+(:data:`MOVED_MODULES`).
 """
 
 from __future__ import annotations
 
+import io
 import math
 import pickle
 import re
@@ -54,7 +58,7 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
-from legbots_core.strategy_bipop import (
+from legbots_core.strategy.bipop import (
     Regime,
     RunPlan,
     RunRecord,
@@ -63,7 +67,7 @@ from legbots_core.strategy_bipop import (
     next_run,
     random_x0,
 )
-from legbots_core.strategy_settings import (
+from legbots_core.strategy.settings import (
     Candidate,
     StrategyError,
     StrategySettings,
@@ -80,6 +84,22 @@ __all__ = ["Candidate", "Strategy", "StrategyError", "StrategySettings", "Strate
 
 CHECKPOINT_MAGIC: Final = b"LEGBOTS-STRATEGY"
 CHECKPOINT_VERSION: Final = 2  # 2: flat-generation state and the final-mean generation
+
+MOVED_MODULES: Final = {
+    "legbots_core.strategy": "legbots_core.strategy.cmaes",
+    "legbots_core.strategy_bipop": "legbots_core.strategy.bipop",
+    "legbots_core.strategy_settings": "legbots_core.strategy.settings",
+}
+"""Where the classes a version-2 checkpoint pickled by their flat module's name live now
+(``Randn`` and ``_Pending``; ``StrategySettings``, ``Candidate``; ``RunPlan``, ...)."""
+
+
+class _Unpickler(pickle.Unpickler):
+    """``pickle.Unpickler`` that finds a class of a moved module at its new home."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        return super().find_class(MOVED_MODULES.get(module, module), name)
+
 
 _ID = re.compile(r"^r(\d{3,})\.(default|large|small)\.g(\d{4,})\.(x0|mean|c\d{3,})$")
 
@@ -409,7 +429,7 @@ class Strategy:
         if version != CHECKPOINT_VERSION:
             raise StrategyError(f"strategy checkpoint version {version}; this legbots reads "
                                 f"version {CHECKPOINT_VERSION}")
-        state = pickle.loads(blob[n + 2:])
+        state = _Unpickler(io.BytesIO(blob[n + 2:])).load()
         obj = cls.__new__(cls)
         obj.__dict__.update(state)
         if expected is not None and obj.settings != expected:

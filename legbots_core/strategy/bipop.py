@@ -86,7 +86,7 @@ class RunPlan:
 @dataclass(frozen=True)
 class RunRecord:
     """A finished run: its plan, the evaluations it used, its best f, why it stopped and
-    how many of its generations were flat (σ boosted, see :mod:`legbots_core.strategy`)."""
+    how many of its generations were flat (σ boosted, see :mod:`legbots_core.strategy.cmaes`)."""
 
     plan: RunPlan
     evaluations: int

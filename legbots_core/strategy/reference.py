@@ -1,7 +1,7 @@
 """pycma's own BIPOP (``cma.fmin2(..., bipop=True)``) and test functions on [0, 1]^d.
 
-The reference our :class:`legbots_core.strategy.Strategy` is compared with (tests and
-``tests/benchmarks/bench_strategy.py``), kept in the strategy's home so that pycma is
+The reference our :class:`legbots_core.strategy.cmaes.Strategy` is compared with (tests and
+``tests/benchmarks/bench_strategy.py``), kept in the strategy package so that pycma is
 imported nowhere else. Not used by the optimizer itself.
 """
 
@@ -17,9 +17,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from legbots_core.scores import PENALTIES, Status
-from legbots_core.strategy import Randn, Strategy
-from legbots_core.strategy_bipop import run_seed
-from legbots_core.strategy_settings import StrategySettings
+from legbots_core.strategy.bipop import run_seed
+from legbots_core.strategy.cmaes import Randn, Strategy
+from legbots_core.strategy.settings import StrategySettings
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", message="Could not import matplotlib")
