@@ -15,9 +15,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from legbots_core.experiment import gait_specs, key_part
-from legbots_core.experiment_model import Experiment, Fixed, Search
-from legbots_core.experiment_reader import (
+from legbots_core.experiment.model import Experiment, Fixed, Search
+from legbots_core.experiment.parse import gait_specs, key_part
+from legbots_core.experiment.reader import (
     Context,
     InvalidValueError,
     OutOfRangeError,
@@ -27,8 +27,8 @@ from legbots_core.experiment_reader import (
 from legbots_core.params import ParamSpace, ParamSpec
 from legbots_core.robot.spec import RobotSpec
 from legbots_core.sim.episode import TASKS
-from legbots_core.strategy_bipop import default_popsize
-from legbots_core.strategy_settings import StrategySettings
+from legbots_core.strategy.bipop import default_popsize
+from legbots_core.strategy.settings import StrategySettings
 
 
 @dataclass(frozen=True)
