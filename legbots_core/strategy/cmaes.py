@@ -94,6 +94,40 @@ MOVED_MODULES: Final = {
 (``Randn`` and ``_Pending``; ``StrategySettings``, ``Candidate``; ``RunPlan``, ...)."""
 
 
+def _rehash_solution_dicts(es: Any) -> None:
+    """Key pycma's solution archives again with this process's ``hash``.
+
+    pycma keys them (``SolutionDict``) by ``hash(x.tobytes())``, and Python salts the
+    hash of bytes per process (``PYTHONHASHSEED``): restored in another process, an
+    archive would miss the samples it holds, and ``tell`` would map them back to the
+    genotype by the inverse bound transform instead of taking the stored one, so the
+    resumed run drifts from the live one after its first generation. Every archive
+    keeps its keys' arrays (``_unhashed_keys``); they are hashed again here.
+    """
+    seen: set[int] = set()
+
+    def walk(obj: Any, depth: int) -> None:
+        if id(obj) in seen or depth > 3:
+            return
+        seen.add(id(obj))
+        if isinstance(obj, cma.utilities.utils.SolutionDict):
+            _rehash(obj)
+            return
+        for value in getattr(obj, "__dict__", {}).values():
+            walk(value, depth + 1)
+
+    walk(es, 0)
+
+
+def _rehash(d: Any) -> None:
+    """One ``SolutionDict`` keyed by this process's hash of its keys' arrays."""
+    new = {old: d.key(d._unhashed_keys[old]) if old in d._unhashed_keys else old
+           for old in {*d.data, *d.data_with_same_key, *d._unhashed_keys}}
+    d.data = {new[k]: v for k, v in d.data.items()}
+    d.data_with_same_key = {new.get(k, k): v for k, v in d.data_with_same_key.items()}
+    d._unhashed_keys = {new.get(k, k): v for k, v in d._unhashed_keys.items()}
+
+
 class _Unpickler(pickle.Unpickler):
     """``pickle.Unpickler`` that finds a class of a moved module at its new home."""
 
@@ -432,6 +466,7 @@ class Strategy:
         state = _Unpickler(io.BytesIO(blob[n + 2:])).load()
         obj = cls.__new__(cls)
         obj.__dict__.update(state)
+        _rehash_solution_dicts(obj._es)
         if expected is not None and obj.settings != expected:
             raise StrategyError(f"the checkpoint was made with other strategy settings: "
                                 f"{obj.settings} (expected {expected})")

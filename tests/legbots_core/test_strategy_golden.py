@@ -7,9 +7,10 @@ its pickle names the classes by their module paths of then (``legbots_core.strat
 such blobs: moving a pickled class must keep them readable. The recipe: sphere
 Σ(x − 0.3)², one finished run, one generation told of the next, one asked and not told,
 then the checkpoint; ``.json`` holds what that code saw then, and a digest of the rest of
-the run it went on to ask (written under ``PYTHONHASHSEED=0``: a restored strategy asks
-what the live one would have only under the writer's hash seed, so the resumption is
-checked in a child process with that seed). Rewrite both only with a new
+the run it went on to ask (written under ``PYTHONHASHSEED=0``). The resumption is checked
+in child processes under the writer's hash seed and two others: pycma keys its solution
+archives by Python's salted hash of bytes, and a restore that did not key them again
+drifted from the live run under another seed. Rewrite both only with a new
 ``CHECKPOINT_VERSION``, whose older blobs are refused anyway.
 """
 
@@ -20,6 +21,8 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from legbots_core.strategy.cmaes import Strategy, StrategySettings
 
@@ -52,10 +55,11 @@ def test_an_earlier_checkpoint_restores_where_it_stood() -> None:
     assert not {"legbots_core.strategy_bipop", "legbots_core.strategy_settings"} & set(sys.modules)
 
 
-def test_an_earlier_checkpoint_resumes_as_the_live_strategy_went_on() -> None:
+@pytest.mark.parametrize("hash_seed", ["0", "1", "4242"])
+def test_an_earlier_checkpoint_resumes_as_the_live_strategy_went_on(hash_seed: str) -> None:
     r = subprocess.run([sys.executable, "-c", RESUME, str(BLOB)], capture_output=True,
                        text=True, timeout=120, cwd=ROOT,
-                       env={**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(ROOT)})
+                       env={**os.environ, "PYTHONHASHSEED": hash_seed, "PYTHONPATH": str(ROOT)})
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout) == {"sha256": SEEN["continuation_sha256"],
                                     "length": SEEN["continuation_length"],
