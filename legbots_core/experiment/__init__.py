@@ -20,8 +20,9 @@ pybullet with them, and run back into those very modules (``parse`` -> ``model``
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from legbots_core._lazy import lazy_exports
 
 if TYPE_CHECKING:
     from legbots_core.experiment.model import Experiment
@@ -45,14 +46,4 @@ __all__ = ["ENDPOINT_PATTERN", "NAME_PATTERN", "OVERLAP_KEY", "SECTIONS", "Exper
 _HOME = {name: "parse" for name in __all__} | {"Experiment": "model"}
 
 
-def __getattr__(name: str) -> Any:
-    home = _HOME.get(name)
-    if home is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{home}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__})
+__getattr__, __dir__ = lazy_exports(__name__, _HOME, globals())

@@ -16,8 +16,9 @@ to, and what ``legbots validate`` checks) load without pycma.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from legbots_core._lazy import lazy_exports
 
 if TYPE_CHECKING:
     from legbots_core.strategy.cmaes import CHECKPOINT_MAGIC as CHECKPOINT_MAGIC
@@ -50,14 +51,4 @@ _HOME = {name: "settings" for name in ("Candidate", "StrategyError", "StrategySe
                                   "candidate_id", "flat_sigma_factor", "is_flat")}
 
 
-def __getattr__(name: str) -> Any:
-    home = _HOME.get(name)
-    if home is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{home}"), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_HOME})
+__getattr__, __dir__ = lazy_exports(__name__, _HOME, globals())
