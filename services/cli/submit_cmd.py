@@ -24,7 +24,7 @@ from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.progress import Display, PlainProgress
 from services.quantities import physical
-from services.runs import run_status, summarize
+from services.runs import RunSummary, run_status, summarize
 from store import ledger as ledgers
 from store.roots import FsspecRoot, LocalRoot, open_root
 
@@ -75,13 +75,14 @@ def check_ledger(root: LocalRoot | FsspecRoot, rid: str, repair: bool) -> None:
                   highlight=False)
 
 
-def _finished(root: LocalRoot | FsspecRoot, rid: str, run_path: str) -> dict[str, Any] | None:
+def _finished(s: RunSummary, root: LocalRoot | FsspecRoot, run_path: str
+              ) -> dict[str, Any] | None:
     """The summary of a finished run, from its ledger (None if the run is not finished).
 
     The run id holds the budget, so a finished run has nothing left to evaluate:
     submitting it again prints its result without starting Ray.
     """
-    s = summarize(root, rid)
+    rid = s.run_id
     if s.status != "finished":
         return None
     console.print(f"run [bold]{rid}[/] (resumed): finished already, nothing to evaluate; "
@@ -93,7 +94,7 @@ def _finished(root: LocalRoot | FsspecRoot, rid: str, run_path: str) -> dict[str
             "finished": True, "interrupted": False}
 
 
-def check_robot(root: LocalRoot | FsspecRoot, rid: str, robot: str, digest: str) -> None:
+def check_robot(s: RunSummary, robot: str, digest: str) -> None:
     """Resume only with the robot file the run started with (its :func:`spec_digest`).
 
     The run id names the robot, not what its file says: a run resumed after the file
@@ -103,9 +104,9 @@ def check_robot(root: LocalRoot | FsspecRoot, rid: str, robot: str, digest: str)
     Raises:
         LegbotsError: the run recorded another digest.
     """
-    recorded = summarize(root, rid).meta.get("robot_digest")
+    recorded = s.meta.get("robot_digest")
     if recorded is not None and recorded != digest:
-        raise LegbotsError(f"run {rid}: robot {robot}'s file changed since the run started "
+        raise LegbotsError(f"run {s.run_id}: robot {robot}'s file changed since the run started "
                            f"(parameters, nodes or default gait: digest {digest[:12]}, the "
                            f"run has {str(recorded)[:12]}); resuming would mix two robots: "
                            "submit with --restart to start it afresh, or give the experiment "
@@ -143,8 +144,9 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
         resumed = ledgers.exists(root, rid)
         if resumed:
             check_ledger(root, rid, repair_ledger)
-            check_robot(root, rid, exp.robot.ref, robot_digest)
-            done = _finished(root, rid, run_path)
+            summary = summarize(root, rid)  # the ledger, read once for both checks
+            check_robot(summary, exp.robot.ref, robot_digest)
+            done = _finished(summary, root, run_path)
             if done is not None:  # no Ray to start: the ledger has the result
                 return done
         problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,

@@ -29,7 +29,7 @@ from tests.legbots_core.robot.test_urdf import check_round_trip
 
 GOLDEN = Path(__file__).parent / "data" / "corpus_golden.json"
 
-FACTS = {  # id: (legs, DOF), docs/facts.md "The corpus"
+CORPUS_TABLE = {  # id: (legs, DOF), docs/facts.md "The corpus"
     "r01": (4, 12), "r02": (4, 12), "r03": (4, 8), "r04": (6, 18), "r05": (5, 15),
     "r06": (4, 12), "r07": (4, 12), "r08": (4, 12), "r09": (4, 12), "r10": (4, 12),
     "r11": (4, 12), "r12": (4, 12), "r13": (6, 18), "r14": (4, 12), "r15": (8, 24),
@@ -46,13 +46,13 @@ def compiled(rid: str) -> CompiledRobot:
 
 
 def test_every_shipped_robot_is_in_facts():
-    assert IDS and set(IDS) <= set(FACTS)
+    assert IDS and set(IDS) <= set(CORPUS_TABLE)
 
 
 @pytest.mark.parametrize("rid", IDS)
 def test_leg_and_servo_counts_match_facts(rid):
     r = compiled(rid)
-    legs, dof = FACTS[rid]
+    legs, dof = CORPUS_TABLE[rid]
     assert len(r.legs) == len(r.tips) == legs
     assert len(r.joints) == dof
     assert corpus.counts(corpus.load(rid)) == (legs, dof)
@@ -67,7 +67,7 @@ def test_compiles_at_the_corners_of_its_parameter_box(rid, corner):
     values = spec.corners()[0 if corner == "min" else 1]
     r = corpus.compile(spec, values, COARSE)
     assert dict(r.params) == pytest.approx(values)
-    assert (len(r.legs), len(r.joints)) == FACTS[rid]
+    assert (len(r.legs), len(r.joints)) == CORPUS_TABLE[rid]
     assert all(link.mass.is_physical() for link in r.links)
 
 
