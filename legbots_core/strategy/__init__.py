@@ -1,8 +1,14 @@
-"""The optimizer: BIPOP CMA-ES with ask/tell on [0, 1]^d (pycma is imported in this package
-and nowhere else).
+"""The optimizers: ask/tell on [0, 1]^d behind one interface; legbots' BIPOP CMA-ES and
+Optuna's samplers (pycma and Optuna are imported in this package and nowhere else).
 
-- :mod:`~legbots_core.strategy.settings`: the values: settings, candidates, status, errors
-  (no pycma);
+- :mod:`~legbots_core.strategy.settings`: the values: settings, candidates, status, errors,
+  optimizer names (no pycma);
+- :mod:`~legbots_core.strategy.base`: :class:`SearchStrategy`, the interface the
+  coordinator drives, and the generation loop and data checkpoints of the other optimizers;
+- :mod:`~legbots_core.strategy.registry`: optimizer name -> strategy; the one restore;
+- :mod:`~legbots_core.strategy.optuna_samplers`: TPE, Optuna's CMA-ES, NSGA-II (Optuna's
+  one home);
+- :mod:`~legbots_core.strategy.random_search`: the uniform random baseline;
 - :mod:`~legbots_core.strategy.bipop`: the BIPOP restart schedule, pure functions (no pycma);
 - :mod:`~legbots_core.strategy.cmaes`: :class:`Strategy`, which drives pycma, and its
   checkpoints;

@@ -7,9 +7,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 from legbots_core.errors import LegbotsError
 from legbots_core.strategy.bipop import Regime, default_popsize
+
+
+OptimizerName = Literal["bipop", "tpe", "optuna-cmaes", "nsga2", "random"]
+OPTIMIZERS: tuple[OptimizerName, ...] = ("bipop", "tpe", "optuna-cmaes", "nsga2", "random")
+"""``[optimizer] name``: legbots' BIPOP CMA-ES, Optuna's TPE, Optuna's CMA-ES with IPOP
+restarts, Optuna's NSGA-II, uniform random search (docs/optimizers.md)."""
+
+SINGLE_OBJECTIVE: frozenset[str] = frozenset({"bipop", "optuna-cmaes"})
+"""Optimizers of one objective only."""
 
 
 class StrategyError(LegbotsError):
@@ -38,6 +48,10 @@ class StrategySettings:
         tolx: pycma ``tolx`` (stop when every coordinate's spread is below).
         max_evaluations: global evaluation budget (None: only restarts limit it).
         elitism: initial elitism (x0 re-injected until beaten, pycma "initial").
+        name: the optimizer (:data:`OPTIMIZERS`); every other one evaluates generations of
+            ``resolved_popsize`` candidates until ``max_evaluations`` (which it needs).
+        objectives: number of values told per candidate (more than one: a Pareto search,
+            not for the optimizers of :data:`SINGLE_OBJECTIVE`).
     """
 
     dimension: int
@@ -51,8 +65,19 @@ class StrategySettings:
     tolx: float = 1e-3
     max_evaluations: int | None = None
     elitism: bool = True
+    name: OptimizerName = "bipop"
+    objectives: int = 1
 
     def __post_init__(self) -> None:
+        if self.name not in OPTIMIZERS:
+            raise StrategyError(f"unknown optimizer {self.name!r}; known: {', '.join(OPTIMIZERS)}")
+        if isinstance(self.objectives, bool) or not isinstance(self.objectives, int) \
+                or self.objectives < 1:
+            raise StrategyError(f"objectives must be an integer ≥ 1, got {self.objectives!r}")
+        if self.objectives > 1 and self.name in SINGLE_OBJECTIVE:
+            raise StrategyError(f"{self.name} optimizes one objective, not {self.objectives}")
+        if self.name != "bipop" and self.max_evaluations is None:
+            raise StrategyError(f"{self.name} needs a budget of evaluations (max_evaluations)")
         if isinstance(self.dimension, bool) or not isinstance(self.dimension, int) \
                 or self.dimension < 1:
             raise StrategyError(f"dimension must be an integer ≥ 1, got {self.dimension!r}")
