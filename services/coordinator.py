@@ -1,6 +1,8 @@
 """The coordinator: ask a generation, dispatch it, collect, tell once, log, checkpoint.
 
-The loop of DESIGN (Coordinator) around :class:`legbots_core.strategy.Strategy`:
+The loop of DESIGN (Coordinator) around a strategy
+(:class:`legbots_core.strategy.base.SearchStrategy`: BIPOP CMA-ES or another optimizer of
+:mod:`legbots_core.strategy.registry`):
 
 1. ``ask()`` the next generation (normalized candidates with content ids);
 2. decode each candidate into morphology (each parameter rounded to its own
@@ -38,8 +40,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from legbots_core.experiment.binding import SearchSpace
+from legbots_core.objectives import minimized, objectives_of
 from legbots_core.scores import Status
-from legbots_core.strategy.cmaes import Candidate, Strategy, StrategySettings
+from legbots_core.sim.episode import task as task_of
+from legbots_core.strategy.base import SearchStrategy, Told
+from legbots_core.strategy.registry import new_strategy, restore_strategy
+from legbots_core.strategy.settings import Candidate, StrategySettings
 from services.evaluation import CODE_VERSION, EvalRecord, EvalRequest, ledger_request
 from store import ledger as ledgers
 from store.ledger import CheckpointError, LedgerCorrupt, LedgerRoot
@@ -76,6 +82,8 @@ class Problem:
         simulation: the experiment's ``[simulation]`` table.
         seed: evaluation seed (evaluations are deterministic; the seed drives the
             stochastic IK when it is chosen).
+        objectives: names of legbots_core.objectives.OBJECTIVES the strategy is told, one
+            value each (empty: the score alone).
     """
 
     robot: str
@@ -84,6 +92,7 @@ class Problem:
     duration_s: float | None = None
     simulation: Mapping[str, Any] = field(default_factory=dict)
     seed: int = 1
+    objectives: tuple[str, ...] = ()
 
     @property
     def dimension(self) -> int:
@@ -100,6 +109,15 @@ class Problem:
         robot, gait = self.decode(c.x)
         return EvalRequest(c.id, self.robot, robot, gait, self.task, self.duration_s,
                            dict(self.simulation), self.seed)
+
+    def told(self, rec: EvalRecord) -> Told:
+        """What the strategy is told of ``rec``: its penalized score, or one minimized
+        value per objective (legbots_core.objectives)."""
+        if not self.objectives:
+            return rec.told
+        family = task_of(self.task).name
+        return minimized(objectives_of(family, self.objectives), rec.status, rec.told,
+                         rec.terms)
 
     def request_of(self, rec: Mapping[str, Any]) -> EvalRequest:
         """The request of a ledger evaluation of this problem."""
@@ -147,7 +165,7 @@ class Progress:
 
 
 def rebuild_strategy(settings: StrategySettings, problem: Problem,
-                     records: tuple[dict[str, Any], ...]) -> Strategy:
+                     records: tuple[dict[str, Any], ...]) -> SearchStrategy:
     """The strategy after the run's recorded generations, from the ledger alone.
 
     The seeded strategy asks each generation again (the same candidates: asking is
@@ -163,18 +181,18 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
     evals = [EvalRecord.from_ledger(r) for r in records if r.get("type") == "evaluation"]
     by_id = {r.candidate_id: r for r in evals}
     memo = {r.memo_key: r for r in evals if r.memo_key}
-    strategy = Strategy(settings)
+    strategy = new_strategy(settings)
     for g in range(sum(r.get("type") == "generation" for r in records)):
         if strategy.finished:
             raise CheckpointError(f"the ledger records more generations than the strategy "
                                   f"asks ({g} asked): it cannot be rebuilt")
-        values = {}
+        values: dict[str, Told] = {}
         for c in strategy.ask():
             rec = by_id.get(c.id) or memo.get(problem.request(c).memo_key())
             if rec is None:
                 raise CheckpointError(f"candidate {c.id} of generation {g} has no evaluation "
                                       "in the ledger: the strategy cannot be rebuilt")
-            values[c.id] = rec.told
+            values[c.id] = problem.told(rec)
         strategy.tell(values)
     return strategy
 
@@ -211,7 +229,7 @@ class Coordinator:
         """Ask the loop to stop at the next generation boundary (resumable)."""
         self._stop = True
 
-    def _restore(self) -> tuple[Strategy, dict[str, EvalRecord]]:
+    def _restore(self) -> tuple[SearchStrategy, dict[str, EvalRecord]]:
         """The strategy from its last checkpoint, and the ledger's evaluations by memo key.
 
         Raises:
@@ -231,7 +249,7 @@ class Coordinator:
                     written[r["memo_key"]] = r
                 generations += r.get("type") == "generation"
             strategy = self._checkpointed(got.records, generations)
-        strategy = strategy or Strategy(self.settings)
+        strategy = strategy or new_strategy(self.settings)
         for key, rec in memo.items():
             self._track_best(rec, functools.partial(self._request_dict, written[key]))
         self.progress.generation = generations
@@ -239,7 +257,7 @@ class Coordinator:
         return strategy, memo
 
     def _checkpointed(self, records: tuple[dict[str, Any], ...],
-                      generations: int) -> Strategy | None:
+                      generations: int) -> SearchStrategy | None:
         """The strategy of the last checkpoint, rebuilt if its blob is missing or corrupt
         (or was never written after a recorded generation); None for a run not begun."""
         try:
@@ -248,7 +266,7 @@ class Coordinator:
             reason = str(e)
         else:
             if blob is not None:
-                return Strategy.restore(blob, expected=self.settings)
+                return restore_strategy(blob, expected=self.settings)
             if generations == 0:
                 return None
             reason = f"run {self.run_id!r}: no strategy checkpoint after {generations} generations"
@@ -274,7 +292,7 @@ class Coordinator:
             p.best_candidate = rec.candidate_id
             p.best_request = request()
 
-    def run(self) -> Strategy:
+    def run(self) -> SearchStrategy:
         """Run until the strategy finishes, the budget is used or ``stop()`` is called."""
         t0 = time.monotonic()
         strategy, memo = self._restore()
@@ -286,7 +304,9 @@ class Coordinator:
                                    "code_version": CODE_VERSION, **self.meta})
             pr = self.problem  # what `legbots replay` needs to re-simulate an evaluation
             log.append("problem", {"robot": pr.robot, "task": pr.task, "duration_s": pr.duration_s,
-                                   "simulation": dict(pr.simulation), "seed": pr.seed})
+                                   "simulation": dict(pr.simulation), "seed": pr.seed,
+                                   **({"objectives": list(pr.objectives)} if pr.objectives
+                                      else {})})
             while not strategy.finished and not self._stop:
                 if self.max_wall_s is not None and time.monotonic() - t0 >= self.max_wall_s:
                     break
@@ -333,7 +353,7 @@ class Coordinator:
                     results.update(self.pool.run(todo, on_result=collected,
                                                  on_event=worker_event))
                 values = {cid: results[cid].told for cid in reqs}
-                strategy.tell(values)
+                strategy.tell({cid: self.problem.told(results[cid]) for cid in reqs})
                 st = strategy.status
                 p.generation += 1
                 p.run, p.regime, p.popsize, p.sigma = st.run, str(st.regime), st.popsize, st.sigma

@@ -214,4 +214,5 @@ def strategy_settings(exp: Experiment, space: SearchSpace) -> StrategySettings:
                             restarts=o.restarts, bipop=o.bipop, popsize=o.popsize,
                             tolfun=o.tolfun, tolx=o.tolx,
                             max_evaluations=exp.budget.max_evaluations,
-                            elitism=o.elitism == "initial")
+                            elitism=o.elitism == "initial", name=o.name,
+                            objectives=max(1, len(exp.task.objectives)))

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from legbots_core.sim.episode import SimSettings, Task, task
+from legbots_core.strategy.settings import OptimizerName
 
 FORMAT = 1
 """Version of the experiment schema (part of the digest)."""
@@ -60,11 +61,15 @@ class TaskSection:
         name: a name of TASKS (``walk``, ``walk-energy``, ``checkpoints``, ...).
         duration_s: episode length, s.
         score: a score of legbots_core.scores.SCORES of the task's family.
+        objectives: names of legbots_core.objectives.OBJECTIVES of the task's family that
+            a multi-objective run minimizes instead of the score (a Pareto front); empty:
+            the score alone. The score is still computed and stored for every evaluation.
     """
 
     name: str
     duration_s: float
     score: str
+    objectives: tuple[str, ...] = ()
 
     def task(self) -> Task:
         """The simulation's Task."""
@@ -88,9 +93,12 @@ class GaitSection:
 
 @dataclass(frozen=True)
 class OptimizerSection:
-    """BIPOP CMA-ES settings (defaults: the paper's, docs/facts.md "Optimization").
+    """The optimizer and its settings (defaults: the paper's BIPOP CMA-ES, docs/facts.md
+    "Optimization"; docs/optimizers.md for the others).
 
     Attributes:
+        name: ``bipop`` (legbots' BIPOP CMA-ES), ``tpe``, ``optuna-cmaes``, ``nsga2``
+            (Optuna's samplers) or ``random``.
         restarts: large-population restarts after the first run.
         bipop: interleave small-population runs (false: IPOP restarts).
         popsize: population of the first run; None is pycma's 4 + ⌊3 ln d⌋.
@@ -109,6 +117,7 @@ class OptimizerSection:
     tolx: float = 1e-3
     elitism: Literal["initial", "none"] = "initial"
     x0: Literal["defaults", "random"] = "defaults"
+    name: OptimizerName = "bipop"
 
 
 @dataclass(frozen=True)
@@ -224,12 +233,17 @@ def to_dict(e: Experiment) -> dict[str, Any]:
                                   "description": e.description or None}),
         "robot": _drop_none({e.robot.kind: e.robot.ref, "search": _search(e.robot.search),
                              "fixed": dict(e.robot.fixed)}),
-        "task": {"name": e.task.name, "duration_s": e.task.duration_s, "score": e.task.score},
+        # The defaults of keys added later (objectives, the optimizer's name) are left out,
+        # so that the run ids of experiments written before them stay what they were.
+        "task": _drop_none({"name": e.task.name, "duration_s": e.task.duration_s,
+                            "score": e.task.score,
+                            "objectives": list(e.task.objectives) or None}),
         "gait": _drop_none({"search": _search(e.gait.search), "fixed": dict(e.gait.fixed)}),
         "simulation": simulation_dict(e.simulation),
         "optimizer": _drop_none({"restarts": o.restarts, "bipop": o.bipop,
                                  "popsize": o.popsize, "sigma0": o.sigma0, "tolfun": o.tolfun,
-                                 "tolx": o.tolx, "elitism": o.elitism, "x0": o.x0}),
+                                 "tolx": o.tolx, "elitism": o.elitism, "x0": o.x0,
+                                 "name": None if o.name == "bipop" else o.name}),
         "budget": _drop_none({"max_evaluations": b.max_evaluations,
                               "max_wall_s": b.max_wall_s,
                               "evaluation_timeout_s": b.evaluation_timeout_s}),

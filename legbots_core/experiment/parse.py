@@ -5,10 +5,12 @@ Sections (``experiments/README.md`` lists the examples)::
     [experiment]  name, seed (≥ 1, default 1), description
     [robot]       id = "r01" or path = "robot.toml"; search; [robot.fixed] NAME = value
     [task]        name (walk, walk-energy, checkpoints, checkpoints-energy),
-                  duration_s (default: the task's), score (default: the task's)
+                  duration_s (default: the task's), score (default: the task's),
+                  objectives (several: a Pareto search, e.g. ["distance", "energy"])
     [gait]        search; [gait.fixed] NAME = value (e.g. freq = 0.5)
     [simulation]  physics and controller settings; [simulation.servo] servo constants
-    [optimizer]   restarts, bipop, popsize, sigma0, tolfun, tolx, elitism, x0
+    [optimizer]   name (bipop, tpe, optuna-cmaes, nsga2, random), restarts, bipop,
+                  popsize, sigma0, tolfun, tolx, elitism, x0
     [budget]      max_evaluations and/or max_wall_s (at least one); evaluation_timeout_s
     [workers]     count = N or "auto"
     [store]       root (a directory or an fsspec URL)
@@ -61,10 +63,12 @@ from legbots_core.experiment.reader import (
 from legbots_core.gait import gait_space
 from legbots_core.params import ParamSpec
 from legbots_core.ranges import ranges
+from legbots_core.objectives import OBJECTIVES
 from legbots_core.scores import SCORES
 from legbots_core.servo import ServoParams
 from legbots_core.sim.episode import START_STATES, TASKS, SimSettings
 from legbots_core.sim.world import PhysicsSettings
+from legbots_core.strategy.settings import OPTIMIZERS, SINGLE_OBJECTIVE, OptimizerName
 
 SECTIONS = ("experiment", "robot", "task", "gait", "simulation", "optimizer", "budget",
             "workers", "store", "streaming")
@@ -180,7 +184,7 @@ def _no_overlap(t: Table, search: Search | None, fixed: tuple[tuple[str, float],
 
 
 def _task(doc: Table) -> TaskSection:
-    t = doc.table("task", ("name", "duration_s", "score"), required=True)
+    t = doc.table("task", ("name", "duration_s", "score", "objectives"), required=True)
     name = t.string("name", choices=list(TASKS))
     base = TASKS[name]
     limit = inputs.max_duration_s()
@@ -193,7 +197,31 @@ def _task(doc: Table) -> TaskSection:
         raise
     family = [s for s in SCORES if _score_family(s) == base.name]
     score = t.string("score", base.score, choices=family)
-    return TaskSection(name, duration, score)
+    return TaskSection(name, duration, score, _objectives(t, base.name))
+
+
+def _objectives(t: Table, family: Literal["walk", "checkpoints"]) -> tuple[str, ...]:
+    """``[task] objectives``: two or more distinct names of the family's objectives."""
+    if not t.has("objectives"):
+        return ()
+    raw = t.array("objectives")
+    known = list(OBJECTIVES[family])
+    names: list[str] = []
+    for i, name in enumerate(raw):
+        key = f"objectives[{i}]"
+        if not isinstance(name, str):
+            raise t.error(WrongTypeError, key, f"expected an objective name, got {name!r}")
+        if name not in known:
+            raise t.error(InvalidValueError, key, f"{name!r} is not an objective of the "
+                          f"{family} tasks: one of {', '.join(map(repr, known))}"
+                          f"{suggestion(name, known)}")
+        if name in names:
+            raise t.error(InvalidValueError, key, f"{name!r} is named twice")
+        names.append(name)
+    if len(names) < 2:
+        raise t.error(InvalidValueError, "objectives", "expected two or more objectives (one "
+                      "objective is the task's score: leave objectives out)")
+    return tuple(names)
 
 
 def gait_specs(checkpoints: bool, n_legs: int = _MAX_PHASES) -> dict[str, ParamSpec]:
@@ -301,10 +329,11 @@ def _max_overlap(t: Table, default: float | None) -> float | None:
 
 
 def _optimizer(doc: Table) -> OptimizerSection:
-    t = doc.table("optimizer", ("restarts", "bipop", "popsize", "sigma0", "tolfun", "tolx",
-                                "elitism", "x0"))
+    t = doc.table("optimizer", ("name", "restarts", "bipop", "popsize", "sigma0", "tolfun",
+                                "tolx", "elitism", "x0"))
     d = OptimizerSection()
     return OptimizerSection(
+        name=cast(OptimizerName, t.string("name", d.name, choices=OPTIMIZERS)),
         restarts=t.integer("restarts", d.restarts, low=0, high=100),
         bipop=t.boolean("bipop", d.bipop),
         popsize=t.opt_integer("popsize", low=2, high=100_000),
@@ -377,10 +406,25 @@ def parse_mapping(data: Mapping[str, Any], ctx: Context | None = None,
     store_t = doc.table("store", ("root",))
     store = store_t.string("root", pattern=r".*\S.*", hint="a directory or an fsspec URL") \
         if store_t.has("root") else None
+    optimizer, budget = _optimizer(doc), _budget(doc)
+    _optimizer_fits(c, optimizer, the_task, budget)
     return Experiment(name=head["name"], seed=head["seed"], description=head["description"],
                       robot=robot, task=the_task, gait=gait, simulation=_simulation(doc),
-                      optimizer=_optimizer(doc), budget=_budget(doc), workers=_workers(doc),
+                      optimizer=optimizer, budget=budget, workers=_workers(doc),
                       store_root=store, streaming=_streaming(doc), source=c.source)
+
+
+def _optimizer_fits(c: Context, o: OptimizerSection, t: TaskSection, b: BudgetSection) -> None:
+    """The optimizer can run this task and budget: one objective for BIPOP and Optuna's
+    CMA-ES, an evaluation budget for every optimizer but BIPOP."""
+    if len(t.objectives) > 1 and o.name in SINGLE_OBJECTIVE:
+        multi = [n for n in OPTIMIZERS if n not in SINGLE_OBJECTIVE]
+        raise c.error(InvalidValueError, "optimizer.name",
+                      f"{o.name!r} optimizes one objective, and task.objectives names "
+                      f"{len(t.objectives)}: choose one of {', '.join(map(repr, multi))}")
+    if o.name != "bipop" and b.max_evaluations is None:
+        raise c.error(MissingKeyError, "budget.max_evaluations",
+                      f"optimizer {o.name!r} needs a budget of evaluations (an integer ≥ 1)")
 
 
 def parse_experiment(text: str, source: str = "<experiment>",

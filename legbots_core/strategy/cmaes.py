@@ -53,11 +53,12 @@ import re
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Any, Final, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
+from legbots_core.strategy.base import Told
 from legbots_core.strategy.bipop import (
     Regime,
     RunPlan,
@@ -311,7 +312,7 @@ class Strategy:
                          x=tuple(float(v) for v in inside), run=plan.index, regime=plan.regime,
                          generation=self._generation, index=index)
 
-    def tell(self, results: Mapping[str, float]) -> None:
+    def tell(self, results: Mapping[str, Told]) -> None:
         """Give the values (minimized) of every candidate of the pending generation, once.
 
         Args:
@@ -322,6 +323,7 @@ class Strategy:
                 that is not a finite float.
         """
         pending = self._checked(results)
+        results = cast(Mapping[str, float], results)  # checked: one number per candidate
         values = [float(results[c.id]) for c in pending.candidates]
         es = self._es
         if pending.final_mean:
@@ -359,7 +361,7 @@ class Strategy:
         else:
             self._maybe_end_run()
 
-    def _checked(self, results: Mapping[str, float]) -> _Pending:
+    def _checked(self, results: Mapping[str, Told]) -> _Pending:
         """The pending generation, after checking ``results`` against it."""
         pending = self._pending
         expected = {} if pending is None else {c.id: c for c in pending.candidates}

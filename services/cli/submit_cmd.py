@@ -150,7 +150,7 @@ def run_local(run: Run, store: str | None, restart: bool, workers: int | None,
             if done is not None:  # no Ray to start: the ledger has the result
                 return done
         problem = Problem(exp.robot.ref, space, exp.task.name, exp.task.duration_s,
-                          _simulation_table(exp), exp.seed)
+                          _simulation_table(exp), exp.seed, exp.task.objectives)
         rt = actors.connect(num_cpus=None, dashboard=dashboard, dashboard_port=dashboard_port)
     except KeyboardInterrupt:
         raise StartupInterrupted() from None
