@@ -418,10 +418,14 @@ def _optimizer_fits(c: Context, o: OptimizerSection, t: TaskSection, b: BudgetSe
     """The optimizer can run this task and budget: one objective for BIPOP and Optuna's
     CMA-ES, an evaluation budget for every optimizer but BIPOP."""
     if len(t.objectives) > 1 and o.name in SINGLE_OBJECTIVE:
-        multi = [n for n in OPTIMIZERS if n not in SINGLE_OBJECTIVE]
+        multi = ", ".join(repr(n) for n in OPTIMIZERS if n not in SINGLE_OBJECTIVE)
+        if o.name == "bipop":  # the default, perhaps not written: point at the objectives
+            raise c.error(InvalidValueError, "task.objectives",
+                          f"{len(t.objectives)} objectives need a multi-objective optimizer: "
+                          f"set [optimizer] name to one of {multi} ('bipop' optimizes one)")
         raise c.error(InvalidValueError, "optimizer.name",
                       f"{o.name!r} optimizes one objective, and task.objectives names "
-                      f"{len(t.objectives)}: choose one of {', '.join(map(repr, multi))}")
+                      f"{len(t.objectives)}: choose one of {multi}")
     if o.name != "bipop" and b.max_evaluations is None:
         raise c.error(MissingKeyError, "budget.max_evaluations",
                       f"optimizer {o.name!r} needs a budget of evaluations (an integer ≥ 1)")

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import struct
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, Final, Protocol, TypeVar
@@ -37,6 +38,8 @@ JSON_MAGIC: Final = b"LEGBOTS-STRATEGY-JSON\n"
 """Header of a data checkpoint (:class:`Batched`); a BIPOP checkpoint has its own."""
 
 JSON_VERSION: Final = 1
+
+_ID = re.compile(r"r000\.default\.g(\d{4})\.(?:x0|c\d{3})")
 
 X0_INDEX: Final = -1  # the same as legbots_core.strategy.cmaes.X0_INDEX (no pycma here)
 
@@ -189,13 +192,16 @@ class Batched:
                 that is not finite or has the wrong number of objectives.
         """
         pending = self._pending
+        expected = [] if pending is None else [c.id for c in pending]
+        unknown = sorted(set(results) - set(expected))
+        told = [k for k in unknown if self._already_told(k)]
+        if told:
+            raise TellError(f"candidate(s) already told: {told}")
         if pending is None:
             raise TellError("no generation is pending: call ask() before tell()")
-        expected = [c.id for c in pending]
-        unknown = sorted(set(results) - set(expected))
         if unknown:
-            raise TellError(f"unknown or already told candidate id(s) {unknown}; the pending "
-                            f"generation is g{self._generation:04d}")
+            raise TellError(f"unknown candidate id(s) {unknown}; the pending generation is "
+                            f"g{self._generation:04d}")
         missing = [k for k in expected if k not in results]
         if missing:
             raise TellError(f"missing value(s) for {len(missing)} candidate(s): {missing}; tell "
@@ -209,6 +215,10 @@ class Batched:
         self._evaluations += len(pending)
         self._generation += 1
         self._pending = None
+
+    def _already_told(self, key: str) -> bool:
+        m = _ID.fullmatch(key)
+        return m is not None and int(m.group(1)) < self._generation
 
     def _vector(self, key: str, value: Told) -> tuple[float, ...]:
         k = self._settings.objectives

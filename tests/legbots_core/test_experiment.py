@@ -193,6 +193,17 @@ BAD = [  # (edit of MINIMAL, error class, key path named, text of the message)
     (("optimizer", "tolfun = -1.0"), OutOfRangeError, "optimizer.tolfun", "out of range"),
     (("optimizer", "popsize = 4.5"), WrongTypeError, "optimizer.popsize", "an integer"),
     (("optimizer", 'elitism = "full"'), InvalidValueError, "optimizer.elitism", "'initial'"),
+    (("optimizer", 'name = "optuna"'), InvalidValueError, "optimizer.name",
+     "'bipop', 'tpe', 'optuna-cmaes', 'nsga2', 'random'"),
+    (("optimizer", "name = 3"), WrongTypeError, "optimizer.name", "a string"),
+    (("task", 'objectives = ["distance", "energi"]'), InvalidValueError, "task.objectives[1]",
+     "did you mean 'energy'"),
+    (("task", 'objectives = ["distance", "time"]'), InvalidValueError, "task.objectives[1]",
+     "not an objective of the walk tasks"),
+    (("task", 'objectives = ["distance", "distance"]'), InvalidValueError, "task.objectives[1]",
+     "named twice"),
+    (("task", 'objectives = ["energy"]'), InvalidValueError, "task.objectives", "two or more"),
+    (("task", 'objectives = "energy"'), WrongTypeError, "task.objectives", "an array"),
     (("simulation", "friction = nan"), OutOfRangeError, "simulation.friction", "[0, 10]"),
     (("simulation", "backlash = 1"), WrongTypeError, "simulation.backlash", "a boolean"),
     (("simulation", "control_hz = 300"), InvalidValueError, "simulation.control_hz",
@@ -259,6 +270,57 @@ def test_an_empty_budget_is_refused() -> None:
         parse_experiment(text, "bad.toml")
     assert info.value.key == "budget" and info.value.line == text.splitlines().index(
         "[budget]") + 1
+
+
+@pytest.mark.parametrize("name", ["bipop", "tpe", "optuna-cmaes", "nsga2", "random"])
+def test_the_optimizer_name_round_trips_and_the_default_keeps_the_run_id(name: str) -> None:
+    e = parse_experiment(with_lines(MINIMAL, "optimizer", f'name = "{name}"'))
+    assert e.optimizer.name == name and parse_mapping(to_dict(e)) == e
+    same = run_id(e) == run_id(parse_experiment(MINIMAL))
+    assert same == (name == "bipop")  # written out or not, the default is one run
+    assert "name" not in identity(parse_experiment(MINIMAL))["optimizer"]
+
+
+def test_objectives_round_trip_and_their_absence_keeps_the_run_id() -> None:
+    text = with_lines(MINIMAL, "task", 'objectives = ["distance", "energy"]')
+    text = with_lines(text, "optimizer", 'name = "nsga2"')
+    e = parse_experiment(text)
+    assert e.task.objectives == ("distance", "energy") and parse_mapping(to_dict(e)) == e
+    assert "objectives" not in identity(parse_experiment(MINIMAL))["task"]
+    assert run_id(e) != run_id(parse_experiment(with_lines(MINIMAL, "optimizer",
+                                                           'name = "nsga2"')))
+    cp = parse_experiment(with_lines(with_lines(
+        MINIMAL.replace('name = "walk"', 'name = "checkpoints"'), "task",
+        'objectives = ["speed", "time"]'), "optimizer", 'name = "tpe"'), "cp.toml")
+    assert cp.task.objectives == ("speed", "time")
+
+
+@pytest.mark.parametrize("line", [None, 'name = "bipop"', 'name = "optuna-cmaes"'])
+def test_a_single_objective_optimizer_refuses_several_objectives(line: str | None) -> None:
+    text = with_lines(MINIMAL, "task", 'objectives = ["distance", "energy"]')
+    text = text if line is None else with_lines(text, "optimizer", line)
+    key = "optimizer.name" if line and "optuna" in line else "task.objectives"
+    with pytest.raises(InvalidValueError, match=rf"bad.toml:\d+: {key}: .*'tpe', 'nsga2', "
+                       r"'random'") as info:
+        parse_experiment(text, "bad.toml")
+    assert info.value.key == key
+
+
+def test_an_optimizer_other_than_bipop_needs_an_evaluation_budget() -> None:
+    text = MINIMAL.replace("max_evaluations = 100", "max_wall_s = 60")
+    assert parse_experiment(text).budget.max_evaluations is None  # BIPOP: wall time alone
+    with pytest.raises(MissingKeyError, match=r"budget.max_evaluations: optimizer 'tpe' needs"):
+        parse_experiment(with_lines(text, "optimizer", 'name = "tpe"'), "bad.toml")
+
+
+def test_strategy_settings_carry_the_optimizer_and_the_objective_count(toy: RobotSpec) -> None:
+    text = with_lines(MINIMAL, "task", 'objectives = ["distance", "speed", "energy"]')
+    e = parse_experiment(with_lines(text, "optimizer", 'name = "tpe"'))
+    s = strategy_settings(e, bind(e, toy, 4))
+    assert (s.name, s.objectives) == ("tpe", 3)
+    d = parse_experiment(MINIMAL)
+    assert (strategy_settings(d, bind(d, toy, 4)).name,
+            strategy_settings(d, bind(d, toy, 4)).objectives) == ("bipop", 1)
 
 
 def test_an_evaluation_time_limit_is_positive_round_trips_and_keeps_the_run_id() -> None:
