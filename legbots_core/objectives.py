@@ -30,6 +30,7 @@ ok evaluation and failures still rank among themselves.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -90,8 +91,7 @@ OBJECTIVES: Mapping[Family, Mapping[str, Objective]] = {
 def _course_mm(waypoints: Sequence[tuple[float, float]]) -> list[float]:
     """Lengths of the course's legs, mm, from the start (0, 0)."""
     points = [(0.0, 0.0), *waypoints]
-    return [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(points, points[1:],
-                                                                   strict=False)]
+    return [math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(points)]
 
 
 def _natural(name: str, terms: Mapping[str, float]) -> float | None:

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import difflib
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from legbots_core.errors import LegbotsError
+from legbots_core.objectives import Objective, minimized, objectives_of, pareto_front
+from legbots_core.sim.episode import TASKS
 from store import ledger as ledgers
 from store.ledger import LedgerRoot
 
@@ -29,6 +32,8 @@ class RunSummary:
         fault: where and why the ledger's digest chain does not hold (None if it does);
             the summary then reads every record as it stands, trusted or not.
         evals: every evaluation record, in ledger order.
+        objectives: the objectives a multi-objective run searched (``[task] objectives``;
+            empty for a run of one score).
     """
 
     run_id: str
@@ -41,6 +46,7 @@ class RunSummary:
     history: tuple[dict[str, Any], ...] = ()
     fault: str | None = None
     evals: tuple[dict[str, Any], ...] = ()
+    objectives: tuple[str, ...] = ()
 
     def best_by_generation(self) -> list[dict[str, Any] | None]:
         """The best evaluation so far after each told generation (index k: after k + 1
@@ -108,10 +114,53 @@ def summarize(root: LedgerRoot, run_id: str) -> RunSummary:
     best = min(scored, key=lambda r: r["score"]) if scored else None
     status = ("finished" if finished else
               "running" if ledgers.writer_active(root, run_id) else "stopped")
+    problem = next((r for r in recs if r.get("type") == "problem"), {})
+    objectives = tuple(problem.get("objectives") or ())
     return RunSummary(run_id, status, len(evals), len(gens), best, meta,
                       sum(1 for r in evals if r.get("status") != "ok"),
                       tuple(g.get("stats", {}) for g in gens),
-                      None if got.fault is None else str(got.fault), tuple(evals))
+                      None if got.fault is None else str(got.fault), tuple(evals), objectives)
+
+
+@dataclass(frozen=True)
+class Front:
+    """The Pareto front of a run's evaluations.
+
+    Attributes:
+        objectives: the objectives, in order.
+        points: (evaluation record, natural values (each in its unit and sense)) of every
+            evaluation on the front, by the first objective, best first; failures (dominated
+            by every ok evaluation) only when nothing is ok.
+        evaluated: (record, natural values) of every ok evaluation (for figures).
+    """
+
+    objectives: tuple[Objective, ...]
+    points: tuple[tuple[dict[str, Any], tuple[float | None, ...]], ...]
+    evaluated: tuple[tuple[dict[str, Any], tuple[float | None, ...]], ...]
+
+
+def front(s: RunSummary, names: Sequence[str] | None = None) -> Front:
+    """The front of ``s`` over ``names`` (default: the run's own objectives).
+
+    Raises:
+        LegbotsError: the run has no objectives and none are given, or one is unknown for
+            its task (ObjectiveError).
+    """
+    names = tuple(names or s.objectives)
+    if len(names) < 2:
+        raise LegbotsError(f"run {s.run_id} searched one score, not a front: name two or more "
+                           "objectives (e.g. distance,energy)")
+    task = TASKS.get(str(s.meta.get("task") or "walk"))
+    objs = objectives_of(task.name if task is not None else "walk", names)
+    recs = [r for r in s.evals if _scored(r) or r.get("status") != "ok"]
+    vectors = [minimized(objs, str(r.get("status") or "failed"),
+                         float(r["score"]) if _scored(r) else math.nan,
+                         r.get("terms") or {}) for r in recs]
+    on = sorted(pareto_front(vectors), key=lambda i: vectors[i])
+    ok = [(r, tuple(o.natural(r.get("terms") or {}) for o in objs)) for r in recs
+          if r.get("status") == "ok"]
+    return Front(objs, tuple((recs[i], tuple(o.natural(recs[i].get("terms") or {})
+                                             for o in objs)) for i in on), tuple(ok))
 
 
 def all_runs(root: LedgerRoot) -> list[RunSummary]:

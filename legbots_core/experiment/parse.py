@@ -61,9 +61,9 @@ from legbots_core.experiment.reader import (
     type_name,
 )
 from legbots_core.gait import gait_space
+from legbots_core.objectives import OBJECTIVES
 from legbots_core.params import ParamSpec
 from legbots_core.ranges import ranges
-from legbots_core.objectives import OBJECTIVES
 from legbots_core.scores import SCORES
 from legbots_core.servo import ServoParams
 from legbots_core.sim.episode import START_STATES, TASKS, SimSettings

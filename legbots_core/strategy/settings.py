@@ -12,7 +12,6 @@ from typing import Literal
 from legbots_core.errors import LegbotsError
 from legbots_core.strategy.bipop import Regime, default_popsize
 
-
 OptimizerName = Literal["bipop", "tpe", "optuna-cmaes", "nsga2", "random"]
 OPTIMIZERS: tuple[OptimizerName, ...] = ("bipop", "tpe", "optuna-cmaes", "nsga2", "random")
 """``[optimizer] name``: legbots' BIPOP CMA-ES, Optuna's TPE, Optuna's CMA-ES with IPOP

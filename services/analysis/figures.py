@@ -262,3 +262,28 @@ def claim_figure(c: Claim) -> bytes | None:
     ax.set_xlim(-0.2, 1.3)
     ax.set_ylabel(c.title)
     return _png(fig)
+
+
+def pareto(table: DataTable, labels: Sequence[str]) -> bytes:
+    """The first two objectives of every ok evaluation (grey) and the Pareto front (line),
+    its points coloured by the robot size (Σ morphology, mm)."""
+    names = table.columns[1:1 + len(labels)]
+    xs, ys = table.floats(names[0]), table.floats(names[1])
+    on = [bool(v) for v in table.column("on_front")]
+    size = table.floats("robot_size_mm")
+    fig, ax = plt.subplots(figsize=(7.0, 4.8))
+    ax.plot([x for x, o in zip(xs, on, strict=True) if not o],
+            [y for y, o in zip(ys, on, strict=True) if not o], ".", color="#ccc", ms=4,
+            label="evaluation")
+    front = sorted((x, y, s) for x, y, s, o in zip(xs, ys, size, on, strict=True) if o)
+    if front:
+        ax.plot([p[0] for p in front], [p[1] for p in front], "-", color="#888", lw=0.8,
+                zorder=1)
+        sc = ax.scatter([p[0] for p in front], [p[1] for p in front],
+                        c=[p[2] for p in front], cmap="viridis", s=28, zorder=2,
+                        label="Pareto front")
+        fig.colorbar(sc, ax=ax, label="robot size Σ morphology (mm)")
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    ax.legend(loc="best", fontsize=8)
+    return _png(fig)

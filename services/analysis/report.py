@@ -28,11 +28,12 @@ from services.analysis.tables import (
     best_per_generation,
     evaluations,
     generations,
+    pareto_table,
     run_info,
     top_evaluations,
 )
 from services.quantities import fmt_score, outcome, parameter_table
-from services.runs import summarize
+from services.runs import front, summarize
 from store import ledger as ledgers
 from store.ledger import LedgerRoot
 
@@ -162,6 +163,15 @@ def _section(root: LedgerRoot, store: str | None, info: RunInfo, data: Path,
          else None, bp),
         ("parallel coordinates", "normalized parameters of the top evaluations",
          figures.parallel(top) if top.rows else None, top)]
+    if len(info.summary.objectives) > 1:  # a multi-objective run: its front
+        pf = pareto_table(info)
+        pf.write_csv(d / f"{pf.name}.csv")
+        labels = [o.label for o in front(info.summary).objectives]
+        sec.figures.append((
+            "Pareto front", f"{labels[0]} against {labels[1]} of every ok evaluation; the "
+            "front (no evaluation as good in every objective and better in one) coloured by "
+            "the robot size, the sum of its morphology parameters",
+            figures.pareto(pf, labels) if pf.rows else None, pf))
     if not simulate_best:
         sec.note = "best evaluation not re-simulated (--no-simulate)"
         return sec

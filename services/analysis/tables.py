@@ -22,7 +22,7 @@ from components import corpus
 from legbots_core.errors import LegbotsError
 from legbots_core.gait import gait_space
 from services.quantities import COLUMNS, headline
-from services.runs import RunSummary
+from services.runs import RunSummary, front
 
 STATUSES = ("ok", "unstable", "infeasible", "timeout", "failed")
 
@@ -223,3 +223,26 @@ def top_evaluations(info: RunInfo, n: int = 20) -> DataTable:
                   *info.normalized(r, names)) for k, r in enumerate(top, start=1))
     return DataTable("top_evaluations", ("rank", "candidate_id", "status", "score", *names),
                      rows)
+
+
+def robot_size(info: RunInfo, rec: Mapping[str, Any]) -> float | None:
+    """Σ of the robot's morphology parameters, mm (recorded, else the run's value): the
+    robot size of claim 5."""
+    vals = [info.value(rec, n) for n in info.robot_params]
+    return None if not vals or any(v is None for v in vals) else float(sum(v for v in vals
+                                                                        if v is not None))
+
+
+def pareto_table(info: RunInfo) -> DataTable:
+    """Every ok evaluation of a multi-objective run with its objectives (each in its unit
+    and sense), whether it is on the Pareto front, and its robot size (mm).
+
+    Columns: candidate_id, one per objective (its name), on_front (1 or 0), robot_size_mm,
+    score; rows in ledger order.
+    """
+    f = front(info.summary)
+    on = {id(r) for r, _ in f.points}
+    rows = tuple((r.get("candidate_id"), *vals, int(id(r) in on), robot_size(info, r),
+                  r.get("score")) for r, vals in f.evaluated)
+    return DataTable("pareto_front", ("candidate_id", *(o.name for o in f.objectives),
+                                      "on_front", "robot_size_mm", "score"), rows)

@@ -49,7 +49,8 @@ COMMANDS: dict[str, Lazy] = {
                    "A run's progress: generations, the best so far in physical units, "
                    "failures."),
     "best": Lazy("services.cli.runs_cmd", "best", "The best evaluation of a run: parameters, "
-                 "score terms, commands to replay and export."),
+                 "score terms, commands to replay and export; the Pareto front of a "
+                 "multi-objective run."),
     "view": Lazy("services.cli.live_cmd", "view",
                  "Open the web 3D viewer of live evaluations (http://127.0.0.1:PORT)."),
     "watch": Lazy("services.cli.live_cmd", "watch",

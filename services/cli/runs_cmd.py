@@ -1,4 +1,8 @@
-"""``legbots runs``, ``legbots status RUN``, ``legbots best RUN``: what the ledgers hold."""
+"""``legbots runs``, ``legbots status RUN``, ``legbots best RUN``: what the ledgers hold.
+
+``best`` of a multi-objective run (``[task] objectives``) lists its Pareto front after the
+best score; ``--front distance,energy`` lists the front of any run over those objectives.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ from services.quantities import (
     term_unit,
     why,
 )
-from services.runs import RunSummary, all_runs, resolve_run, summarize
+from services.runs import Front, RunSummary, all_runs, front, resolve_run, summarize
 
 RunArg = Annotated[str, typer.Argument(help="Run id, or its beginning (see `legbots runs`).")]
 
@@ -150,16 +154,56 @@ def replay_command(s: RunSummary) -> list[str]:
     return args
 
 
+def robot_size_mm(s: RunSummary, rec: dict[str, Any]) -> float | None:
+    """Σ of the robot's morphology parameters, mm (the paper's robot size, as ``legbots
+    analyze`` draws it along the front)."""
+    from services.analysis.tables import robot_size, run_info  # the corpus: only here
+
+    return robot_size(run_info(s), rec)
+
+
+def front_json(s: RunSummary, f: Front) -> dict[str, Any]:
+    """The front, JSON-native: objectives (name, label, sense) and points."""
+    return {"objectives": [{"name": o.name, "label": o.label, "sense": o.sense}
+                           for o in f.objectives],
+            "points": [{"candidate_id": r.get("candidate_id"), "status": r.get("status"),
+                        "score": r.get("score"), "robot_size_mm": robot_size_mm(s, r),
+                        **{o.name: v for o, v in zip(f.objectives, vals, strict=True)}}
+                       for r, vals in f.points]}
+
+
+def print_front(s: RunSummary, f: Front) -> None:
+    """The front as a table, by the first objective."""
+    console.print(f"Pareto front over {', '.join(o.name for o in f.objectives)}: "
+                  f"{len(f.points)} of {s.evaluations} evaluations (a point is on it when "
+                  "no other is as good in every objective and better in one)", highlight=False)
+    t = Table("candidate", *(f"{o.label} {'↑' if o.sense == 'max' else '↓'}"
+                             for o in f.objectives), "robot size (mm)", "score")
+    for r, vals in f.points:
+        size = robot_size_mm(s, r)
+        t.add_row(str(r.get("candidate_id")), *(_fmt(v) for v in vals),
+                  "—" if size is None else f"{size:.0f}", fmt_score(r.get("score")))
+    console.print(t)
+
+
+FrontOpt = Annotated[str | None, typer.Option(
+    "--front", help="List the Pareto front over these objectives, comma-separated "
+    "(walk: distance, speed, energy; checkpoints: speed, time, energy). Default: the run's "
+    "own objectives, if it searched several.")]
+
+
 @user_errors
 def best(run: RunArg, store: StoreOpt = None,
-         as_json: JsonOpt = False) -> None:
-    """The best evaluation of a run: parameters, score terms, commands to replay and export."""
+         as_json: JsonOpt = False, front_of: FrontOpt = None) -> None:
+    """The best evaluation of a run: parameters, score terms, commands to replay and export; the Pareto front of a multi-objective run."""  # noqa: E501 (typer's help: one paragraph)
     root = existing_root(store)
     run = resolve_run(root, run)
     s = summarize(root, run)
     _warn_fault(s)
     if s.best is None:
         raise LegbotsError(f"run {run!r} has no scored evaluation yet")
+    names = [n.strip() for n in front_of.split(",") if n.strip()] if front_of else None
+    pareto = front(s, names) if names or len(s.objectives) > 1 else None
     b = s.best
     robot_names = set(s.meta.get("robot_params") or [])
     robot_vals = {k: v for k, v in b.get("params", {}).items() if k in robot_names}
@@ -171,7 +215,8 @@ def best(run: RunArg, store: StoreOpt = None,
         units = {k: {"unit": u, "meaning": d} for k, _, u, d in parameter_rows(s)}
         typer.echo(json.dumps({"run_id": run, "status": s.status, "best": b,
                                "summary": _figures(b), "parameters": units,
-                               "replay": shlex.join(cmd), "export": shlex.join(export)},
+                               "replay": shlex.join(cmd), "export": shlex.join(export),
+                               **({} if pareto is None else {"front": front_json(s, pareto)})},
                               indent=2))
         return
     console.print(f"[bold]{run}[/] best evaluation {b['candidate_id']}: score "
@@ -187,3 +232,5 @@ def best(run: RunArg, store: StoreOpt = None,
     console.print(t)
     console.print("replay it:  " + shlex.join(cmd), highlight=False, soft_wrap=True)
     console.print("export it:  " + shlex.join(export), highlight=False, soft_wrap=True)
+    if pareto is not None:
+        print_front(s, pareto)

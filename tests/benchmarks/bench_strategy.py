@@ -20,6 +20,14 @@ generation, then evaluates the final mean); ours never passes the budget. Then t
 same at 9 restarts and 2500 evaluations, where pycma's restarts on the plateau all end
 after one generation.
 
+Then the other optimizers at equal budget (issue [optimizers]): BIPOP against Optuna's TPE,
+Optuna's CMA-ES (BIPOP restarts) and uniform random search, all from the same x0 and
+population, on the same functions at d = 6 with 150 evaluations, medians over 3 seeds
+(:func:`optimizers`; multivariate TPE's cost grows with the trials told, 200 s for one run
+of 400 evaluations at d = 8 on this loaded machine, so this budget is far smaller than the
+pycma comparison's; ``python -m tests.benchmarks.bench_strategy optimizers`` runs it
+alone).
+
 The overhead is measured twice, in child processes: with OpenBLAS's default threads and
 with ``OPENBLAS_NUM_THREADS=1``. On this shared 2-core machine pycma's per-generation
 ``eigh`` of the d×d covariance is about 20× slower with threads under load (5.6 ms
@@ -52,6 +60,7 @@ from legbots_core.strategy.reference import (
     run_pycma,
     sphere01,
 )
+from legbots_core.strategy.registry import new_strategy
 from legbots_core.strategy.settings import StrategySettings
 from tests.benchmarks.common import write
 
@@ -164,6 +173,46 @@ def print_table(table: list[dict[str, Any]]) -> None:
             print(f"  {key:6} " + " ".join(f"{v:.3g}" for v in t[f"{key}_best"]))
 
 
+OPTIMIZERS = ("bipop", "tpe", "optuna-cmaes", "random")
+
+
+def best_of(name: str, f: Objective, settings: StrategySettings) -> tuple[float, float]:
+    """(best f, wall s) of one optimizer run to its budget."""
+    s = new_strategy(settings)
+    t = time.perf_counter()
+    best = float("inf")
+    while not s.finished:
+        cands = s.ask()
+        values = {c.id: f(c.x) for c in cands}
+        best = min(best, *values.values())
+        s.tell(values)
+    return best, time.perf_counter() - t
+
+
+def optimizers(d: int = 6, budget: int = 150, seeds: range = range(1, 4)
+               ) -> list[dict[str, Any]]:
+    """Median best f of each optimizer per function, same x0, λ, σ0 and budget."""
+    rows = []
+    for fname, f in FUNCTIONS.items():
+        row: dict[str, Any] = {"function": fname, "dimension": d, "budget": budget,
+                               "seeds": len(seeds)}
+        for name in OPTIMIZERS:
+            got = [best_of(name, f, StrategySettings(
+                dimension=d, x0=start(fname, seed, d), seed=seed, restarts=3,
+                max_evaluations=budget, name=name)) for seed in seeds]
+            row[name] = statistics.median(b for b, _ in got)
+            row[f"{name}_best"] = [b for b, _ in got]
+            row[f"{name}_s_per_run"] = statistics.median(t for _, t in got)
+        rows.append(row)
+    print(f"medians of the best f at d = {d}, {budget} evaluations, {len(seeds)} seeds "
+          "(same x0, λ, σ0); wall s per run in brackets")
+    print(f"{'function':11} " + " ".join(f"{n:>20}" for n in OPTIMIZERS))
+    for r in rows:
+        print(f"{r['function']:11} " + " ".join(
+            f"{r[n]:12.4g} ({r[n + '_s_per_run']:4.1f} s)" for n in OPTIMIZERS))
+    return rows
+
+
 def main(out_dir: Path) -> dict[str, Any]:
     rows = [overhead_in_child(d, lam, 20000, threads) for threads in (None, 1)
             for d, lam in ((18, None), (18, 48), (40, None))]
@@ -179,10 +228,13 @@ def main(out_dir: Path) -> dict[str, Any]:
     missed = [t["function"] for t in table if not t["target_met"]]
     print(f"target (median ≤ fmin2, paired): met on {len(table) - len(missed)} of {len(table)}"
           + (f"; missed: {', '.join(missed)}" if missed else ""))
-    figures = {"overhead": rows, "comparison": table}
+    figures = {"overhead": rows, "comparison": table, "optimizers": optimizers()}
     write(out_dir, "strategy", figures)
     return figures
 
 
 if __name__ == "__main__":
-    main(Path("bench-results"))
+    if sys.argv[1:] == ["optimizers"]:
+        write(Path("bench-results"), "strategy-optimizers", {"optimizers": optimizers()})
+    else:
+        main(Path("bench-results"))

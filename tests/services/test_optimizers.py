@@ -3,6 +3,8 @@ ends like an uninterrupted run, and a multi-objective run's ledger keeps every o
 
 from __future__ import annotations
 
+import csv
+import json
 import signal
 import subprocess
 import sys
@@ -11,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from typer.testing import CliRunner
 
 from legbots_core.experiment.binding import strategy_settings
 from legbots_core.experiment.campaign import parse_runs
@@ -18,6 +21,7 @@ from legbots_core.experiment.model import run_id, simulation_dict
 from legbots_core.objectives import minimized, objectives_of
 from legbots_core.scores import Status
 from services import actors
+from services.cli.app import app
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from store import ledger as ledgers
@@ -64,6 +68,7 @@ CHILD = """
 import sys
 from pathlib import Path
 from services import actors
+from services.cli.app import app
 from services.coordinator import Coordinator
 from tests.services.test_optimizers import setup
 actors.connect(sys.argv[1])
@@ -120,3 +125,64 @@ def test_a_two_objective_run_tells_and_keeps_both_objectives(ray_cluster: Any,
                       for r, v in zip(evals, vectors, strict=True) if r["status"] == "ok")
     # the strategy's best is the first objective's best: the longest walk
     assert status.best_f == min(v[0] for v in vectors)
+
+
+FRONT = experiment("nsga2-two").replace("[robot.fixed]\nBODY = 20\n", "[robot.fixed]\n") \
+    .replace("max_evaluations = 15", "max_evaluations = 12")
+"""The two-objective tiny run with BODY searched: robots of several sizes on the front."""
+
+
+@pytest.fixture(scope="module")
+def front_run(ray_cluster: Any, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The two-objective run submitted through the CLI, then analyzed."""
+    tmp = tmp_path_factory.mktemp("front")
+    exp = tmp / "front.toml"
+    exp.write_text(FRONT)
+    store = tmp / "store"
+    runner = CliRunner()
+    r = runner.invoke(app, ["submit", str(exp), "--store", str(store), "--quiet",
+                            "--no-dashboard"])
+    assert r.exit_code == 0, r.output
+    (rid,) = ledgers.runs(store)
+    out = tmp / "report"
+    a = runner.invoke(app, ["analyze", rid, "--store", str(store), "--out", str(out),
+                            "--no-simulate"])
+    assert a.exit_code == 0, a.output
+    b = runner.invoke(app, ["best", rid, "--store", str(store), "--json"])
+    assert b.exit_code == 0, b.output
+    t = runner.invoke(app, ["best", rid, "--store", str(store)], env={"COLUMNS": "200"})
+    assert t.exit_code == 0, t.output
+    return {"store": store, "rid": rid, "out": out, "best": json.loads(b.output),
+            "text": t.output}
+
+
+@pytest.mark.slow
+def test_best_lists_exactly_the_pareto_front_of_the_ledger(front_run: dict[str, Any]) -> None:
+    evals = [r for r in ledgers.read(front_run["store"], front_run["rid"]).records
+             if r["type"] == "evaluation" and r["status"] == "ok"]
+    pts = {r["candidate_id"]: (r["terms"]["x_mm"], r["terms"]["energy_nms"]) for r in evals}
+    # an independent oracle: further and cheaper, or as far and as cheap, is better
+    brute = {c for c, (x, e) in pts.items()
+             if not any(x2 >= x and e2 <= e and (x2, e2) != (x, e) for x2, e2 in pts.values())}
+    listed = front_run["best"]["front"]["points"]
+    assert {p["candidate_id"] for p in listed} == brute
+    assert all(p["distance"] == pts[p["candidate_id"]][0] and
+               p["energy"] == pts[p["candidate_id"]][1] for p in listed)
+    assert [p["distance"] for p in listed] == sorted((p["distance"] for p in listed),
+                                                     reverse=True)
+    assert all(p["robot_size_mm"] is not None for p in listed)
+    assert "Pareto front over distance, energy" in front_run["text"]
+    assert all(p["candidate_id"] in front_run["text"] for p in listed)
+
+
+@pytest.mark.slow
+def test_analyze_draws_the_front_with_its_data(front_run: dict[str, Any]) -> None:
+    rid = front_run["rid"]
+    path = front_run["out"] / "data" / rid / "pareto_front.csv"
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    on = {r["candidate_id"] for r in rows if r["on_front"] == "1"}
+    assert on == {p["candidate_id"] for p in front_run["best"]["front"]["points"]}
+    assert all(float(r["robot_size_mm"]) > 0 for r in rows)
+    page = (front_run["out"] / "index.html").read_text()
+    assert "Pareto front" in page and "robot size" in page
