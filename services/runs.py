@@ -9,8 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from legbots_core.errors import LegbotsError
-from legbots_core.objectives import Objective, minimized, objectives_of, pareto_front
-from legbots_core.sim.episode import TASKS
+from legbots_core.objectives import Family, Objective, minimized, objectives_of, pareto_front
 from store import ledger as ledgers
 from store.ledger import LedgerRoot
 
@@ -150,8 +149,10 @@ def front(s: RunSummary, names: Sequence[str] | None = None) -> Front:
     if len(names) < 2:
         raise LegbotsError(f"run {s.run_id} searched one score, not a front: name two or more "
                            "objectives (e.g. distance,energy)")
-    task = TASKS.get(str(s.meta.get("task") or "walk"))
-    objs = objectives_of(task.name if task is not None else "walk", names)
+    # the task's family from its name (no simulation imported: `legbots runs` stays light)
+    family: Family = "checkpoints" if str(s.meta.get("task") or "").startswith(
+        "checkpoints") else "walk"
+    objs = objectives_of(family, names)
     recs = [r for r in s.evals if _scored(r) or r.get("status") != "ok"]
     vectors = [minimized(objs, str(r.get("status") or "failed"),
                          float(r["score"]) if _scored(r) else math.nan,
