@@ -20,10 +20,12 @@ from legbots_core.experiment.campaign import parse_runs
 from legbots_core.experiment.model import run_id, simulation_dict
 from legbots_core.objectives import minimized, objectives_of
 from legbots_core.scores import Status
+from legbots_core.strategy.registry import new_strategy
 from services import actors
 from services.cli.app import app
 from services.cli.validate_cmd import check_run
-from services.coordinator import Coordinator, Problem
+from services.coordinator import Coordinator, Problem, rebuild_strategy
+from services.evaluation import EvalRecord
 from store import ledger as ledgers
 from tests.services.test_service import by_id
 from tests.support import TINY
@@ -186,3 +188,24 @@ def test_analyze_draws_the_front_with_its_data(front_run: dict[str, Any]) -> Non
     assert all(float(r["robot_size_mm"]) > 0 for r in rows)
     page = (front_run["out"] / "index.html").read_text()
     assert "Pareto front" in page and "robot size" in page
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_a_strategy_rebuilt_from_the_ledger_equals_the_one_it_replaces(case: str) -> None:
+    """A missing checkpoint: the seeded strategy asks the recorded generations again and is
+    told what the ledger holds (here records made up from each candidate's vector)."""
+    _, problem, settings = setup(case)
+    s = new_strategy(settings)
+    records: list[dict[str, Any]] = []
+    for _ in range(2):
+        told = {}
+        for c in s.ask():
+            terms = {"x_mm": 100.0 * c.x[0], "energy_nms": 1.0 + c.x[1], "speed_mm_s": 1.0}
+            rec = {"type": "evaluation", "candidate_id": c.id, "score": 1.0 - c.x[0],
+                   "status": "ok", "terms": terms}
+            records.append(rec)
+            told[c.id] = problem.told(EvalRecord.from_ledger(rec))
+        s.tell(told)
+        records.append({"type": "generation"})
+    rebuilt = rebuild_strategy(settings, problem, tuple(records))
+    assert rebuilt.status == s.status and rebuilt.ask() == s.ask()
