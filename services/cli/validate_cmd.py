@@ -118,16 +118,22 @@ def _summary(path: Path, rows: list[tuple[Run, SearchSpace, int]]) -> None:
         fixed = [f"{n} = {v:g}" for n, v in (*e.robot.fixed, *e.gait.fixed)]
         popsize = o.popsize or default_popsize(space.dimension)
         regime = "BIPOP" if o.bipop else "IPOP"
+        optimizer = {"bipop": f"{regime} CMA-ES, {o.restarts} restarts",
+                     "optuna-cmaes": f"Optuna's CMA-ES ({regime} restarts)",
+                     "tpe": "Optuna's TPE", "nsga2": "Optuna's NSGA-II",
+                     "random": "random search"}[o.name]
+        goal = f"objectives {', '.join(e.task.objectives)}" if e.task.objectives \
+            else f"score {e.task.score}"
         text = [
             f"  [bold]{escape(e.name)}[/]  (run id {escape(run_id(e))})",
             f"    robot   {e.robot.ref} ({legs} legs)",
-            f"    task    {e.task.name}: {e.task.duration_s:g} s, score {e.task.score}",
+            f"    task    {e.task.name}: {e.task.duration_s:g} s, {goal}",
             f"    search  d = {space.dimension}: {space.morphology.dim} body "
             f"({_names(space.morphology.names) or 'none'}) + {space.gait.dim} gait "
             f"({_names(space.gait.names) or 'none'})",
             f"    fixed   {', '.join(fixed) or 'none'}",
-            f"    budget  {_budget(e.budget)}; {regime} CMA-ES, {o.restarts} restarts, "
-            f"population {popsize}, seed {e.seed}",
+            f"    budget  {_budget(e.budget)}; {optimizer}, population {popsize}, "
+            f"seed {e.seed}",
         ]
         lines += [text[0], *(escape(t) for t in text[1:])]
     console.print("\n".join(lines), highlight=False, soft_wrap=True)
