@@ -12,9 +12,10 @@ tells the strategy what the coordinator tells it (``Problem.told``); no Ray, no 
   against the fixed reference point (0 mm, :data:`REFERENCE_ENERGY_NMS`), mm·N·m·s.
 
 Real evaluations are expensive here (a shared 2-core machine; an r01 evaluation of 1 s took
-2–4 s under load, most of it compiling the new morphology), so the budgets are small:
-:data:`BUDGET` evaluations per run, generations of :data:`POPSIZE`, 1 s walks, every robot
-and gait parameter searched from the defaults (d = 16), :data:`SEEDS` seeds, medians. At
+2–10 s at a load average of 15–29, compiling the new morphology and simulating), so the
+budgets are small: :data:`BUDGET` evaluations per run, generations of :data:`POPSIZE`, 1 s
+walks, every robot and gait parameter searched from the defaults (d = 16), :data:`SEEDS`
+seeds, medians. At
 this budget the comparison says which optimizer makes the most of a few generations, not
 which converges best; two processes run the runs side by side.
 """
