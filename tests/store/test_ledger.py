@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from legbots_core.cache import CacheError
-from store import ledger
+from store import ledger, ledger_objects
 from store.artifacts import Store
 from store.ledger import LedgerError, LedgerRoot, LedgerWriter
 from store.roots import open_root
@@ -195,7 +195,7 @@ def test_a_crash_between_a_checkpoint_blob_and_its_record_keeps_the_previous_one
 def test_a_writer_that_lost_its_lease_stops_instead_of_overwriting(
         s3_store: Store, monkeypatch: pytest.MonkeyPatch) -> None:
     r = s3_store.root
-    monkeypatch.setattr(ledger, "LEASE_S", 0.6)
+    monkeypatch.setattr(ledger_objects, "LEASE_S", 0.6)
     a = LedgerWriter(r, "paused")
     _evaluate(a, 0)
     a._sink._stop.set()  # A is paused: no renewal...
