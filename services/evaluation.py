@@ -22,7 +22,7 @@ import os
 import time
 import traceback
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -217,15 +217,19 @@ class WorkerContext:
         store_root: the artifact store compiled robots and parts go through (None: ``LEGBOTS_STORE``
             or the default root).
         max_robots: compiled robots kept in memory (least recently used dropped).
+        on_robot: called with every robot :meth:`robot` returns and its address (a live
+            stream announces and serves them); None: nothing is called.
     """
 
-    def __init__(self, store_root: str | None = None, max_robots: int = 32) -> None:
+    def __init__(self, store_root: str | None = None, max_robots: int = 32,
+                 on_robot: Callable[[CompiledRobot, str], None] | None = None) -> None:
         self.cache = StoreCache(open_store(store_root))
         self._specs: dict[str, RobotSpec] = {}
         self._robots: OrderedDict[str, tuple[str, CompiledRobot]] = OrderedDict()
         self.max_robots = max_robots
         self.hits = 0
         self.misses = 0
+        self.on_robot = on_robot
 
     def robot(self, name: str, values: Mapping[str, float]) -> tuple[CompiledRobot, str, bool]:
         """The compiled robot, the address of its record in the store and whether it
@@ -240,14 +244,20 @@ class WorkerContext:
         if hit is not None:
             self.hits += 1
             self._robots.move_to_end(mkey)
-            return hit[1], hit[0], True
+            return self._returned(hit[1], hit[0], True)
         self.misses += 1
         address, compiled = compile_cached(spec, REGISTRY, self.cache, resolved)
         self._robots[mkey] = (address, compiled)
         while len(self._robots) > self.max_robots:
             self._robots.popitem(last=False)
-        return compiled, address, False
+        return self._returned(compiled, address, False)
 
+    def _returned(self, robot: CompiledRobot, address: str,
+                  hit: bool) -> tuple[CompiledRobot, str, bool]:
+        """What :meth:`robot` returns, after telling :attr:`on_robot`."""
+        if self.on_robot is not None:
+            self.on_robot(robot, address)
+        return robot, address, hit
 
     def compiled(self, address: str) -> CompiledRobot | None:
         """The robot whose record is at ``address``: from memory if compiled here, else

@@ -34,7 +34,6 @@ from typing import Any
 import numpy as np
 import viser
 import viser.uplot as uplot
-import zenoh
 
 from legbots_core.scores import OK_SCORE_BOUND
 from legbots_core.sim.episode import simulate, task
@@ -263,7 +262,7 @@ class Viewer:
 
     # --- geometry ---------------------------------------------------------------------
 
-    def _fetch(self, session: zenoh.Session, key: str, meta: dict[str, Any]) -> None:
+    def _fetch(self, session: st.Session, key: str, meta: dict[str, Any]) -> None:
         try:
             geo = st.fetch_geometry(session, key, 3.0)
             if geo is None:
@@ -380,7 +379,7 @@ class Viewer:
             shift = np.asarray(target) - np.asarray(cam.look_at)
             cam.position = _xyz(np.asarray(cam.position) + shift)
 
-    def _step(self, session: zenoh.Session, sub: st.StreamSubscriber) -> None:
+    def _step(self, session: st.Session, sub: st.StreamSubscriber) -> None:
         now = time.monotonic()
         for ev in sub.poll():
             self.state.apply(ev, now)

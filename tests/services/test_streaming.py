@@ -144,6 +144,36 @@ def test_a_late_viewer_fetches_the_geometry_and_the_meta(hub: st.RunStream) -> N
     assert fp.meta["robot_address"] == rec.robot_address and fp.meta["state"] == "running"
 
 
+def test_a_worker_serves_the_robots_its_context_returned_and_worker_0_the_store(
+        hub: st.RunStream) -> None:
+    _, elsewhere, _ = WorkerContext().robot("r01", {"L1": 60.0})  # in the store, not here
+    with st.WorkerStream(hub.endpoint, "run-a", 1) as ws, \
+            st.WorkerStream(hub.endpoint, "run-a", 0) as first:
+        assert ws.compiled(elsewhere) is None  # neither evaluated here nor served from the store
+        from_store = first.compiled(elsewhere)
+        assert from_store is not None and first.compiled("0" * 64) is None
+        ws.context.max_robots = 1
+        with ws.evaluation(REQ) as fp:
+            a, at_a, hit = ws.context.robot("r01", {})
+            assert not hit and ws.compiled(at_a) is a
+            assert fp.meta["robot_address"] == at_a
+            assert fp.meta["links"] == [ln.name for ln in a.links]
+            b, at_b, _ = ws.context.robot("r01", {"L1": 60.0})
+            assert at_b == elsewhere and fp.meta["robot_address"] == at_b
+            assert [ln.name for ln in b.links] == [ln.name for ln in from_store.links]
+            again, _, hit = ws.context.robot("r01", {})  # a memory miss again (max 1)...
+            assert not hit and fp.meta["robot_address"] == at_a
+        assert ws.compiled(at_a) is again and ws.compiled(at_b) is None  # ...kept as many
+
+
+def test_the_context_tells_on_robot_every_robot_it_returns() -> None:
+    told: list[tuple[str, str]] = []
+    ctx = WorkerContext(on_robot=lambda robot, address: told.append((robot.name, address)))
+    got = [ctx.robot("r01", {}), ctx.robot("r01", {}), ctx.robot("r01", {"L1": 60.0})]
+    assert [hit for _, _, hit in got] == [False, True, False]
+    assert told == [(robot.name, address) for robot, address, _ in got]
+
+
 def test_liveliness_appears_and_disappears_with_a_run() -> None:
     ep = free_endpoint()
     run = st.RunStream("run-b", ep)
