@@ -14,7 +14,7 @@ import math
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
 
@@ -156,7 +156,8 @@ class GeometryServer:
         lookup: robot key -> compiled robot, or None when unknown here.
     """
 
-    def __init__(self, session: zenoh.Session, lookup: Any) -> None:
+    def __init__(self, session: zenoh.Session,
+                 lookup: Callable[[str], CompiledRobot | None]) -> None:
         self.lookup = lookup
         self._cache: dict[str, bytes] = {}
         self.served = 0
