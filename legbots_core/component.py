@@ -18,7 +18,6 @@ from __future__ import annotations
 import difflib
 import hashlib
 import inspect
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import ModuleType
@@ -27,55 +26,14 @@ from typing import Literal
 from legbots_core.errors import ComponentError, GeometryError
 from legbots_core.geometry import csg
 from legbots_core.geometry.massprops import PLA_DENSITY_KG_M3
-from legbots_core.params import quantize
+from legbots_core.params import Param, ParameterError, resolve
 
 Unit = Literal["mm", "deg", "count", "ratio"]
 UNITS: tuple[Unit, ...] = ("mm", "deg", "count", "ratio")
+"""The units of component and robot parameters (:class:`~legbots_core.params.Param`)."""
 
-
-@dataclass(frozen=True)
-class Param:
-    """A typed component parameter.
-
-    Attributes:
-        name: parameter name as written in robot files (``Height``).
-        default: default value, in ``unit``.
-        min: smallest allowed value, in ``unit``.
-        max: largest allowed value, in ``unit``.
-        unit: ``mm``, ``deg``, ``count`` (an integer) or ``ratio`` (dimensionless).
-        doc: one line for ``legbots components show``.
-        quantum: rounding step in ``unit``: 1 (whole mm, whole degrees) unless
-            set; a manufacturing detail such as a 2.2 mm wall uses 0.1; 0 for
-            ``ratio`` means not rounded.
-    """
-
-    name: str
-    default: float
-    min: float
-    max: float
-    unit: Unit = "mm"
-    doc: str = ""
-    quantum: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.unit not in UNITS:
-            raise ValueError(f"parameter {self.name}: unknown unit {self.unit!r}")
-        if not (self.min <= self.default <= self.max):
-            raise ValueError(f"parameter {self.name}: default {self.default} outside "
-                             f"[{self.min}, {self.max}]")
-        if self.step < 0 or (self.unit == "count" and self.step != 1.0):
-            raise ValueError(f"parameter {self.name}: bad quantum {self.quantum}")
-
-    @property
-    def step(self) -> float:
-        """The rounding step actually used (see ``quantum``)."""
-        if self.quantum is not None:
-            return float(self.quantum)
-        return 0.0 if self.unit == "ratio" else 1.0
-
-    def quantize(self, value: float) -> float:
-        """``value`` rounded to the step, half away from zero (see params.quantize)."""
-        return quantize(value, self.step)
+__all__ = ["UNITS", "Build", "BuildFn", "Component", "Model", "Param", "Part", "Registry",
+           "Solid", "Unit", "lookup"]
 
 
 @dataclass(frozen=True)
@@ -199,28 +157,23 @@ class Component:
         """Every parameter at its default."""
         return {p.name: p.default for p in self.params}
 
+    def __post_init__(self) -> None:
+        for p in self.params:
+            if p.unit not in UNITS:
+                raise ValueError(f"parameter {p.name}: unknown unit {p.unit!r}")
+
     def resolve(self, values: Mapping[str, float] | None = None) -> dict[str, float]:
-        """Validate ``values`` against the parameters and quantize the full set.
+        """Validate ``values`` against the parameters and quantize the full set
+        (:func:`legbots_core.params.resolve`).
 
         Raises:
             ComponentError: unknown parameter, non-finite value, or a value outside
                 its range (checked after rounding, so 59.6 with max 60 passes).
         """
-        out = self.defaults()
-        for name, raw in (values or {}).items():
-            p = self.param(name)
-            try:
-                v = float(raw)
-            except (TypeError, ValueError):
-                raise ComponentError(self.name, f"expected a number, got {raw!r}", name) from None
-            if not math.isfinite(v):
-                raise ComponentError(self.name, f"expected a finite number, got {raw!r}", name)
-            q = p.quantize(v)
-            if not (p.min <= q <= p.max):
-                raise ComponentError(
-                    self.name, f"{v:g} {p.unit} is outside its range [{p.min:g}, {p.max:g}]", name)
-            out[name] = q
-        return {p.name: p.quantize(out[p.name]) for p in self.params}
+        try:
+            return resolve(self.params, values, self.param)
+        except ParameterError as e:
+            raise ComponentError(self.name, e.reason, e.parameter) from None
 
     def build(self, values: Mapping[str, float] | None = None) -> Build:
         """Resolve ``values`` and run the build function.

@@ -38,7 +38,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from legbots_core.experiment.reader import Locator
 from legbots_core.inputs import InputFileError, load_gait_file, parse_toml, read_text
-from legbots_core.params import ParameterError, ParamSpace, ParamSpec
+from legbots_core.params import Param, ParameterError, ParamSpace
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -46,7 +46,7 @@ IntArray = NDArray[np.intp]
 SUPPORT_MIN = 0.01
 """Smallest support ratio (and swing ratio) used by the splines."""
 
-# (name, low, high, default, unit, doc): docs/facts.md, Controller.
+# (name, low, high, default, unit, doc): docs/facts.md, Controller. Continuous (quantum 0).
 _BASE_SPECS: tuple[tuple[str, float, float, float, str, str], ...] = (
     ("x", 0.0, 3.0, 0.8, "1", "posture: multiplier of the tips' rest x"),
     ("y", 0.0, 3.0, 0.8, "1", "posture: multiplier of the tips' rest y"),
@@ -69,6 +69,11 @@ def default_phase(k: int) -> float:
     return 0.5 if k % 2 == 0 else 0.0
 
 
+def _param(name: str, low: float, high: float, default: float, unit: str, doc: str) -> Param:
+    """A controller parameter: continuous (quantum 0, never rounded)."""
+    return Param(name, default, low, high, unit, doc, quantum=0.0)
+
+
 def gait_space(n_legs: int, *, checkpoints: bool = False) -> ParamSpace:
     """The controller's parameter spec for n legs.
 
@@ -81,13 +86,13 @@ def gait_space(n_legs: int, *, checkpoints: bool = False) -> ParamSpace:
     """
     if n_legs < 1:
         raise ValueError(f"n_legs must be >= 1, got {n_legs}")
-    specs = [ParamSpec(*row) for row in _BASE_SPECS]
+    specs = [_param(*row) for row in _BASE_SPECS]
     specs += [
-        ParamSpec(f"p{k}", 0.0, 1.0, default_phase(k), "1", f"phase of leg {k} (leg 1 is 0)")
+        _param(f"p{k}", 0.0, 1.0, default_phase(k), "1", f"phase of leg {k} (leg 1 is 0)")
         for k in range(2, n_legs + 1)
     ]
     if checkpoints:
-        specs += [ParamSpec(*row) for row in _STEER_SPECS]
+        specs += [_param(*row) for row in _STEER_SPECS]
     return ParamSpace(tuple(specs))
 
 
@@ -337,7 +342,7 @@ def steering_from_values(values: Mapping[str, float], dx_max_mm: float) -> Steer
     Raises:
         ParameterError: a value out of range.
     """
-    space = ParamSpace(tuple(ParamSpec(*row) for row in _STEER_SPECS))
+    space = ParamSpace(tuple(_param(*row) for row in _STEER_SPECS))
     v = space.validate({k: values[k] for k in space.names if k in values})
     return SteeringGains(max_turn_rad=v["maxTurn"], kt=v["kt"], dx_max_mm=dx_max_mm)
 

@@ -1,6 +1,8 @@
-"""Parameter spaces: named, bounded, unit-carrying parameters and their [0, 1] box.
+"""Parameters: named, bounded, unit-carrying values, and their [0, 1] box.
 
-A :class:`ParamSpace` is an ordered tuple of :class:`ParamSpec`. The optimizer works
+:class:`Param` is the one parameter type (components, robot files, the gait, the
+search); :func:`resolve` the one resolution of a component's or a robot's values.
+A :class:`ParamSpace` is an ordered tuple of :class:`Param`. The optimizer works
 on the normalized box [0, 1]^d (docs/facts.md, Optimization: "all parameters normalized to
 [0, 1]"); the simulation works on named physical values. Validation happens here,
 at the edge, never inside the step loop (STYLE rule 12): an unknown name, a missing
@@ -8,7 +10,7 @@ value, NaN or a value outside its range raises :class:`ParameterError` naming th
 parameter.
 
 Example:
-    >>> space = ParamSpace((ParamSpec("freq", 0.0, 4.0, 2.0, "Hz"),))
+    >>> space = ParamSpace((Param("freq", 2.0, 0.0, 4.0, "Hz", quantum=0.0),))
     >>> space.normalize({"freq": 1.0}).tolist()
     [0.25]
     >>> space.denormalize([0.5])
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,10 +36,10 @@ def quantize(value: float, step: float) -> float:
     """``value`` rounded to a whole number of ``step``, half away from zero.
 
     The one rounding rule of parameters (the paper's cache keys round the same way,
-    docs/facts.md, Optimization): component and robot parameters at build time
-    (:meth:`legbots_core.component.Param.quantize`) and the searched morphology when
-    the optimizer decodes a candidate (:meth:`ParamSpec.quantize`). ``step`` 0 means
-    continuous: the value is returned unchanged (as a float).
+    docs/facts.md, Optimization): component and robot parameters at build time and the
+    searched morphology when the optimizer decodes a candidate, each with its own step
+    (:meth:`Param.quantize`). ``step`` 0 means continuous: the value is returned
+    unchanged (as a float).
 
     Example:
         >>> quantize(44.5, 1.0), quantize(-44.5, 1.0), quantize(2.24, 0.1), quantize(0.37, 0.0)
@@ -64,54 +66,113 @@ class ParameterError(LegbotsError):
 
 
 @dataclass(frozen=True)
-class ParamSpec:
-    """One bounded parameter.
+class Param:
+    """One named, bounded, unit-carrying parameter: the one parameter type.
+
+    Components declare their parameters with it, robot files' ``[params]`` parse into
+    it, the controller's gait is a tuple of it, and the optimizer's search spaces
+    (:class:`ParamSpace`) are made of it.
 
     Attributes:
-        name: name as written in gait files and on the command line (``lH``).
-        low: smallest allowed value, in ``unit``.
-        high: largest allowed value, in ``unit`` (``high > low``).
+        name: name as written in robot files, gait files and on the command line
+            (``Height``, ``lH``).
         default: default value, in ``unit``.
-        unit: unit of the value (``mm``, ``Hz``, ``rad``, ``1`` for dimensionless).
+        min: smallest allowed value, in ``unit``.
+        max: largest allowed value, in ``unit`` (a robot parameter may have
+            ``min == max``: a single value; a searched one has ``min < max``).
+        unit: ``mm``, ``deg``, ``count`` (an integer) or ``ratio`` (dimensionless) for
+            components and robots (:data:`legbots_core.component.UNITS`); the gait
+            also uses ``Hz``, ``rad`` and ``1``.
         doc: one line for listings.
         quantum: the step a value is rounded to before use, in ``unit`` (see
-            :func:`quantize`); 0, the default, for a continuous parameter (the gait).
-            A robot parameter carries its own (``Param.step``: 1 for mm and degrees,
-            0 for a ratio).
+            :func:`quantize` and :attr:`step`): None, the default, means 1 (whole mm,
+            whole degrees, integers), and 0 for a ``ratio``; 0 is continuous (the gait
+            says so); a manufacturing detail such as a 2.2 mm wall uses 0.1.
     """
 
     name: str
-    low: float
-    high: float
     default: float
-    unit: str = "1"
+    min: float
+    max: float
+    unit: str = "mm"
     doc: str = ""
-    quantum: float = 0.0
+    quantum: float | None = None
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high):
-            raise ValueError(f"parameter {self.name}: bad range [{self.low}, {self.high}]")
-        if not (self.low <= self.default <= self.high):
-            raise ValueError(
-                f"parameter {self.name}: default {self.default} outside [{self.low}, {self.high}]"
-            )
+        if not (math.isfinite(self.min) and math.isfinite(self.max) and self.min <= self.max):
+            raise ValueError(f"parameter {self.name}: bad range [{self.min}, {self.max}]")
+        if not (self.min <= self.default <= self.max):
+            raise ValueError(f"parameter {self.name}: default {self.default} outside "
+                             f"[{self.min}, {self.max}]")
+        if not self.unit:
+            raise ValueError(f"parameter {self.name}: no unit")
+        if not self.step >= 0 or (self.unit == "count" and self.step != 1.0):
+            raise ValueError(f"parameter {self.name}: bad quantum {self.quantum}")
+
+    @property
+    def step(self) -> float:
+        """The rounding step actually used (see ``quantum``)."""
+        if self.quantum is not None:
+            return float(self.quantum)
+        return 0.0 if self.unit == "ratio" else 1.0
 
     def quantize(self, value: float) -> float:
-        """``value`` rounded to the parameter's quantum (:func:`quantize`)."""
-        return quantize(value, self.quantum)
+        """``value`` rounded to the parameter's step (:func:`quantize`)."""
+        return quantize(value, self.step)
 
     def check(self, value: float) -> float:
-        """Return ``value`` as a float if it lies in [low, high].
+        """Return ``value`` as a float if it lies in [min, max] (as given: not rounded).
 
         Raises:
             ParameterError: NaN, infinite or out of range.
         """
         v = float(value)
-        if not (self.low <= v <= self.high):  # also rejects NaN
+        if not (self.min <= v <= self.max):  # also rejects NaN
             raise ParameterError(
-                self.name, f"{value} is outside [{self.low:g}, {self.high:g}] {self.unit}"
+                self.name, f"{value} is outside [{self.min:g}, {self.max:g}] {self.unit}"
             )
         return v
+
+    def resolve(self, raw: object) -> float:
+        """``raw`` as a number rounded to the step, if the rounded value lies in
+        [min, max] (so 59.6 with max 60 passes).
+
+        Raises:
+            ParameterError: not a number, not finite, or out of range after rounding.
+        """
+        try:
+            v = float(raw)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise ParameterError(self.name, f"expected a number, got {raw!r}") from None
+        if not math.isfinite(v):
+            raise ParameterError(self.name, f"expected a finite number, got {raw!r}")
+        q = self.quantize(v)
+        if not (self.min <= q <= self.max):
+            raise ParameterError(self.name, f"{v:g} {self.unit} is outside its range "
+                                            f"[{self.min:g}, {self.max:g}]")
+        return q
+
+
+def resolve(params: Sequence[Param], values: Mapping[str, object] | None,
+            lookup: Callable[[str], Param]) -> dict[str, float]:
+    """Every parameter's value, rounded to its step: ``values`` checked, the rest defaults.
+
+    The one resolution of components' and robots' parameters (what a build and a store
+    address see).
+
+    Args:
+        params: the parameters, in output order.
+        values: name -> value (a subset).
+        lookup: the parameter of a name; raises the caller's error for an unknown one.
+
+    Raises:
+        ParameterError: a value that is not a number, not finite, or out of range
+            (see :meth:`Param.resolve`); whatever ``lookup`` raises.
+    """
+    out: dict[str, float] = {p.name: p.default for p in params}
+    for name, raw in (values or {}).items():
+        out[name] = lookup(name).resolve(raw)
+    return {p.name: p.quantize(out[p.name]) for p in params}
 
 
 @dataclass(frozen=True)
@@ -122,12 +183,15 @@ class ParamSpace:
         specs: the parameters, in vector order.
     """
 
-    specs: tuple[ParamSpec, ...]
+    specs: tuple[Param, ...]
 
     def __post_init__(self) -> None:
         names = [s.name for s in self.specs]
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate parameter names in {names}")
+        for s in self.specs:
+            if not s.min < s.max:  # a single value cannot be normalized (nor searched)
+                raise ValueError(f"parameter {s.name}: bad range [{s.min}, {s.max}]")
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -139,7 +203,7 @@ class ParamSpace:
         """Number of parameters d."""
         return len(self.specs)
 
-    def __getitem__(self, name: str) -> ParamSpec:
+    def __getitem__(self, name: str) -> Param:
         for s in self.specs:
             if s.name == name:
                 return s
@@ -226,8 +290,8 @@ class ParamSpace:
 
     def bounds(self) -> tuple[FloatArray, FloatArray]:
         """(low, high), each (d,)."""
-        lo = np.array([s.low for s in self.specs], dtype=np.float64)
-        hi = np.array([s.high for s in self.specs], dtype=np.float64)
+        lo = np.array([s.min for s in self.specs], dtype=np.float64)
+        hi = np.array([s.max for s in self.specs], dtype=np.float64)
         return lo, hi
 
     def without(self, names: Iterable[str]) -> ParamSpace:

@@ -24,7 +24,7 @@ from legbots_core.experiment.reader import (
     UnknownKeyError,
     suggestion,
 )
-from legbots_core.params import ParamSpace, ParamSpec
+from legbots_core.params import Param, ParamSpace
 from legbots_core.robot.spec import RobotSpec
 from legbots_core.sim.episode import TASKS
 from legbots_core.strategy.bipop import default_popsize
@@ -86,21 +86,21 @@ class SearchSpace:
         return robot, gait
 
 
-def _narrow(spec: ParamSpec, rng: tuple[float, float] | None) -> ParamSpec:
+def _narrow(spec: Param, rng: tuple[float, float] | None) -> Param:
     if rng is None:
         return spec
     low, high = rng
-    return replace(spec, low=low, high=high, default=min(max(spec.default, low), high))
+    return replace(spec, min=low, max=high, default=min(max(spec.default, low), high))
 
 
 def _space(ctx: Context, key: str, search: Search | None, fixed: Fixed,
-           specs: Mapping[str, ParamSpec], what: str) -> ParamSpace:
+           specs: Mapping[str, Param], what: str) -> ParamSpace:
     for name, value in fixed:
         k = f"{key}.fixed.{key_part(name)}"
         spec = _spec(ctx, k, name, specs, what)
-        if not spec.low <= value <= spec.high:
+        if not spec.min <= value <= spec.max:
             raise ctx.error(OutOfRangeError, k, f"{value:g} is out of range: expected a number "
-                            f"in [{spec.low:g}, {spec.high:g}] {spec.unit}")
+                            f"in [{spec.min:g}, {spec.max:g}] {spec.unit}")
     if search is None:
         held = {n for n, _ in fixed}
         return ParamSpace(tuple(s for n, s in specs.items() if n not in held))
@@ -108,30 +108,29 @@ def _space(ctx: Context, key: str, search: Search | None, fixed: Fixed,
     for name, rng in search:
         k = f"{key}.search.{key_part(name)}"
         spec = _spec(ctx, k, name, specs, what)
-        if rng is not None and not spec.low <= rng[0] < rng[1] <= spec.high:
+        if rng is not None and not spec.min <= rng[0] < rng[1] <= spec.max:
             raise ctx.error(OutOfRangeError, k, f"[{rng[0]:g}, {rng[1]:g}] is not inside the "
-                            f"parameter's range [{spec.low:g}, {spec.high:g}] {spec.unit}")
+                            f"parameter's range [{spec.min:g}, {spec.max:g}] {spec.unit}")
         out.append(_narrow(spec, rng))
     order = list(specs)
     return ParamSpace(tuple(sorted(out, key=lambda s: order.index(s.name))))
 
 
-def _spec(ctx: Context, key: str, name: str, specs: Mapping[str, ParamSpec],
-          what: str) -> ParamSpec:
+def _spec(ctx: Context, key: str, name: str, specs: Mapping[str, Param],
+          what: str) -> Param:
     if name not in specs:
         raise ctx.error(UnknownKeyError, key, f"unknown {what}{suggestion(name, specs)}; "
                         f"known: {', '.join(specs) or 'none'}")
     return specs[name]
 
 
-def robot_specs(spec: RobotSpec) -> dict[str, ParamSpec]:
-    """The robot's searchable parameters (those with min < max) as ParamSpecs, each with
-    its own quantum (``Param.step``)."""
-    return {p.name: ParamSpec(p.name, p.min, p.max, p.default, p.unit, p.doc, p.step)
-            for p in spec.params if p.min < p.max}
+def robot_specs(spec: RobotSpec) -> dict[str, Param]:
+    """The robot's searchable parameters (those with min < max), each with its own
+    quantum (``Param.step``)."""
+    return {p.name: p for p in spec.params if p.min < p.max}
 
 
-def robot_gait_specs(specs: Mapping[str, ParamSpec], spec: RobotSpec) -> dict[str, ParamSpec]:
+def robot_gait_specs(specs: Mapping[str, Param], spec: RobotSpec) -> dict[str, Param]:
     """The controller's parameters with the robot file's ``[gait]`` values as defaults.
 
     A default outside a searched sub-range is clamped into it (see ``_narrow``).

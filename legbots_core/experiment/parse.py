@@ -59,7 +59,7 @@ from legbots_core.experiment.reader import (
     type_name,
 )
 from legbots_core.gait import gait_space
-from legbots_core.params import ParamSpec
+from legbots_core.params import Param
 from legbots_core.ranges import ranges
 from legbots_core.scores import SCORES
 from legbots_core.servo import ServoParams
@@ -106,15 +106,15 @@ def _robot(doc: Table, base_dir: Path | None) -> RobotSection:
     return RobotSection(ref, kind, search, fixed)
 
 
-def _fixed_value(t: Table, name: str, spec: ParamSpec | None) -> float:
+def _fixed_value(t: Table, name: str, spec: Param | None) -> float:
     values = t.mapping("fixed")
     fixed = Table(values, t.key("fixed"), t.ctx, list(values))
     if spec is None:
         return fixed.number(name)
-    return fixed.number(name, low=spec.low, high=spec.high)
+    return fixed.number(name, low=spec.min, high=spec.max)
 
 
-def _search_table(t: Table, specs: Mapping[str, ParamSpec] | None) -> Search | None:
+def _search_table(t: Table, specs: Mapping[str, Param] | None) -> Search | None:
     """Read ``search``; ``specs`` (when known) checks the names and the sub-ranges."""
     if not t.has("search"):
         return None
@@ -147,14 +147,14 @@ def _search_table(t: Table, specs: Mapping[str, ParamSpec] | None) -> Search | N
 
 
 def _known(ctx: Context, key: str, name: str,
-           specs: Mapping[str, ParamSpec] | None) -> ParamSpec | None:
+           specs: Mapping[str, Param] | None) -> Param | None:
     if specs is None or name in specs:
         return specs[name] if specs is not None else None
     raise ctx.error(UnknownKeyError, key, f"unknown parameter{suggestion(name, specs)}; "
                     f"known: {', '.join(specs)}")
 
 
-def _range(ctx: Context, key: str, value: Any, spec: ParamSpec | None) -> Range | None:
+def _range(ctx: Context, key: str, value: Any, spec: Param | None) -> Range | None:
     if value == "full":
         return None
     ok = isinstance(value, list) and len(value) == 2 and all(
@@ -163,7 +163,7 @@ def _range(ctx: Context, key: str, value: Any, spec: ParamSpec | None) -> Range 
         raise ctx.error(WrongTypeError, key, "expected \"full\" or a range [low, high] of two "
                         f"numbers, got {type_name(value)}")
     low, high = as_float(value[0]), as_float(value[1])
-    box = (spec.low, spec.high) if spec is not None else (-float("inf"), float("inf"))
+    box = (spec.min, spec.max) if spec is not None else (-float("inf"), float("inf"))
     if not (box[0] <= low < high <= box[1]):
         within = f" within [{box[0]:g}, {box[1]:g}] {spec.unit}" if spec is not None else ""
         raise ctx.error(OutOfRangeError, key, f"[{low:g}, {high:g}] is not a range low < high"
@@ -196,7 +196,7 @@ def _task(doc: Table) -> TaskSection:
     return TaskSection(name, duration, score)
 
 
-def gait_specs(checkpoints: bool, n_legs: int = _MAX_PHASES) -> dict[str, ParamSpec]:
+def gait_specs(checkpoints: bool, n_legs: int = _MAX_PHASES) -> dict[str, Param]:
     """Controller parameters by name for up to ``n_legs`` legs (the p_k phases up to n)."""
     return {s.name: s for s in gait_space(n_legs, checkpoints=checkpoints).specs}
 

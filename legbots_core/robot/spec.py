@@ -64,7 +64,7 @@ from legbots_core.component import UNITS, Param, Unit
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment.reader import Locator, no_lines, suggestion
 from legbots_core.gait import gait_space
-from legbots_core.params import ParameterError
+from legbots_core.params import ParameterError, resolve
 
 DEFAULT_RANGE_DEG = (-90.0, 90.0)
 """Joint range when a robot file gives none (degrees)."""
@@ -184,21 +184,16 @@ class RobotSpec:
         return {p.name: p.default for p in self.params}
 
     def resolve(self, values: Mapping[str, float] | None = None) -> dict[str, float]:
-        """Validate ``values`` against the robot parameters and quantize the full set.
+        """Validate ``values`` against the robot parameters and quantize the full set
+        (:func:`legbots_core.params.resolve`, as a component's).
 
         Raises:
             RobotFileError: unknown parameter, non-finite or out-of-range value.
         """
-        out = self.defaults()
-        for name, raw in (values or {}).items():
-            p = self.param(name)
-            v = float(raw)
-            q = p.quantize(v) if math.isfinite(v) else v
-            if not (math.isfinite(q) and p.min <= q <= p.max):
-                raise RobotFileError(self.source, name, f"{v:g} {p.unit} is outside its range "
-                                                        f"[{p.min:g}, {p.max:g}]")
-            out[name] = q
-        return {p.name: p.quantize(out[p.name]) for p in self.params}
+        try:
+            return resolve(self.params, values, self.param)
+        except ParameterError as e:
+            raise RobotFileError(self.source, e.parameter, e.reason) from None
 
     def corners(self) -> tuple[dict[str, float], dict[str, float]]:
         """The min and the max corners of the parameter box."""

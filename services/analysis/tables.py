@@ -137,7 +137,7 @@ def run_info(s: RunSummary) -> RunInfo:
     n_legs = max([int(k[1:]) for k in phase_names] + [2])
     space = gait_space(n_legs, checkpoints=task.startswith("checkpoints"))
     ranges = {p.name: (float(p.min), float(p.max)) for p in spec.params}
-    ranges.update({p.name: (p.low, p.high) for p in space.specs})
+    ranges.update({p.name: (p.min, p.max) for p in space.specs})
     defaults: dict[str, float] = {**space.defaults(), **dict(spec.gait),
                                   **{p.name: float(p.default) for p in spec.params},
                                   **robot_fixed, **gait_fixed}

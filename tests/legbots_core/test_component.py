@@ -89,3 +89,30 @@ def test_source_digest_is_stable_hex() -> None:
 def test_build_records_the_quantized_values() -> None:
     b = PLATE.build({"Length": 59.7})
     assert b.params["Length"] == 60 and b.parts[0].shape == csg.Box((60.0, 10.0, 2.2))
+
+
+def test_components_robots_and_searches_share_one_parameter_type_and_resolution() -> None:
+    """One declaration, one rounding, one range check and one reason, wherever the
+    parameter lives (a component, a robot file, a search space)."""
+    import tomllib
+
+    from legbots_core.errors import LegbotsError
+    from legbots_core.experiment.binding import robot_specs
+    from legbots_core.params import Param as CoreParam
+    from legbots_core.params import quantize
+    from legbots_core.robot import parse_robot
+    from tests.legbots_core.robot.toy import TOY_ROBOT
+
+    spec = parse_robot(tomllib.loads(TOY_ROBOT), "toy.toml")
+    assert Param is CoreParam and all(type(p) is Param for p in spec.params)
+    assert robot_specs(spec)["L1"] is spec.param("L1")  # the search's own type too
+    p = spec.param("L1")
+    comp = Component("one", (p,), _plate)
+    for v in (p.min + 0.4, (p.min + p.max) / 2 + 0.5, p.max - 0.4, p.max + 0.4):
+        assert comp.resolve({"L1": v})["L1"] == spec.resolve({"L1": v})["L1"] == quantize(v, 1)
+    for bad in (p.max + 0.6, float("nan"), "abc"):
+        with pytest.raises(ComponentError) as c:
+            comp.resolve({"L1": bad})  # type: ignore[dict-item]
+        with pytest.raises(LegbotsError) as r:
+            spec.resolve({"L1": bad})  # type: ignore[dict-item]
+        assert c.value.reason == r.value.reason  # type: ignore[attr-defined]

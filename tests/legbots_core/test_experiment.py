@@ -346,7 +346,7 @@ def test_default_search_is_every_robot_and_gait_parameter(toy: RobotSpec) -> Non
 def test_narrowed_ranges_and_fixed_values_shape_the_space(toy: RobotSpec) -> None:
     space = bind(parse_experiment(FULL), toy, 4)
     assert space.morphology.names == ("L1", "L2")
-    assert (space.morphology["L1"].low, space.morphology["L1"].high) == (30.0, 60.0)
+    assert (space.morphology["L1"].min, space.morphology["L1"].max) == (30.0, 60.0)
     assert dict(space.morphology_fixed) == {"BODY": 40.0}
     assert space.gait.names == ("x", "z", "dx", "p3")
     robot, gait = space.decode(np.ones(space.dimension))
@@ -363,7 +363,7 @@ def test_a_ratio_parameter_is_decoded_continuously_and_lengths_in_whole_mm() -> 
     spec = parse_robot(tomllib.loads(RATIO_ROBOT), "toy.toml")
     space = bind(parse_experiment(MINIMAL), spec, 4)
     assert space.morphology.names == ("R", "BODY", "L1", "L2")
-    assert [s.quantum for s in space.morphology.specs] == [0.0, 1.0, 1.0, 1.0]
+    assert [s.step for s in space.morphology.specs] == [0.0, 1.0, 1.0, 1.0]
     for u in (0.37, 0.5004, 0.81):
         robot, _ = space.decode(np.full(space.dimension, u))
         assert robot["R"] == u  # not 0 or 1

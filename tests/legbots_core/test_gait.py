@@ -54,7 +54,7 @@ def test_spec_has_n_minus_1_phases_plus_the_nine_named_parameters(n_legs: int) -
 
 def test_spec_ranges_and_defaults_are_the_facts() -> None:
     space = gait_space(6, checkpoints=True)
-    table = {s.name: (s.low, s.high, s.default, s.unit) for s in space.specs}
+    table = {s.name: (s.min, s.max, s.default, s.unit) for s in space.specs}
     assert table["x"] == table["y"] == (0.0, 3.0, 0.8, "1")
     assert table["z"] == (0.0, 300.0, 50.0, "mm")
     assert table["freq"] == (0.0, 4.0, 2.0, "Hz")
@@ -78,7 +78,7 @@ def test_default_gait_is_a_trot_and_matches_the_spec_defaults() -> None:
 def test_normalize_inverts_denormalize(u: list[float]) -> None:
     space = gait_space(4)
     values = space.denormalize(u)
-    assert all(s.low <= values[s.name] <= s.high for s in space.specs)
+    assert all(s.min <= values[s.name] <= s.max for s in space.specs)
     np.testing.assert_allclose(space.normalize(values), u, atol=1e-12)
 
 
