@@ -30,6 +30,7 @@ from typing import Any
 from legbots_core.errors import LegbotsError
 
 _KEY = "legbots.range"
+_OPTIONAL = "legbots.range.optional"
 
 
 class RangeError(LegbotsError, ValueError):
@@ -72,9 +73,11 @@ class Range:
 
 
 def ranged(default: Any, low: float | None, high: float | None, *, low_open: bool = False,
-           high_open: bool = False) -> Any:
-    """A dataclass field with ``default`` whose values must lie in the given interval."""
-    return field(default=default, metadata={_KEY: Range(low, high, low_open, high_open)})
+           high_open: bool = False, optional: bool = False) -> Any:
+    """A dataclass field with ``default`` whose values must lie in the given interval
+    (or be None, when ``optional``: the setting is off)."""
+    return field(default=default, metadata={_KEY: Range(low, high, low_open, high_open),
+                                            _OPTIONAL: optional})
 
 
 def ranges(cls: type) -> dict[str, Range]:
@@ -90,7 +93,10 @@ def check_ranges(obj: object, label: str) -> None:
     """
     for name, rng in ranges(type(obj)).items():
         value = getattr(obj, name)
-        default = next(f.default for f in fields(obj) if f.name == name)  # type: ignore[arg-type]
+        f = next(f for f in fields(obj) if f.name == name)  # type: ignore[arg-type]
+        if value is None and f.metadata.get(_OPTIONAL):
+            continue
+        default = f.default
         wrong_kind = isinstance(default, int) and not isinstance(value, int)
         if wrong_kind or value not in rng:
             kind = "an integer" if isinstance(default, int) else "a number"

@@ -31,12 +31,11 @@ import numpy as np
 
 from components import REGISTRY, corpus
 from legbots_core import __version__
+from legbots_core.experiment.parse import parse_simulation
 from legbots_core.robot import CompiledRobot, RobotSpec, compile_cached, from_record
 from legbots_core.robot.record import LazyMeshes
 from legbots_core.scores import Status, penalty
-from legbots_core.servo import ServoParams
 from legbots_core.sim.episode import FrameCallback, SimSettings, simulate, task
-from legbots_core.sim.world import PhysicsSettings
 from legbots_core.sources import tree_digest
 from store.address import is_address
 from store.artifacts import open_store
@@ -272,18 +271,15 @@ class WorkerContext:
 
 
 def sim_settings(table: Mapping[str, Any]) -> SimSettings:
-    """SimSettings from a ``[simulation]`` table (flat physics and control keys, ``servo``)."""
-    phys = {f.name for f in fields(PhysicsSettings)}
-    ctrl = {f.name for f in fields(SimSettings)} - {"physics", "servo"}
-    servo = {f.name for f in fields(ServoParams)}
-    table = dict(table)
-    if table.get("max_start_overlap_mm") is False:  # the table's spelling of "no check"
-        table["max_start_overlap_mm"] = None
-    return SimSettings(
-        physics=PhysicsSettings(**{k: v for k, v in table.items() if k in phys}),
-        servo=ServoParams(**{k: v for k, v in dict(table.get("servo", {})).items()
-                             if k in servo}),
-        **{k: v for k, v in table.items() if k in ctrl})
+    """SimSettings from a request's ``[simulation]`` table (flat physics and control keys,
+    ``servo``), read by the experiment files' own reader
+    (:func:`legbots_core.experiment.parse.parse_simulation`): an unknown key or a value
+    out of its declared range is an error naming its key path, not dropped.
+
+    Raises:
+        ExperimentError: ``request: simulation.KEY: what is wrong``.
+    """
+    return parse_simulation(table, "request")
 
 
 def evaluate_request(req: EvalRequest, ctx: WorkerContext,

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
+from legbots_core.servo import ServoParams
 from legbots_core.sim.episode import SimSettings, Task, task
+from legbots_core.sim.world import PhysicsSettings
 
 FORMAT = 1
 """Version of the experiment schema (part of the digest)."""
@@ -191,25 +193,30 @@ def _drop_none(d: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in d.items() if v is not None and v != {}}
 
 
+PHYSICS_KEYS: tuple[str, ...] = tuple(f.name for f in fields(PhysicsSettings))
+"""The ``[simulation]`` keys of the physics (:class:`PhysicsSettings`' fields)."""
+CONTROL_KEYS: tuple[str, ...] = tuple(f.name for f in fields(SimSettings)
+                                      if f.name not in ("physics", "servo"))
+"""The ``[simulation]`` keys of the controller and the checks (:class:`SimSettings`')."""
+SERVO_KEYS: tuple[str, ...] = tuple(f.name for f in fields(ServoParams) if f.name != "dt_s")
+"""The ``[simulation.servo]`` keys (:class:`ServoParams`' fields; its ``dt_s`` is the
+physics step's)."""
+OVERLAP_KEY = "max_start_overlap_mm"
+"""The key whose ``false`` turns the start-overlap check off (None in the settings)."""
+
+
 def simulation_dict(s: SimSettings) -> dict[str, Any]:
-    """The ``[simulation]`` table of settings (physics and controller keys, ``servo`` table)."""
-    p, v = s.physics, s.servo
-    out: dict[str, Any] = {
-        "dt_s": p.dt_s, "gravity_m_s2": p.gravity_m_s2, "friction": p.friction,
-        "solver_iterations": p.solver_iterations, "clearance_mm": p.clearance_mm,
-        "self_collision": p.self_collision,
-        "parent_child_collision": p.parent_child_collision, "backlash": p.backlash,
-        "backlash_rad": p.backlash_rad, "rotor_inertia_kgm2": p.rotor_inertia_kgm2,
-        "fixed_base": p.fixed_base, "control_hz": s.control_hz, "ik": s.ik,
-        "start": s.start, "max_height_m": s.max_height_m, "max_speed_m_s": s.max_speed_m_s,
-        "max_contact_n": s.max_contact_n,
-        # JSON-native and the file's own spelling: false turns the check off.
-        "max_start_overlap_mm": False if s.max_start_overlap_mm is None
-        else s.max_start_overlap_mm,
-        "servo": {"gain_per_s": v.gain_per_s, "omega_max_rad_s": v.omega_max_rad_s,
-                  "tau_max_nm": v.tau_max_nm, "kd_nm_s_rad": v.kd_nm_s_rad,
-                  "filter_keep": v.filter_keep, "brake_on_torque": v.brake_on_torque},
-    }
+    """The ``[simulation]`` table of settings (physics and controller keys, ``servo`` table).
+
+    The keys are the settings' fields (:data:`PHYSICS_KEYS`, :data:`CONTROL_KEYS`,
+    :data:`SERVO_KEYS`); the reader of the table is
+    :func:`legbots_core.experiment.parse.parse_simulation`.
+    """
+    out: dict[str, Any] = {k: getattr(s.physics, k) for k in PHYSICS_KEYS}
+    out.update({k: getattr(s, k) for k in CONTROL_KEYS})
+    if out[OVERLAP_KEY] is None:  # JSON-native and the file's own spelling: false, no check
+        out[OVERLAP_KEY] = False
+    out["servo"] = {k: getattr(s.servo, k) for k in SERVO_KEYS}
     return out
 
 

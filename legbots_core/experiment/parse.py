@@ -34,6 +34,10 @@ from typing import Any, Literal, cast
 
 from legbots_core import inputs
 from legbots_core.experiment.model import (
+    CONTROL_KEYS,
+    OVERLAP_KEY,
+    PHYSICS_KEYS,
+    SERVO_KEYS,
     BudgetSection,
     Experiment,
     GaitSection,
@@ -242,9 +246,7 @@ def _gait(doc: Table, checkpoints: bool) -> GaitSection:
 
 # The keys of [simulation] and [simulation.servo] are the settings' fields, and their
 # bounds the ranges the fields declare (legbots_core.ranges): one list, one set of bounds.
-_PHYSICS = tuple(f.name for f in dataclasses.fields(PhysicsSettings))
-_CONTROL = tuple(ranges(SimSettings))
-_SERVO = tuple(f.name for f in dataclasses.fields(ServoParams) if f.name != "dt_s")  # physics'
+_RANGED = tuple(k for k in ranges(SimSettings) if k != OVERLAP_KEY)  # false: its own reader
 
 
 def _values(t: Table, cls: type, names: tuple[str, ...], defaults: object) -> dict[str, Any]:
@@ -268,12 +270,12 @@ def _values(t: Table, cls: type, names: tuple[str, ...], defaults: object) -> di
 
 def _simulation(doc: Table) -> SimSettings:
     base = SimSettings()
-    t = doc.table("simulation", [*_PHYSICS, *_CONTROL, "ik", "start", OVERLAP_KEY, "servo"])
-    physics = PhysicsSettings(**_values(t, PhysicsSettings, _PHYSICS, base.physics))
-    servo_t = t.table("servo", list(_SERVO))
+    t = doc.table("simulation", [*PHYSICS_KEYS, *CONTROL_KEYS, "servo"])
+    physics = PhysicsSettings(**_values(t, PhysicsSettings, PHYSICS_KEYS, base.physics))
+    servo_t = t.table("servo", list(SERVO_KEYS))
     servo = dataclasses.replace(base.servo, dt_s=physics.dt_s,
-                                **_values(servo_t, ServoParams, _SERVO, ServoParams()))
-    control = _values(t, SimSettings, _CONTROL, base)
+                                **_values(servo_t, ServoParams, SERVO_KEYS, ServoParams()))
+    control = _values(t, SimSettings, _RANGED, base)
     ik = cast(Literal["dls", "stochastic"], t.string("ik", base.ik, choices=("dls", "stochastic")))
     start = cast(Literal["zero-pose", "posture"], t.string("start", base.start,
                                                            choices=START_STATES))
@@ -286,17 +288,29 @@ def _simulation(doc: Table) -> SimSettings:
                        **control)
 
 
-OVERLAP_KEY = "max_start_overlap_mm"
+def parse_simulation(table: Mapping[str, Any], source: str = "<request>") -> SimSettings:
+    """A ``[simulation]`` table on its own (an evaluation request's, a ledger's), read as
+    strictly as in an experiment file: unknown keys, wrong types and values outside
+    the settings' declared ranges are errors naming the key path and what was
+    expected; missing keys take their defaults. ``parse_simulation(simulation_dict(s))``
+    gives back ``s``.
+
+    Raises:
+        ExperimentError: ``SOURCE: simulation.KEY: what is wrong``.
+    """
+    return _simulation(Table({"simulation": dict(table)}, "", Context(source), ("simulation",)))
 
 
 def _max_overlap(t: Table, default: float | None) -> float | None:
-    """``max_start_overlap_mm``: a depth in [0, 1000] mm, or ``false`` (no check: None)."""
+    """``max_start_overlap_mm``: a depth in mm in its declared range, or ``false`` (no
+    check: None)."""
     if t.data.get(OVERLAP_KEY) is False:
         return None
     if isinstance(t.data.get(OVERLAP_KEY), bool):
         raise t.error(InvalidValueError, OVERLAP_KEY,
                       "expected a depth in mm, or false to turn the check off")
-    return t.opt_number(OVERLAP_KEY, low=0.0, high=1000.0) if OVERLAP_KEY in t.data \
+    r = ranges(SimSettings)[OVERLAP_KEY]
+    return t.opt_number(OVERLAP_KEY, low=r.low, high=r.high) if OVERLAP_KEY in t.data \
         else default
 
 

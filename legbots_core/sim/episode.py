@@ -150,13 +150,10 @@ class SimSettings:
     max_speed_m_s: float = ranged(20.0, 0.0, 1e3, low_open=True)
     max_contact_n: float = ranged(1e4, 0.0, 1e9, low_open=True)
     start: Literal["zero-pose", "posture"] = "zero-pose"
-    max_start_overlap_mm: float | None = 5.0
+    max_start_overlap_mm: float | None = ranged(5.0, 0.0, 1000.0, optional=True)
 
     def __post_init__(self) -> None:
         check_ranges(self, "simulation setting")  # the bounds the experiment files are held to
-        if self.max_start_overlap_mm is not None and not self.max_start_overlap_mm >= 0.0:
-            raise LegbotsError(f"max_start_overlap_mm must be >= 0 or None, got "
-                               f"{self.max_start_overlap_mm!r}")
         if self.start not in START_STATES:
             raise LegbotsError(f"unknown start state {self.start!r} "
                                f"({', '.join(START_STATES)})")

@@ -8,6 +8,7 @@ import re
 import subprocess
 import sys
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +16,20 @@ import pytest
 
 from legbots_core.experiment.binding import bind, strategy_settings
 from legbots_core.experiment.campaign import load_runs, merge, parse_runs
-from legbots_core.experiment.model import canonical_json, digest, identity, run_id, to_dict
-from legbots_core.experiment.parse import load_experiment, parse_experiment, parse_mapping
+from legbots_core.experiment.model import (
+    canonical_json,
+    digest,
+    identity,
+    run_id,
+    simulation_dict,
+    to_dict,
+)
+from legbots_core.experiment.parse import (
+    load_experiment,
+    parse_experiment,
+    parse_mapping,
+    parse_simulation,
+)
 from legbots_core.experiment.reader import (
     ExperimentError,
     ExperimentSyntaxError,
@@ -296,8 +309,61 @@ def test_a_files_bounds_are_the_settings_own(cls: type, section: str) -> None:
             interval = re.escape(r.text())
             with pytest.raises(OutOfRangeError, match=rf"{section}.{name}: .* {interval}"):
                 parse_experiment(with_lines(MINIMAL, section, f"{name} = {bad!r}"))
+            table = {"servo": {name: bad}} if cls is ServoParams else {name: bad}
+            with pytest.raises(OutOfRangeError,  # a request's table: the same reader
+                               match=rf"^request: {section}.{name}: .* {interval}"):
+                parse_simulation(table, "request")
             with pytest.raises(RangeError, match=rf"{name} = .* {interval}"):
                 cls(**{name: bad})
+
+
+def _edge_settings() -> list[SimSettings]:
+    """Settings with every bounded field at each closed end of its range in turn."""
+    out = [SimSettings(), SimSettings(max_start_overlap_mm=None, ik="stochastic",
+                                      start="posture")]
+    for cls in (PhysicsSettings, ServoParams, SimSettings):
+        for name, r in ranges(cls).items():
+            if name == "dt_s":  # the one step of physics and servos (and the control rate)
+                continue
+            for end, is_open in ((r.low, r.low_open), (r.high, r.high_open)):
+                if end is None or is_open:
+                    continue
+                value = type(getattr(cls(), name))(end)
+                base = SimSettings()
+                if cls is PhysicsSettings:
+                    s = replace(base, physics=replace(base.physics, **{name: value}))
+                elif cls is ServoParams:
+                    s = replace(base, servo=replace(base.servo, **{name: value}))
+                else:
+                    s = replace(base, **{name: value})
+                out.append(s)
+    return out
+
+
+def test_a_simulation_table_reads_back_as_the_settings_it_was_written_from() -> None:
+    """``parse_simulation(simulation_dict(s)) == s``: the request's hop loses nothing."""
+    settings = _edge_settings()
+    assert len(settings) > 10
+    for s in settings:
+        table = json.loads(json.dumps(simulation_dict(s)))  # as a request or a ledger holds it
+        assert parse_simulation(table) == s
+    assert parse_simulation({}) == SimSettings()  # a missing key takes its default
+
+
+@pytest.mark.parametrize(("table", "key", "reason"), [
+    ({"frictoin": 0.5}, "simulation.frictoin", "unknown key (did you mean 'friction'?)"),
+    ({"servo": {"gain_per_sec": 30.0}}, "simulation.servo.gain_per_sec",
+     "unknown key (did you mean 'gain_per_s'?)"),
+    ({"servo": {"dt_s": 0.002}}, "simulation.servo.dt_s", "unknown key"),  # the physics' step
+    ({"friction": "high"}, "simulation.friction", "expected a number"),
+    ({"solver_iterations": 0}, "simulation.solver_iterations", "[1, 10000]"),
+])
+def test_a_request_table_is_read_strictly(table: dict[str, object], key: str,
+                                          reason: str) -> None:
+    """No key is dropped silently on the way to a worker (the lax reader did)."""
+    with pytest.raises(ExperimentError) as e:
+        parse_simulation(table, "request")
+    assert str(e.value).startswith(f"request: {key}: ") and reason in str(e.value)
 
 
 def test_invalid_toml_gives_the_line() -> None:

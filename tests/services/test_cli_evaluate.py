@@ -47,3 +47,15 @@ def test_a_bad_gait_file_names_its_line_and_key_and_suggests_a_name(tmp_path: Pa
     res = runner.invoke(app, ["evaluate", "r01", "--gait", str(f), "--duration", "0.1"])
     assert res.exit_code == 2 and f"{f}:1: z: 900.0 is outside [0, 300] mm" in " ".join(
         res.output.split())
+
+
+def test_a_request_with_an_unknown_simulation_key_fails_naming_it_not_dropping_it() -> None:
+    """The worker's hop reads the table as the experiment reader does: a misspelt key
+    used to be dropped, and the evaluation ran with the default friction."""
+    from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+
+    req = EvalRequest("c", "r01", {}, {}, "walk", 0.1, {"frictoin": 0.9})
+    rec = evaluate_request(req, WorkerContext())
+    assert rec.status is Status.FAILED and rec.score == PENALTIES[Status.FAILED]
+    assert rec.error is not None
+    assert "request: simulation.frictoin: unknown key (did you mean 'friction'?)" in rec.error
