@@ -25,11 +25,10 @@ from typing import TYPE_CHECKING
 from legbots_core._lazy import lazy_exports
 
 if TYPE_CHECKING:
-    from legbots_core.experiment.model import Experiment
+    from legbots_core.experiment.model import OVERLAP_KEY, Experiment
     from legbots_core.experiment.parse import (
         ENDPOINT_PATTERN,
         NAME_PATTERN,
-        OVERLAP_KEY,
         SECTIONS,
         gait_specs,
         key_part,
@@ -43,7 +42,7 @@ __all__ = ["ENDPOINT_PATTERN", "NAME_PATTERN", "OVERLAP_KEY", "SECTIONS", "Exper
            "gait_specs", "key_part", "load_experiment", "parse_experiment", "parse_mapping",
            "read_text"]
 
-_HOME = {name: "parse" for name in __all__} | {"Experiment": "model"}
+_HOME = {name: "parse" for name in __all__} | {"Experiment": "model", "OVERLAP_KEY": "model"}
 
 
 __getattr__, __dir__ = lazy_exports(__name__, _HOME, globals())
