@@ -35,7 +35,7 @@ from legbots_core.experiment.parse import parse_simulation
 from legbots_core.robot import CompiledRobot, RobotSpec, compile_cached, from_record
 from legbots_core.robot.record import LazyMeshes
 from legbots_core.scores import Status, penalty
-from legbots_core.sim.episode import FrameCallback, SimSettings, simulate, task
+from legbots_core.sim.episode import FrameCallback, Recording, SimSettings, simulate, task
 from legbots_core.sources import tree_digest
 from store.address import is_address
 from store.artifacts import open_store
@@ -138,6 +138,8 @@ class EvalRecord:
         traceback: the last frames of the exception, for ``failed`` (not in the ledger).
         robot_cache: ``hit`` or ``miss`` of the worker's compiled robots, or None.
         pid: the worker's process id, or None.
+        recording: the trajectory, when the evaluation was asked to record it
+            (:func:`evaluate_request` with ``record``; never in the ledger).
     """
 
     candidate_id: str
@@ -154,6 +156,7 @@ class EvalRecord:
     traceback: str | None = None
     robot_cache: str | None = None
     pid: int | None = None
+    recording: Recording | None = field(default=None, compare=False, repr=False)
 
     @staticmethod
     def not_run(req: EvalRequest, status: Status, error: str,
@@ -283,8 +286,22 @@ def sim_settings(table: Mapping[str, Any]) -> SimSettings:
 
 
 def evaluate_request(req: EvalRequest, ctx: WorkerContext,
-                     on_frame: FrameCallback | None = None) -> EvalRecord:
+                     on_frame: FrameCallback | None = None, *,
+                     record: bool = False) -> EvalRecord:
     """Run one request; the outcome is a record, never an exception.
+
+    The one evaluation path: the workers of ``submit``, ``legbots evaluate``, ``legbots
+    replay`` (and ``analyze``'s re-simulation) and the viewer's replay all run their
+    request here, so equal requests give bit-identical records wherever they run.
+
+    Args:
+        req: the request.
+        ctx: the compiled robots and the store (a robot ``ctx`` already holds is not
+            compiled again: a caller that needs the robot first asks ``ctx.robot``).
+        on_frame: called at the control rate with (sim time, link poses): streaming,
+            pacing to the wall clock, collecting frames. It observes, it never changes
+            the result.
+        record: keep the trajectory in the record's ``recording``.
 
     Returns:
         the record: score, status and terms of the simulation, timings_s (compile_s,
@@ -301,9 +318,9 @@ def evaluate_request(req: EvalRequest, ctx: WorkerContext,
         t1 = time.perf_counter()
         settings = sim_settings(req.simulation)
         res = simulate(robot, req.gait_values, task(req.task, req.duration_s), settings,
-                       seed=req.seed, on_frame=on_frame)
+                       seed=req.seed, on_frame=on_frame, record=record)
         rec = replace(base, score=res.score, status=res.status, terms=dict(res.terms),
-                      timings_s={"compile_s": t1 - t0, **res.timings})
+                      timings_s={"compile_s": t1 - t0, **res.timings}, recording=res.recording)
     except Exception as e:  # a failure is a value (STYLE rule 5)
         rec = replace(base, error=f"{type(e).__name__}: {e}",
                       traceback=traceback.format_exc(limit=5))

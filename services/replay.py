@@ -1,9 +1,10 @@
 """Re-simulating an evaluation of a ledger: ``legbots replay`` and ``legbots analyze``.
 
-The request is the ledger's (:func:`services.evaluation.ledger_request`), the robot
-is compiled through the store, numpy runs on one BLAS thread as in the workers, so
-the score and terms are the ledger's bit for bit; frames go to viewers when a stream
-is given, the trajectory to a recording when asked.
+The request is the ledger's (:func:`services.evaluation.ledger_request`), it runs
+through the workers' one evaluation path (:func:`services.evaluation.evaluate_request`),
+the robot is compiled through the store, numpy runs on one BLAS thread as in the
+workers, so the score and terms are the ledger's bit for bit; frames go to viewers
+when a stream is given, the trajectory to a recording when asked.
 """
 
 from __future__ import annotations
@@ -13,9 +14,14 @@ from pathlib import Path
 from typing import Any
 
 from legbots_core.errors import LegbotsError
-from legbots_core.sim.episode import simulate, task
 from services import streaming as st
-from services.evaluation import EvalRequest, WorkerContext, sim_settings, single_blas_thread
+from services.evaluation import (
+    EvalRecord,
+    EvalRequest,
+    WorkerContext,
+    evaluate_request,
+    single_blas_thread,
+)
 from store.recording import write_recording
 
 
@@ -43,14 +49,20 @@ def pick_evaluation(records: tuple[dict[str, Any], ...], run: str, eval_id: str 
 
 def replay_evaluation(run: str, req: EvalRequest, stream: st.RunStream | None,
                       realtime: bool, wait_s: float, record: Path | None,
-                      store: str | None = None) -> dict[str, Any]:
+                      store: str | None = None) -> EvalRecord:
     """Re-simulate ``req``, publishing its frames under ``run`` (paced to the wall clock).
 
+    The evaluation is :func:`services.evaluation.evaluate_request`'s, as in a worker;
+    the frames and the pacing only watch it.
+
     Returns:
-        score, status, terms (and the recording's path).
+        the record (a failure is a record too: status ``failed`` and its error); the
+        trajectory is written to ``record`` when given.
     """
     single_blas_thread()
-    robot, key, _ = WorkerContext(store).robot(req.robot, req.robot_values)
+    ctx = WorkerContext(store)
+    # the robot first, for the viewers' geometry and link names (the evaluation reuses it)
+    robot, key, _ = ctx.robot(req.robot, req.robot_values)
     # every frame: one evaluation asked for (and at real time 30 per s, under any cap)
     fp = st.FramePublisher(stream.session, run, max_wall_hz=0.0) if stream else None
     geo = st.GeometryServer(stream.session, {key: robot}.get) if stream else None
@@ -70,21 +82,18 @@ def replay_evaluation(run: str, req: EvalRequest, stream: st.RunStream | None,
             if fp is not None:
                 fp.on_frame(t_s, poses)
 
-        res = simulate(robot, req.gait_values, task(req.task, req.duration_s),
-                       sim_settings(req.simulation), seed=req.seed, on_frame=on_frame,
-                       record=record is not None)
-        out: dict[str, Any] = {"score": res.score, "status": res.status.value,
-                               "terms": dict(res.terms), "robot_address": key}
+        rec = evaluate_request(req, ctx, on_frame if fp is not None or realtime else None,
+                               record=record is not None)
         if fp is not None:
-            fp.end(out)
+            fp.end({"score": rec.score, "status": rec.status.value, "terms": dict(rec.terms),
+                    "robot_address": rec.robot_address, "error": rec.error})
     finally:
         if geo is not None:
             geo.close()
-    if record is not None and res.recording is not None:
-        write_recording(record, res.recording, {
+    if record is not None and rec.recording is not None:
+        write_recording(record, rec.recording, {
             "robot": req.robot, "robot_params": dict(robot.params), "gait": dict(req.gait_values),
-            "task": req.task, "seed": req.seed, "score": res.score, "status": res.status.value,
+            "task": req.task, "seed": req.seed, "score": rec.score, "status": rec.status.value,
             "link_names": [ln.name for ln in robot.links], "run": run,
             "candidate_id": req.candidate_id})
-        out["recording"] = str(record)
-    return out
+    return rec

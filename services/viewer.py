@@ -37,9 +37,8 @@ import viser.uplot as uplot
 import zenoh
 
 from legbots_core.scores import OK_SCORE_BOUND
-from legbots_core.sim.episode import simulate, task
 from services import streaming as st
-from services.evaluation import EvalRequest, WorkerContext, sim_settings
+from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from services.quantities import headline, physical
 
 log = logging.getLogger("legbots.viewer")
@@ -169,15 +168,16 @@ class Compiler:
             times.append(t_s)
             poses.append(p.astype(np.float32))
 
-        with self._lock:
-            robot, address, _ = self.ctx.robot(req.robot, req.robot_values)
-            res = simulate(robot, req.gait_values, task(req.task, req.duration_s),
-                           sim_settings(req.simulation), seed=req.seed, on_frame=on_frame)
+        with self._lock:  # the workers' evaluation path: the run's score, bit for bit
+            rec = evaluate_request(req, self.ctx, on_frame)
+            robot = self.ctx.compiled(rec.robot_address) if rec.robot_address else None
+        if robot is None or not times:
+            raise st.StreamError(f"the replay of {req.candidate_id} produced no frame"
+                                 + (f": {rec.error}" if rec.error else ""))
         geo = st.decode_geometry(st.encode_geometry(robot))
-        if not times:
-            raise st.StreamError(f"the replay of {req.candidate_id} produced no frame")
-        return Replay(run, req.candidate_id, float(res.score), progress.get("best_score"),
-                      address, np.asarray(times), np.stack(poses), geo, time.monotonic())
+        return Replay(run, req.candidate_id, float(rec.score), progress.get("best_score"),
+                      rec.robot_address or "", np.asarray(times), np.stack(poses), geo,
+                      time.monotonic())
 
 
 def _quat_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:

@@ -9,13 +9,11 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from components import REGISTRY, corpus
-from legbots_core.gait import check_gait_file
+from components import corpus
+from legbots_core.gait import check_gait_file, gait_from_values
 from legbots_core.inputs import check_duration, check_seed, load_gait_file
-from legbots_core.robot import compile_cached
 from legbots_core.scores import Status
-from legbots_core.sim.episode import SimSettings, simulate, task
-from legbots_core.sim.world import PhysicsSettings
+from legbots_core.sim.episode import task
 from services import quantities
 from services.cli.common import (
     StoreOpt,
@@ -25,7 +23,8 @@ from services.cli.common import (
     parse_assignments,
     user_errors,
 )
-from store.cache import StoreCache
+from services.cli.errors import print_error
+from services.evaluation import EvalRequest, WorkerContext, evaluate_request
 from store.recording import write_recording
 
 RobotArg = Annotated[str, typer.Argument(help="Corpus id (r01) or path to a robot file.")]
@@ -68,28 +67,34 @@ def evaluate(
     gait_values = dict(spec.gait)  # the robot file's default gait, then --gait, --gait-set
     gait_values.update(load_gait_file(gait) if gait is not None else {})
     gait_values.update(parse_assignments(gait_set, "--gait-set"))
-    values = parse_assignments(set_)
-    the_store = open_store(store)
-    try:
-        _, compiled = compile_cached(spec, REGISTRY, StoreCache(the_store), values)
+    values = spec.resolve(parse_assignments(set_))  # rounded, as a run's requests are
+    open_store(store)  # an empty --store or an unusable URL is an error of its own
+    ctx = WorkerContext(store)
+    try:  # compiled first, so a bad --set is an error, not a failed evaluation
+        compiled, _, _ = ctx.robot(robot, values)
     finally:
-        the_store.flush_stats()  # for `legbots store info`
-    settings = SimSettings(physics=PhysicsSettings(backlash=not no_backlash))
+        ctx.cache.store.flush_stats()  # for `legbots store info`
     if gait is not None:  # its names and ranges, now that the legs are known (file:line)
         check_gait_file(gait, len(compiled.legs))
-    res = simulate(compiled, gait_values, the_task, settings, seed=seed, record=record is not None)
-    if record is not None and res.recording is not None:
-        write_recording(record, res.recording, {
+    gait_from_values(len(compiled.legs), gait_values)  # a bad --gait-set is an error too
+    req = EvalRequest("evaluate", robot, values, gait_values, task_name, the_task.duration_s,
+                      {"backlash": False} if no_backlash else {}, seed)
+    rec = evaluate_request(req, ctx, record=record is not None)  # as a run's workers do
+    if rec.status is Status.FAILED:  # the simulation raised: say why, exit 1
+        print_error(f"{spec.name}: the evaluation failed: {rec.error}")
+        raise typer.Exit(1)
+    if record is not None and rec.recording is not None:
+        write_recording(record, rec.recording, {
             "robot": spec.name, "robot_params": dict(compiled.params), "gait": gait_values,
-            "task": task_name, "seed": seed, "score": res.score, "status": res.status.value,
+            "task": task_name, "seed": seed, "score": rec.score, "status": rec.status.value,
             "link_names": [link.name for link in compiled.links]})
-    terms = dict(res.terms)
-    line = verdict(terms, res.status, res.score)
+    terms = dict(rec.terms)
+    line = verdict(terms, rec.status, rec.score)
     if as_json:
         out: dict[str, Any] = {"robot": spec.name, "params": dict(compiled.params),
                                "gait": gait_values, "task": task_name, "seed": seed,
-                               "score": res.score, "status": res.status.value, "terms": terms,
-                               "timings": dict(res.timings), "verdict": line}
+                               "score": rec.score, "status": rec.status.value, "terms": terms,
+                               "timings": dict(rec.timings_s), "verdict": line}
         typer.echo(json.dumps(out, indent=2))
         return
     t = Table("term", "value", "unit")

@@ -172,16 +172,17 @@ def replay(
     finally:
         if live is not None:
             live.close()
-    same_terms = _as_logged(out["terms"]) == rec.get("terms")
-    same_score = _as_logged({"score": out["score"]})["score"] == rec.get("score")
+    same_terms = _as_logged(out.terms) == rec.get("terms")
+    same_score = _as_logged({"score": out.score})["score"] == rec.get("score")
     verdict = ("score and terms bit-identical to the ledger" if same_score and same_terms
                else "score DIFFERS from the ledger, terms bit-identical" if same_terms
                else "terms DIFFER from the ledger, score bit-identical" if same_score
                else "score and terms DIFFER from the ledger")
-    console.print(f"{req.candidate_id}: {out['status']}, score {out['score']:.6g} "
+    console.print(f"{req.candidate_id}: {out.status.value}, score {out.score:.6g} "
                   f"(ledger {rec.get('score')}); {verdict}", highlight=False)
-    if "recording" in out:
-        console.print(f"trajectory: {out['recording']}", highlight=False)
+    if out.error is not None:
+        err_console.print(f"replay error: {out.error}", markup=False, highlight=False)
+    if record is not None and out.recording is not None:
+        console.print(f"trajectory: {record}", highlight=False)
     if not (same_score and same_terms):
         raise typer.Exit(1)
-

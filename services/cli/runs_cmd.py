@@ -144,9 +144,11 @@ def replay_command(s: RunSummary) -> list[str]:
         args += ["--duration", f"{task['duration_s']:g}"]
     if not exp.get("simulation", {}).get("backlash", True):
         args.append("--no-backlash")
+    if s.best.get("seed") is not None:
+        args += ["--seed", str(s.best["seed"])]
     for k, v in s.best.get("params", {}).items():
         flag = "--set" if k in robot_names else "--gait-set"
-        args += [flag, f"{k}={v:.10g}"]
+        args += [flag, f"{k}={float(v)!r}"]  # every digit: the command gives the run's score
     return args
 
 

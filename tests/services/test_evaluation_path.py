@@ -1,0 +1,68 @@
+"""One evaluation path: a run's best, replayed, evaluated again and replayed by the viewer,
+gives the ledger row's score and terms bit for bit (a real local Ray, PyBullet, a store)."""
+
+from __future__ import annotations
+
+import json
+import shlex
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from services.cli.app import app
+from services.evaluation import ledger_request
+from services.replay import pick_evaluation
+from store import ledger as ledgers
+from store.roots import open_root
+
+runner = CliRunner()
+
+
+def run(*args: str) -> tuple[int, str]:
+    r = runner.invoke(app, list(args))
+    return r.exit_code, r.output
+
+
+def as_logged(x: Any) -> Any:
+    """A value as the ledger holds it (through JSON)."""
+    return json.loads(json.dumps(x))
+
+
+@pytest.mark.slow
+def test_a_runs_best_replays_and_evaluates_to_its_ledger_row(ray_cluster: Any, tmp_path: Path,
+                                                             tiny_experiment: Path) -> None:
+    store = str(tmp_path / "store")
+    code, out = run("submit", str(tiny_experiment), "--store", store, "--quiet",
+                    "--no-dashboard")
+    assert code == 0, out
+    rid = out.split("legbots best ")[1].split()[0]
+    problem, row = pick_evaluation(ledgers.read(open_root(store), rid).records, rid, None)
+    assert row["status"] == "ok" and row["terms"]
+
+    # legbots replay: the ledger's request through the workers' path
+    code, out = run("replay", rid, "--best", "--fast", "--no-stream", "--store", store)
+    assert code == 0, out
+    assert "score and terms bit-identical to the ledger" in " ".join(out.split())
+
+    # legbots evaluate, as `legbots best` prints it: the same record again
+    code, out = run("best", rid, "--store", store, "--json")
+    assert code == 0, out
+    cmd = shlex.split(json.loads(out)["replay"])
+    assert cmd[:3] == ["legbots", "evaluate", "r01"] and "--no-backlash" in cmd
+    code, out = run(*cmd[1:], "--store", store, "--json")
+    assert code == 0, out
+    got = json.loads(out[out.index("{"):])
+    assert got["status"] == "ok"
+    assert as_logged(got["score"]) == row["score"]
+    assert as_logged(got["terms"]) == row["terms"]
+
+    # the viewer's replay of the run's best
+    from services.viewer import Compiler  # viser loads only here
+
+    req = ledger_request(problem, row)
+    rep = Compiler(store).replay(rid, {"best_request": req.as_dict(),
+                                       "best_score": row["score"]})
+    assert as_logged(rep.score) == row["score"] == rep.expected
+    assert rep.times[-1] == pytest.approx(req.duration_s, abs=0.05)  # the whole episode
