@@ -59,3 +59,13 @@ def test_a_request_with_an_unknown_simulation_key_fails_naming_it_not_dropping_i
     assert rec.status is Status.FAILED and rec.score == PENALTIES[Status.FAILED]
     assert rec.error is not None
     assert "request: simulation.frictoin: unknown key (did you mean 'friction'?)" in rec.error
+
+
+def test_bad_set_and_gait_set_values_are_errors_not_failed_evaluations() -> None:
+    """Checked before the evaluation runs: exit 2 naming the parameter, no traceback."""
+    for args, needle in ((["--gait-set", "freq=9"], "parameter 'freq': 9.0 is outside [0, 4] Hz"),
+                         (["--gait-set", "p7=0.5"], "parameter 'p7': unknown parameter"),
+                         (["--set", "L1=1000"], "L1: 1000 mm is outside its range")):
+        res = runner.invoke(app, ["evaluate", "r01", "--duration", "0.1", *args])
+        out = " ".join(res.output.split())
+        assert res.exit_code == 2 and needle in out and "Traceback" not in out, out
