@@ -141,6 +141,11 @@ class Component:
     build_fn: BuildFn = field(compare=False)
     doc: str = ""
 
+    def __post_init__(self) -> None:
+        for p in self.params:
+            if p.unit not in UNITS:
+                raise ValueError(f"parameter {p.name}: unknown unit {p.unit!r}")
+
     def param(self, name: str) -> Param:
         """The parameter called ``name``.
 
@@ -156,11 +161,6 @@ class Component:
     def defaults(self) -> dict[str, float]:
         """Every parameter at its default."""
         return {p.name: p.default for p in self.params}
-
-    def __post_init__(self) -> None:
-        for p in self.params:
-            if p.unit not in UNITS:
-                raise ValueError(f"parameter {p.name}: unknown unit {p.unit!r}")
 
     def resolve(self, values: Mapping[str, float] | None = None) -> dict[str, float]:
         """Validate ``values`` against the parameters and quantize the full set

@@ -23,7 +23,7 @@ import time
 import traceback
 from collections import OrderedDict
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ import numpy as np
 
 from components import REGISTRY, corpus
 from legbots_core import __version__
+from legbots_core.errors import LegbotsError
 from legbots_core.experiment.parse import parse_simulation
 from legbots_core.robot import CompiledRobot, RobotSpec, compile_cached, from_record
 from legbots_core.robot.record import LazyMeshes
@@ -103,8 +104,21 @@ class EvalRequest:
 
     @staticmethod
     def from_dict(d: Mapping[str, Any]) -> EvalRequest:
-        """Inverse of :meth:`as_dict`."""
-        return EvalRequest(**{f.name: d[f.name] for f in fields(EvalRequest) if f.name in d})
+        """Inverse of :meth:`as_dict`: strict (a key it does not know is not dropped).
+
+        Raises:
+            LegbotsError: an unknown or a missing key, named.
+        """
+        known = [f.name for f in fields(EvalRequest)]
+        unknown = sorted(k for k in d if k not in known)
+        required = [f.name for f in fields(EvalRequest)
+                    if f.default is MISSING and f.default_factory is MISSING]
+        missing = [k for k in required if k not in d]
+        if unknown or missing:
+            what = "; ".join([*(f"unknown key {k!r}" for k in unknown),
+                              *(f"missing key {k!r}" for k in missing)])
+            raise LegbotsError(f"evaluation request: {what} (keys: {', '.join(known)})")
+        return EvalRequest(**{k: d[k] for k in known if k in d})
 
     def memo_key(self) -> str:
         """sha256 of everything that determines the result (not the candidate id)."""

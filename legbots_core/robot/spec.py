@@ -60,11 +60,11 @@ from pathlib import Path
 from typing import Any
 
 from legbots_core import inputs
-from legbots_core.component import UNITS, Param, Unit
+from legbots_core.component import UNITS, Unit
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment.reader import Locator, no_lines, suggestion
 from legbots_core.gait import gait_space
-from legbots_core.params import ParameterError, resolve
+from legbots_core.params import Param, ParameterError, resolve
 
 DEFAULT_RANGE_DEG = (-90.0, 90.0)
 """Joint range when a robot file gives none (degrees)."""

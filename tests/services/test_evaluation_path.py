@@ -66,3 +66,19 @@ def test_a_runs_best_replays_and_evaluates_to_its_ledger_row(ray_cluster: Any, t
                                        "best_score": row["score"]})
     assert as_logged(rep.score) == row["score"] == rep.expected
     assert rep.times[-1] == pytest.approx(req.duration_s, abs=0.05)  # the whole episode
+
+
+def test_a_request_reads_back_from_its_dict_and_nothing_else() -> None:
+    """The dict a viewer gets (a progress's best request) is read strictly: a key the
+    request does not have is named, not dropped."""
+    from legbots_core.errors import LegbotsError
+    from services.evaluation import EvalRequest
+
+    req = EvalRequest("r000.default.g0001.c002", "r01", {"L1": 60.0}, {"freq": 1.7}, "walk",
+                      0.3, {"backlash": False, "servo": {"tau_max_nm": 0.4}}, 3)
+    d = as_logged(req.as_dict())
+    assert EvalRequest.from_dict(d) == req and EvalRequest.from_dict(d).memo_key() == req.memo_key()
+    with pytest.raises(LegbotsError, match=r"^evaluation request: unknown key 'sed' \(keys: "):
+        EvalRequest.from_dict({**d, "sed": 4})
+    with pytest.raises(LegbotsError, match=r"missing key 'robot'"):
+        EvalRequest.from_dict({k: v for k, v in d.items() if k != "robot"})
