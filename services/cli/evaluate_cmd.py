@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -10,6 +11,8 @@ import typer
 from rich.table import Table
 
 from components import corpus
+from legbots_core.errors import LegbotsError
+from legbots_core.experiment.parse import parse_simulation
 from legbots_core.gait import check_gait_file, gait_from_values
 from legbots_core.inputs import check_duration, check_seed, load_gait_file
 from legbots_core.scores import Status
@@ -35,6 +38,36 @@ def verdict(terms: dict[str, float], status: Status, score: float) -> str:
     return quantities.verdict(terms, status.value, score)
 
 
+def simulation_table(items: list[str] | None, no_backlash: bool = False) -> dict[str, Any]:
+    """The ``[simulation]`` table of ``--sim-set KEY=VALUE`` items (a value is read as a
+    TOML value, else as a string), checked by the experiment files' reader.
+
+    Raises:
+        LegbotsError: an item without ``=``; ExperimentError: an unknown key, a wrong
+            type or a value out of range (``--sim-set: simulation.KEY: ...``).
+    """
+    table: dict[str, Any] = {"backlash": False} if no_backlash else {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise LegbotsError(f"--sim-set {item!r}: expected KEY=VALUE")
+        try:
+            value: Any = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()  # ik=stochastic, start=posture
+        head, dot, tail = key.partition(".")
+        if dot:
+            sub = table.setdefault(head, {})
+            if not isinstance(sub, dict):
+                raise LegbotsError(f"--sim-set {item!r}: {head} is a setting, not a table")
+            sub[tail] = value
+        else:
+            table[key] = value
+    parse_simulation(table, "--sim-set")  # the workers' reader: named keys and ranges
+    return table
+
+
 @user_errors
 def evaluate(
     robot: RobotArg,
@@ -51,6 +84,10 @@ def evaluate(
                            "600 unless $LEGBOTS_MAX_DURATION_S allows more).")] = None,
     no_backlash: Annotated[bool, typer.Option(
         "--no-backlash", help="Rigid joints (no free play).")] = False,
+    sim_set: Annotated[list[str] | None, typer.Option(
+        "--sim-set", help="A [simulation] setting KEY=VALUE as in an experiment file "
+                          "(servo.KEY for [simulation.servo]; friction=0.8, ik=stochastic).")
+    ] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the evaluation.")] = 1,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
     record: Annotated[Path | None, typer.Option(
@@ -68,6 +105,7 @@ def evaluate(
     gait_values.update(load_gait_file(gait) if gait is not None else {})
     gait_values.update(parse_assignments(gait_set, "--gait-set"))
     values = spec.resolve(parse_assignments(set_))  # rounded, as a run's requests are
+    simulation = simulation_table(sim_set, no_backlash)
     open_store(store)  # an empty --store or an unusable URL is an error of its own
     ctx = WorkerContext(store)
     try:  # compiled first, so a bad --set is an error, not a failed evaluation
@@ -78,7 +116,7 @@ def evaluate(
         check_gait_file(gait, len(compiled.legs))
     gait_from_values(len(compiled.legs), gait_values)  # a bad --gait-set is an error too
     req = EvalRequest("evaluate", robot, values, gait_values, task_name, the_task.duration_s,
-                      {"backlash": False} if no_backlash else {}, seed)
+                      simulation, seed)
     rec = evaluate_request(req, ctx, record=record is not None)  # as a run's workers do
     if rec.status is Status.FAILED:  # the simulation raised: say why, exit 1
         print_error(f"{spec.name}: the evaluation failed: {rec.error}")

@@ -132,6 +132,30 @@ def parameter_rows(s: RunSummary) -> list[tuple[str, float, str, str]]:
     return parameter_table(str(s.meta.get("robot")), s.best.get("params", {}))
 
 
+def _toml(value: Any) -> str:
+    """A setting as ``--sim-set`` reads it back (every digit of a float)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def simulation_args(table: dict[str, Any]) -> list[str]:
+    """The ``legbots evaluate`` options giving a run's ``[simulation]`` table: each
+    setting that differs from the defaults (``--no-backlash``, ``--sim-set KEY=VALUE``)."""
+    from legbots_core.experiment.model import simulation_dict  # loads the simulation
+    from legbots_core.sim.episode import SimSettings
+
+    defaults = simulation_dict(SimSettings())
+    args = ["--no-backlash"] if table.get("backlash", True) is False else []
+    for k, v in table.items():
+        if k == "servo" and isinstance(v, dict):
+            args += [a for sk, sv in v.items() if defaults["servo"].get(sk) != sv
+                     for a in ("--sim-set", f"servo.{sk}={_toml(sv)}")]
+        elif k != "backlash" and defaults.get(k) != v:
+            args += ["--sim-set", f"{k}={_toml(v)}"]
+    return args
+
+
 def replay_command(s: RunSummary) -> list[str]:
     """The ``legbots evaluate`` command that re-simulates the best evaluation."""
     assert s.best is not None
@@ -142,8 +166,7 @@ def replay_command(s: RunSummary) -> list[str]:
             "--task", str(s.meta.get("task", "walk"))]
     if task.get("duration_s") is not None:
         args += ["--duration", f"{task['duration_s']:g}"]
-    if not exp.get("simulation", {}).get("backlash", True):
-        args.append("--no-backlash")
+    args += simulation_args(exp.get("simulation", {}))
     if s.best.get("seed") is not None:
         args += ["--seed", str(s.best["seed"])]
     for k, v in s.best.get("params", {}).items():

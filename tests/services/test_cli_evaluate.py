@@ -69,3 +69,52 @@ def test_bad_set_and_gait_set_values_are_errors_not_failed_evaluations() -> None
         res = runner.invoke(app, ["evaluate", "r01", "--duration", "0.1", *args])
         out = " ".join(res.output.split())
         assert res.exit_code == 2 and needle in out and "Traceback" not in out, out
+
+
+def test_the_runs_settings_become_evaluate_options_that_read_back_as_the_same_settings(
+) -> None:
+    """``legbots best`` prints ``--no-backlash`` and ``--sim-set`` for every setting off its
+    default; ``legbots evaluate`` reads them back into the very settings of the run."""
+    from dataclasses import replace
+
+    from services.cli.evaluate_cmd import simulation_table
+    from services.cli.runs_cmd import simulation_args
+
+    base = SimSettings()
+    variants = [base, SimSettings(max_start_overlap_mm=None, ik="stochastic", start="posture"),
+                replace(base, physics=replace(base.physics, backlash=False, friction=0.8125,
+                                              self_collision=False, solver_iterations=80)),
+                replace(base, servo=replace(base.servo, tau_max_nm=0.1 + 0.2,
+                                            brake_on_torque=not base.servo.brake_on_torque)),
+                replace(base, control_hz=100.0, max_contact_n=5e3)]
+    for s in variants:
+        args = simulation_args(json.loads(json.dumps(simulation_dict(s))))
+        items = [args[i + 1] for i, a in enumerate(args) if a == "--sim-set"]
+        assert len(items) + ("--no-backlash" in args) == sum(
+            1 for k, v in simulation_dict(s).items() if k != "servo"
+            and simulation_dict(base)[k] != v) + sum(
+            1 for k, v in simulation_dict(s)["servo"].items()
+            if simulation_dict(base)["servo"][k] != v)  # only what differs
+        assert sim_settings(simulation_table(items, "--no-backlash" in args)) == s
+
+
+def test_sim_set_is_read_as_the_workers_read_a_request() -> None:
+    res = runner.invoke(app, ["evaluate", "r01", "--duration", "0.1", "--sim-set", "frictoin=0.8"])
+    out = " ".join(res.output.split())
+    assert res.exit_code == 2 and "Traceback" not in out
+    assert "--sim-set: simulation.frictoin: unknown key (did you mean 'friction'?)" in out
+    res = runner.invoke(app, ["evaluate", "r01", "--duration", "0.1", "--sim-set",
+                              "servo.tau_max_nm=500"])
+    assert res.exit_code == 2 and "simulation.servo.tau_max_nm" in res.output
+    assert "(0, 100]" in res.output
+
+    from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+
+    res = runner.invoke(app, ["evaluate", "r01", "--duration", "0.2", "--sim-set", "friction=0.8",
+                              "--sim-set", "servo.tau_max_nm=0.4", "--json"])
+    assert res.exit_code == 0, res.output
+    got = json.loads(res.output[res.output.index("{"):])
+    rec = evaluate_request(EvalRequest("c", "r01", {}, {}, "walk", 0.2,
+                                       {"friction": 0.8, "servo": {"tau_max_nm": 0.4}}),
+                           WorkerContext())
+    assert got["score"] == rec.score and got["terms"] == json.loads(json.dumps(rec.terms))
