@@ -23,7 +23,7 @@ import time
 import traceback
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,12 +31,12 @@ import numpy as np
 
 from components import REGISTRY, corpus
 from legbots_core import __version__
+from legbots_core.errors import LegbotsError
+from legbots_core.experiment.parse import parse_simulation
 from legbots_core.robot import CompiledRobot, RobotSpec, compile_cached, from_record
 from legbots_core.robot.record import LazyMeshes
 from legbots_core.scores import Status, penalty
-from legbots_core.servo import ServoParams
-from legbots_core.sim.episode import FrameCallback, SimSettings, simulate, task
-from legbots_core.sim.world import PhysicsSettings
+from legbots_core.sim.episode import FrameCallback, Recording, SimSettings, simulate, task
 from legbots_core.sources import tree_digest
 from store.address import is_address
 from store.artifacts import open_store
@@ -104,8 +104,21 @@ class EvalRequest:
 
     @staticmethod
     def from_dict(d: Mapping[str, Any]) -> EvalRequest:
-        """Inverse of :meth:`as_dict`."""
-        return EvalRequest(**{f.name: d[f.name] for f in fields(EvalRequest) if f.name in d})
+        """Inverse of :meth:`as_dict`: strict (a key it does not know is not dropped).
+
+        Raises:
+            LegbotsError: an unknown or a missing key, named.
+        """
+        known = [f.name for f in fields(EvalRequest)]
+        unknown = sorted(k for k in d if k not in known)
+        required = [f.name for f in fields(EvalRequest)
+                    if f.default is MISSING and f.default_factory is MISSING]
+        missing = [k for k in required if k not in d]
+        if unknown or missing:
+            what = "; ".join([*(f"unknown key {k!r}" for k in unknown),
+                              *(f"missing key {k!r}" for k in missing)])
+            raise LegbotsError(f"evaluation request: {what} (keys: {', '.join(known)})")
+        return EvalRequest(**{k: d[k] for k in known if k in d})
 
     def memo_key(self) -> str:
         """sha256 of everything that determines the result (not the candidate id)."""
@@ -139,6 +152,8 @@ class EvalRecord:
         traceback: the last frames of the exception, for ``failed`` (not in the ledger).
         robot_cache: ``hit`` or ``miss`` of the worker's compiled robots, or None.
         pid: the worker's process id, or None.
+        recording: the trajectory, when the evaluation was asked to record it
+            (:func:`evaluate_request` with ``record``; never in the ledger).
     """
 
     candidate_id: str
@@ -155,6 +170,7 @@ class EvalRecord:
     traceback: str | None = None
     robot_cache: str | None = None
     pid: int | None = None
+    recording: Recording | None = field(default=None, compare=False, repr=False)
 
     @staticmethod
     def not_run(req: EvalRequest, status: Status, error: str,
@@ -282,23 +298,34 @@ class WorkerContext:
 
 
 def sim_settings(table: Mapping[str, Any]) -> SimSettings:
-    """SimSettings from a ``[simulation]`` table (flat physics and control keys, ``servo``)."""
-    phys = {f.name for f in fields(PhysicsSettings)}
-    ctrl = {f.name for f in fields(SimSettings)} - {"physics", "servo"}
-    servo = {f.name for f in fields(ServoParams)}
-    table = dict(table)
-    if table.get("max_start_overlap_mm") is False:  # the table's spelling of "no check"
-        table["max_start_overlap_mm"] = None
-    return SimSettings(
-        physics=PhysicsSettings(**{k: v for k, v in table.items() if k in phys}),
-        servo=ServoParams(**{k: v for k, v in dict(table.get("servo", {})).items()
-                             if k in servo}),
-        **{k: v for k, v in table.items() if k in ctrl})
+    """SimSettings from a request's ``[simulation]`` table (flat physics and control keys,
+    ``servo``), read by the experiment files' own reader
+    (:func:`legbots_core.experiment.parse.parse_simulation`): an unknown key or a value
+    out of its declared range is an error naming its key path, not dropped.
+
+    Raises:
+        ExperimentError: ``request: simulation.KEY: what is wrong``.
+    """
+    return parse_simulation(table, "request")
 
 
 def evaluate_request(req: EvalRequest, ctx: WorkerContext,
-                     on_frame: FrameCallback | None = None) -> EvalRecord:
+                     on_frame: FrameCallback | None = None, *,
+                     record: bool = False) -> EvalRecord:
     """Run one request; the outcome is a record, never an exception.
+
+    The one evaluation path: the workers of ``submit``, ``legbots evaluate``, ``legbots
+    replay`` (and ``analyze``'s re-simulation) and the viewer's replay all run their
+    request here, so equal requests give bit-identical records wherever they run.
+
+    Args:
+        req: the request.
+        ctx: the compiled robots and the store (a robot ``ctx`` already holds is not
+            compiled again: a caller that needs the robot first asks ``ctx.robot``).
+        on_frame: called at the control rate with (sim time, link poses): streaming,
+            pacing to the wall clock, collecting frames. It observes, it never changes
+            the result.
+        record: keep the trajectory in the record's ``recording``.
 
     Returns:
         the record: score, status and terms of the simulation, timings_s (compile_s,
@@ -315,9 +342,9 @@ def evaluate_request(req: EvalRequest, ctx: WorkerContext,
         t1 = time.perf_counter()
         settings = sim_settings(req.simulation)
         res = simulate(robot, req.gait_values, task(req.task, req.duration_s), settings,
-                       seed=req.seed, on_frame=on_frame)
+                       seed=req.seed, on_frame=on_frame, record=record)
         rec = replace(base, score=res.score, status=res.status, terms=dict(res.terms),
-                      timings_s={"compile_s": t1 - t0, **res.timings})
+                      timings_s={"compile_s": t1 - t0, **res.timings}, recording=res.recording)
     except Exception as e:  # a failure is a value (STYLE rule 5)
         rec = replace(base, error=f"{type(e).__name__}: {e}",
                       traceback=traceback.format_exc(limit=5))
