@@ -15,7 +15,10 @@ from ray._private import state as ray_state
 
 from services import actors
 from services import streaming as st
-from tests.store.conftest import s3_endpoint  # noqa: F401  (the moto S3 server fixture)
+from tests.store.conftest import (  # noqa: F401  (the moto S3 server; a fresh root on each kind)
+    s3_endpoint,
+    store_url,
+)
 from tests.support import free_endpoint
 
 

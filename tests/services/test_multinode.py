@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -20,10 +21,11 @@ from pathlib import Path
 from typing import IO, Any
 
 import pytest
+import yaml
 
 from store import ledger as ledgers
 from tests.services.test_service import facts
-from tests.support import TINY
+from tests.support import TINY, free_endpoint
 
 pytestmark = [pytest.mark.slow, pytest.mark.ray]
 
@@ -66,7 +68,10 @@ class ClusterHost:
         assert self.proc.stdin is not None
         self.proc.stdin.write(" ".join(words) + "\n")
         self.proc.stdin.flush()
-        return self._answer()
+        answer = self._answer()
+        if words[0] == "kill-busy" and "added" in answer:  # a node replaced another
+            self.workers = [n for n in self.workers if n != answer["killed"]] + [answer["added"]]
+        return answer
 
     def close(self) -> None:
         if self.proc.stdin is not None:
@@ -87,11 +92,25 @@ def cluster() -> Iterator[ClusterHost]:
         host.close()
 
 
+def rayjob_command(exp: Path) -> list[str]:
+    """deploy/kuberay/rayjob.yaml's entrypoint, as the head's shell runs it, on ``exp``:
+    the campaign file replaced by ``exp`` and the hub's fixed port (7447, the deploy's)
+    by a free one; ``$LEGBOTS_RAY_NODE_IP`` is this machine's loopback."""
+    job = yaml.safe_load((REPO / "deploy" / "kuberay" / "rayjob.yaml").read_text())
+    argv = shlex.split(job["spec"]["entrypoint"])
+    assert argv[:2] == ["legbots", "submit"] and argv[2].endswith(".toml")
+    port = free_endpoint().rsplit(":", 1)[1]
+    return [str(BIN / "legbots"), "submit", str(exp), *(
+        a.replace("$LEGBOTS_RAY_NODE_IP", "127.0.0.1").replace(":7447", f":{port}")
+        for a in argv[3:])]
+
+
 def submit(cluster: ClusterHost, exp: Path, store: Path) -> subprocess.Popen[str]:
-    """``legbots submit`` as the driver on the cluster (how a Ray Job's entrypoint runs)."""
-    env = {**os.environ, "RAY_ADDRESS": cluster.address}
-    return subprocess.Popen([str(BIN / "legbots"), "submit", str(exp), "--store", str(store),
-                             "--quiet"], cwd=REPO, env=env, stdout=subprocess.PIPE,
+    """The RayJob's entrypoint as the driver on the cluster, its store in
+    ``LEGBOTS_STORE`` as the pods have it (a Ray Job's driver is a process on the head
+    attached through ``RAY_ADDRESS``)."""
+    env = {**os.environ, "RAY_ADDRESS": cluster.address, "LEGBOTS_STORE": str(store)}
+    return subprocess.Popen(rayjob_command(exp), cwd=REPO, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
 
 
@@ -135,7 +154,8 @@ def fault_free(cluster: ClusterHost, tmp_path_factory: pytest.TempPathFactory
     placement: dict[str, Any] = {}
     while len(placement) < len(EVALUATORS) and child.poll() is None:  # both started
         placement = cluster.ask("placement", *(rid + e for e in EVALUATORS))
-    finish(child)
+    out = finish(child)
+    assert "32 workers asked, the cluster has 2 CPUs: using 2" in out  # the RayJob's --workers
     return {"rid": rid, "exp": exp, "placement": placement,
             "records": list(ledgers.read(base / "store", rid).records)}
 
@@ -176,3 +196,57 @@ def test_a_worker_node_lost_mid_run_loses_no_evaluation_and_tells_none_twice(
     assert lost in {e["candidate_id"] for e in evals}, "it was running one, evaluated again"
     assert any(r["type"] == "worker" and r["event"] == "retry" and r["candidate_id"] == lost
                for r in records)
+
+
+STORE_PROBE = """
+import json, sys
+import ray
+from services import actors
+from services.evaluation import EvalRequest
+actors.connect(sys.argv[1])
+env = {"LEGBOTS_STORE": sys.argv[2], **json.loads(sys.argv[3])}
+remote = actors.Evaluator.options(runtime_env={"env_vars": env})
+a, b = remote.remote("store-probe", 0), remote.remote("store-probe", 1)  # one CPU per node
+request = EvalRequest("c0", "r01", {"L1": 47.0}, {}, "walk", 0.2, {"backlash": False})
+out = []
+for actor in (a, b):  # one after the other: b's node finds what a's node compiled
+    rec = ray.get(actor.evaluate.remote(request))
+    ray.get(actor.close.remote())  # writes its store counters
+    out.append({"pid": ray.get(actor.pid.remote()), "status": rec.status.value,
+                "robot": rec.robot_address})
+nodes = {i["Pid"]: i["Address"]["NodeID"] for i in ray._private.state.actors().values()
+         if i["State"] == "ALIVE"}
+print(json.dumps([{**o, "node": nodes[o["pid"]]} for o in out]))
+"""
+"""Two evaluators, one on each worker node, evaluate the same robot in turn through one
+store and write their counters; prints where each ran and what it evaluated."""
+
+
+def test_a_robot_compiled_on_one_node_is_a_store_hit_on_another(
+        cluster: ClusterHost, store_url: tuple[str, dict[str, str]]) -> None:
+    """One store for every node, a directory and an S3 root (the local moto server): the
+    first node's evaluator compiles (misses, builds), the other's finds everything there
+    (hits only), as each process's counters in the store say."""
+    from store import maintenance
+    from store.artifacts import open_store
+
+    url, env = store_url
+    options = env.get("LEGBOTS_STORE_OPTIONS")
+    child_env = {k: v for k, v in env.items() if k != "LEGBOTS_STORE_OPTIONS"}
+    out = subprocess.run([sys.executable, "-c", STORE_PROBE, cluster.address, url,
+                          json.dumps({"LEGBOTS_STORE_OPTIONS": options} if options else {})],
+                         cwd=REPO, env={**os.environ, **child_env}, capture_output=True,
+                         text=True, timeout=180)
+    assert out.returncode == 0, out.stderr[-3000:]
+    first, second = json.loads(out.stdout.strip().splitlines()[-1])
+    assert {first["node"], second["node"]} == set(cluster.workers), "one on each worker node"
+    assert first["status"] == second["status"] == "ok" and first["robot"] == second["robot"]
+    store = open_store(url, json.loads(options) if options else None)
+    by_pid = {}
+    for name in store.root.children("stats"):
+        pid = int(name.split("-")[-2])  # <host>-<pid>-<started ns>.json
+        by_pid[pid] = json.loads(store.root.read_many([f"stats/{name}"])[f"stats/{name}"])
+    built, found = by_pid[first["pid"]], by_pid[second["pid"]]
+    assert built["misses"] > 0 and built["build_s"] > 0, built
+    assert found["hits"] > 0 and found["misses"] == 0 and found["build_s"] == 0, found
+    assert maintenance.summary(store).stats.hits >= found["hits"]  # what `store info` sums
