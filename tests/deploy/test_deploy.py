@@ -369,3 +369,20 @@ def test_viewers_endpoint_options_are_those_of_the_readme() -> None:
     router = (DEPLOY / "zenoh/router.json5").read_text()
     for file in re.findall(r'"/etc/zenoh/tls/([\w.]+)"', router):
         assert f"{file}" in text.split("## 7", 1)[1], f"step 7 makes {file}"
+
+
+def test_the_launchers_job_runs_the_rayjobs_entrypoint() -> None:
+    """README step 5: the ``ray job submit`` of the launcher's cluster runs the RayJob's
+    command (another --workers), through a shell that expands the head's address:
+    ``ray job submit`` quotes each word it is given (shlex.join), so a bare
+    ``$LEGBOTS_RAY_NODE_IP`` would reach the job unexpanded."""
+    text = (DEPLOY / "README.md").read_text()
+    (inner,) = re.findall(r"ray job submit [^\n]*-- \\\n\s*bash -c '([^']+)'", text)
+    job = rayjob_entrypoint()
+
+    def without_workers(argv: list[str]) -> list[str]:
+        k = argv.index("--workers")
+        return argv[:k] + argv[k + 2:]
+
+    assert without_workers(shlex.split(inner)) == without_workers(job)
+    assert shlex.join(["bash", "-c", inner]).endswith(f"'{inner}'")  # one word for bash
