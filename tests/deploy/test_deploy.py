@@ -301,30 +301,41 @@ def test_the_router_relays_the_hub_to_tls_viewers_who_cannot_publish(tmp_path: P
     make_certificates(tmp_path)
     config = zenoh.Config.from_json5((DEPLOY / "zenoh/router.json5").read_text())
     port = free_port()
-    with st.RunStream("run-a", free_endpoint()) as hub:
-        config.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
-        config.insert_json5("connect/endpoints", json.dumps([hub.endpoint]))  # zenohd -e
-        for key, file in (("listen_certificate", "router.pem"),
-                          ("listen_private_key", "router.key"),
-                          ("root_ca_certificate", "ca.pem")):
-            config.insert_json5(f"transport/link/tls/{key}", json.dumps(str(tmp_path / file)))
-        router = zenoh.open(config)
-        opts = (f"root_ca_certificate_file={tmp_path / 'ca.pem'};"
-                f"connect_certificate_file={tmp_path / 'viewer.pem'};"
-                f"connect_private_key_file={tmp_path / 'viewer.key'};enable_mtls=true")
-        try:
-            with pytest.raises(st.StreamError):  # no viewer certificate: refused
-                st.open_client(f"tls/localhost:{port}#root_ca_certificate_file="
-                               f"{tmp_path / 'ca.pem'}").close()
-            viewer = st.open_client(f"tls/localhost:{port}#{opts}")
+    hub_ep = free_endpoint()
+    config.insert_json5("listen/endpoints", json.dumps([f"tls/127.0.0.1:{port}"]))
+    config.insert_json5("connect/endpoints", json.dumps([hub_ep]))  # zenohd -e
+    for key, file in (("listen_certificate", "router.pem"), ("listen_private_key", "router.key"),
+                      ("root_ca_certificate", "ca.pem")):
+        config.insert_json5(f"transport/link/tls/{key}", json.dumps(str(tmp_path / file)))
+    # The router starts first, as the head's sidecar does before any campaign: it keeps
+    # trying the hub's address and joins the hub once a run listens there.
+    router = zenoh.open(config)
+    opts = (f"root_ca_certificate_file={tmp_path / 'ca.pem'};"
+            f"connect_certificate_file={tmp_path / 'viewer.pem'};"
+            f"connect_private_key_file={tmp_path / 'viewer.key'};enable_mtls=true")
+    try:
+        with pytest.raises(st.StreamError):  # no viewer certificate: refused
+            st.open_client(f"tls/localhost:{port}#root_ca_certificate_file="
+                           f"{tmp_path / 'ca.pem'}").close()
+        viewer = st.open_client(f"tls/localhost:{port}#{opts}")
+        got = viewer.declare_subscriber("legbots/**", zenoh.handlers.FifoChannel(256))
+        with st.RunStream("run-a", hub_ep) as hub:
             worker = st.open_client(hub.endpoint)
             try:
-                got = viewer.declare_subscriber("legbots/**", zenoh.handlers.FifoChannel(64))
                 heard = hub.session.declare_subscriber("legbots/**",
-                                                       zenoh.handlers.FifoChannel(64))
+                                                       zenoh.handlers.FifoChannel(256))
                 served = worker.declare_queryable(
                     "legbots/geometry/abc", zenoh.handlers.FifoChannel(8))
-                time.sleep(1.0)  # routes settle
+
+                def joined() -> bool:  # the router reached the hub: the viewer hears it
+                    hub.session.put("legbots/runs/run-a/warm", "warm")
+                    time.sleep(0.1)
+                    return "warm" in drain(got)
+
+                assert wait_for(joined, 20.0), "the router never joined the hub"
+                time.sleep(0.3)
+                drain(got)
+                drain(heard)
                 for k in range(5):
                     hub.session.put("legbots/runs/run-a/progress", f"p{k}")
                     viewer.put("legbots/runs/run-a/progress", "forged")
@@ -336,13 +347,13 @@ def test_the_router_relays_the_hub_to_tls_viewers_who_cannot_publish(tmp_path: P
                     query.drop()
                 answers = [r.ok.payload.to_bytes() for r in replies if r.ok is not None]
                 time.sleep(0.5)
-                received = drain(got)
+                received = [p for p in drain(got) if p != "warm"]
                 forged = [p for p in drain(heard) if p == "forged"]
             finally:
                 worker.close()
-                viewer.close()
-        finally:
-            router.close()
+        viewer.close()
+    finally:
+        router.close()
     assert received.count("forged") <= 5 and [p for p in received if p != "forged"] == [
         f"p{k}" for k in range(5)]
     assert answers == [b"LBGM"], "a viewer fetches geometry through the router"
