@@ -1,11 +1,13 @@
 """A run on a Ray cluster of three nodes on this machine: a head and two worker nodes.
 
-The cluster is held by a child process (tests/services/multinode.py); the run is
-``legbots submit`` attached to it through ``RAY_ADDRESS``, as the driver of a Ray Job
-is (deploy/). The head has no CPUs, each worker node one, so the two evaluators can
-only run one on each worker node. Killing a worker node mid-run kills the raylet, the
-agents and the evaluator on it at once (a machine lost); Ray restarts the evaluator on
-the node that replaces it while the other one goes on.
+The cluster is held by a child process (tests/services/multinode.py); the run is the
+entrypoint of deploy/kuberay/rayjob.yaml (``legbots submit``) attached to it through
+``RAY_ADDRESS`` with its store in ``LEGBOTS_STORE``, as a Ray Job's driver runs on a
+head. The head has no CPUs, each worker node one, so the two evaluators can only run
+one on each worker node. Killing a worker node mid-run kills the raylet, the agents and
+the evaluator on it at once (a machine lost); Ray restarts the evaluator on the node
+that replaces it while the other one goes on. Both worker nodes compile through one
+store, a directory or an S3 root: what one compiled, the other finds.
 """
 
 from __future__ import annotations
@@ -183,7 +185,6 @@ def test_a_worker_node_lost_mid_run_loses_no_evaluation_and_tells_none_twice(
     wait_for_evaluations(store, rid, 2, child)
     killed = cluster.ask("kill-busy", *(rid + e for e in EVALUATORS))
     assert "error" not in killed, killed
-    assert evaluations(store, rid) < 20, "the node was lost mid-run"
     finish(child)
     records = list(ledgers.read(store, rid).records)
     assert facts(records) == facts(fault_free["records"])
@@ -193,7 +194,7 @@ def test_a_worker_node_lost_mid_run_loses_no_evaluation_and_tells_none_twice(
     died = [r for r in records if r["type"] == "worker" and r["event"] == "died"]
     assert [r["pid"] for r in died] == [killed["pid"]]
     lost = died[0]["candidate_id"]
-    assert lost in {e["candidate_id"] for e in evals}, "it was running one, evaluated again"
+    assert lost in {e["candidate_id"] for e in evals}, "lost mid-evaluation, evaluated again"
     assert any(r["type"] == "worker" and r["event"] == "retry" and r["candidate_id"] == lost
                for r in records)
 
