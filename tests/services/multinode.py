@@ -15,7 +15,8 @@ answers one JSON line per command read on stdin:
 
 A separate process because a test process is a driver of the session's local Ray
 already (``ray_cluster``), and a driver belongs to one cluster; Ray's own reaper
-stops the nodes if this process is killed.
+stops the nodes if this process is killed. Its Ray temp dir is its own (``RAY_TMPDIR``),
+so no other Ray of the machine finds it.
 """
 
 from __future__ import annotations
@@ -23,7 +24,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
+import tempfile
 import time
 from typing import Any
 
@@ -93,16 +96,26 @@ class Host:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--workers", type=int, default=2)
-    host = Host(ap.parse_args().workers)
+    workers = ap.parse_args().workers
+    # A temp dir of its own (short: Ray's socket paths have a length limit): Ray writes
+    # the cluster's address to <temp dir>/ray/ray_current_cluster, and every ray.init()
+    # without an address on this machine (another test session's embedded Ray, a user's
+    # `legbots submit`) would attach to this cluster if it were /tmp/ray's.
+    tmp = tempfile.mkdtemp(prefix="lbmn-", dir="/tmp")
+    os.environ["RAY_TMPDIR"] = tmp
     try:
-        print(json.dumps(host.hello()), flush=True)
-        for line in sys.stdin:
-            cmd, *args = line.split()
-            out = host.placement(args) if cmd == "placement" else \
-                host.kill_busy(args) if cmd == "kill-busy" else {"error": f"unknown {cmd}"}
-            print(json.dumps(out), flush=True)
+        host = Host(workers)
+        try:
+            print(json.dumps(host.hello()), flush=True)
+            for line in sys.stdin:
+                cmd, *args = line.split()
+                out = host.placement(args) if cmd == "placement" else \
+                    host.kill_busy(args) if cmd == "kill-busy" else {"error": f"unknown {cmd}"}
+                print(json.dumps(out), flush=True)
+        finally:
+            host.shutdown()
     finally:
-        host.shutdown()
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 if __name__ == "__main__":
