@@ -160,8 +160,8 @@ def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int |
     session_env = {watchdog.MARK: token, **{var: str(free_port()) for var in FIXED_PORT_ENV
                                             if var not in os.environ}}
     os.environ.update(session_env)
-    try:
-        info = ray.init(num_cpus=num_cpus, include_dashboard=dashboard,
+    try:  # "local": a new cluster, even where Ray's temp dir names a running one (ray start)
+        info = ray.init(address="local", num_cpus=num_cpus, include_dashboard=dashboard,
                         dashboard_host="127.0.0.1", dashboard_port=dashboard_port,
                         namespace=NAMESPACE, log_to_driver=False, configure_logging=False,
                         _node_ip_address=None if node_ip in services.LOOPBACK_HOSTS else node_ip)

@@ -292,3 +292,29 @@ def test_an_explicit_busy_dashboard_port_is_one_line_and_exit_2(
     lines = [ln for ln in err.splitlines() if ln.strip() and "pybullet build time" not in ln]
     assert len(lines) == 1 and str(port) in lines[0], err
     assert "Traceback" not in out + err
+
+
+def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced(tmp_path: Path) -> None:
+    """Ray's temp dir names the cluster `ray start` (or a test cluster) started last, and a
+    ``ray.init()`` without an address attaches to it: the embedded Ray asks for a new one.
+    Here the announced cluster is gone (nothing listens at its address)."""
+    ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))
+    try:
+        (ray_dir / "ray").mkdir()
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            dead = f"127.0.0.1:{s.getsockname()[1]}"
+        (ray_dir / "ray" / "ray_current_cluster").write_text(dead)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+        env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
+        child = ("from services import actors\n"
+                 "rt = actors.connect(num_cpus=1, dashboard=False)\n"
+                 "print(rt.embedded, rt.address)\n"
+                 "actors.shutdown(rt)\n")
+        out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True,
+                             text=True, timeout=120)
+    finally:
+        shutil.rmtree(ray_dir, ignore_errors=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    embedded, address = out.stdout.split()[-2:]
+    assert embedded == "True" and address != dead
