@@ -294,6 +294,7 @@ def test_an_explicit_busy_dashboard_port_is_one_line_and_exit_2(
     assert "Traceback" not in out + err
 
 
+@pytest.mark.slow
 def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced(tmp_path: Path) -> None:
     """Ray's temp dir names the cluster `ray start` (or a test cluster) started last, and a
     ``ray.init()`` without an address attaches to it: the embedded Ray asks for a new one.
