@@ -30,15 +30,14 @@ pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[2]
 MONITORING = REPO / "deploy" / "monitoring"
 BIN = Path(sys.executable).parent
-TOKEN = Path.home() / ".ray" / "auth_token"
 EXPERIMENT = TINY.replace('name = "tiny"', 'name = "monitored"').replace(
     "max_evaluations = 15", "max_evaluations = 200")
 """Longer than the test needs: it is stopped (Ctrl-C) once every query answers."""
 
 
-def get(url: str, token: bool = False) -> tuple[int, Any]:
-    headers = {"Authorization": f"Bearer {TOKEN.read_text().strip()}"} \
-        if token and TOKEN.is_file() else {}
+def get(url: str, token: Path | None = None) -> tuple[int, Any]:
+    headers = {"Authorization": f"Bearer {token.read_text().strip()}"} \
+        if token is not None and token.is_file() else {}
     try:
         with urllib.request.urlopen(urllib.request.Request(url, headers=headers),
                                     timeout=5) as r:
@@ -55,7 +54,7 @@ def query(base: str, expr: str) -> list[Any]:
     return list(answer["data"]["result"])
 
 
-def prometheus_config(tmp_path: Path, ray_tmp: Path) -> Path:
+def prometheus_config(tmp_path: Path, ray_tmp: Path, token: Path) -> Path:
     """deploy/monitoring/prometheus.yml with this machine's paths: the targets file of the
     run's Ray temp dir (the deploy's is /tmp/ray's) and the token. It scrapes every second
     instead of ten, the only other change."""
@@ -66,8 +65,8 @@ def prometheus_config(tmp_path: Path, ray_tmp: Path) -> Path:
     (name,) = files["files"]
     assert name.startswith("/tmp/ray/")
     files["files"] = [str(ray_tmp / "ray" / name.removeprefix("/tmp/ray/"))]
-    if TOKEN.is_file():
-        job["authorization"]["credentials_file"] = str(TOKEN)
+    if token.is_file():
+        job["authorization"]["credentials_file"] = str(token)
     else:  # a Ray without token auth
         del job["authorization"]
     out = tmp_path / "prometheus.yml"
@@ -85,7 +84,11 @@ def test_prometheus_finds_a_runs_nodes_the_dashboard_finds_prometheus_and_the_qu
     base = f"http://127.0.0.1:{prom_port}"
     exp = tmp_path / "monitored.toml"
     exp.write_text(EXPERIMENT)
+    home = tmp_path / "home"  # Ray keeps the run's token in ~/.ray
+    home.mkdir()
+    token = home / ".ray" / "auth_token"
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env["HOME"] = str(home)
     # Ray reports metrics every second instead of ten (its config, from the environment).
     env.update(RAY_TMPDIR=str(ray_tmp), RAY_PROMETHEUS_HOST=base,
                RAY_metrics_report_interval_ms="1000", PYTHONPATH=os.pathsep.join(sys.path))
@@ -97,11 +100,11 @@ def test_prometheus_finds_a_runs_nodes_the_dashboard_finds_prometheus_and_the_qu
     try:
         # Prometheus starts once Ray has written its targets file (after `ray start`, as on
         # a head), and then follows the file as Ray rewrites it.
-        config = prometheus_config(tmp_path, ray_tmp)
         deadline = time.monotonic() + 120
         while not list((ray_tmp / "ray").glob("session_*/prom_metrics_service_discovery.json")):
             assert run.poll() is None and time.monotonic() < deadline, "no targets file"
             time.sleep(0.2)
+        config = prometheus_config(tmp_path, ray_tmp, token)
         prom = subprocess.Popen([binary, f"--config.file={config}",
                                  f"--web.listen-address=127.0.0.1:{prom_port}",
                                  f"--storage.tsdb.path={tmp_path / 'data'}"],
@@ -111,7 +114,7 @@ def test_prometheus_finds_a_runs_nodes_the_dashboard_finds_prometheus_and_the_qu
         while run.poll() is None and (empty or not detected):
             time.sleep(1.0)
             if not detected:  # what the Metrics tab asks the dashboard
-                health, _ = get(f"http://127.0.0.1:{dash_port}/api/prometheus_health", True)
+                health, _ = get(f"http://127.0.0.1:{dash_port}/api/prometheus_health", token)
                 detected = health == 200
             try:  # every panel's query, on the run's series
                 empty = [(p["title"], t["expr"]) for p in dash["panels"] for t in p["targets"]

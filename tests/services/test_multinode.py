@@ -44,10 +44,12 @@ EVALUATORS = ("-eval-0", "-eval-1")
 class ClusterHost:
     """The child process holding the cluster; one JSON line per command."""
 
-    def __init__(self) -> None:
+    def __init__(self, home: Path) -> None:
+        # A home of its own: Ray keeps the cluster's token in ~/.ray (the drivers get it)
+        self.env = {**os.environ, "HOME": str(home)}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "tests.services.multinode", "--workers", "2"], cwd=REPO,
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            env=self.env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         hello = self._answer(timeout_s=120.0)
         self.address: str = hello["address"]
         self.head: str = hello["head"]
@@ -86,8 +88,8 @@ class ClusterHost:
 
 
 @pytest.fixture(scope="module")
-def cluster() -> Iterator[ClusterHost]:
-    host = ClusterHost()
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ClusterHost]:
+    host = ClusterHost(tmp_path_factory.mktemp("multinode-home"))
     try:
         yield host
     finally:
@@ -111,7 +113,7 @@ def submit(cluster: ClusterHost, exp: Path, store: Path) -> subprocess.Popen[str
     """The RayJob's entrypoint as the driver on the cluster, its store in
     ``LEGBOTS_STORE`` as the pods have it (a Ray Job's driver is a process on the head
     attached through ``RAY_ADDRESS``)."""
-    env = {**os.environ, "RAY_ADDRESS": cluster.address, "LEGBOTS_STORE": str(store)}
+    env = {**cluster.env, "RAY_ADDRESS": cluster.address, "LEGBOTS_STORE": str(store)}
     return subprocess.Popen(rayjob_command(exp), cwd=REPO, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
 
@@ -236,7 +238,7 @@ def test_a_robot_compiled_on_one_node_is_a_store_hit_on_another(
     child_env = {k: v for k, v in env.items() if k != "LEGBOTS_STORE_OPTIONS"}
     out = subprocess.run([sys.executable, "-c", STORE_PROBE, cluster.address, url,
                           json.dumps({"LEGBOTS_STORE_OPTIONS": options} if options else {})],
-                         cwd=REPO, env={**os.environ, **child_env}, capture_output=True,
+                         cwd=REPO, env={**cluster.env, **child_env}, capture_output=True,
                          text=True, timeout=180)
     assert out.returncode == 0, out.stderr[-3000:]
     first, second = json.loads(out.stdout.strip().splitlines()[-1])
