@@ -10,9 +10,10 @@
 FROM python:3.11-slim-bookworm
 
 # wget: KubeRay's readiness and liveness probes call it; rsync and openssh-client: the
-# Ray cluster launcher syncs files into the container with them.
+# Ray cluster launcher syncs files into the container with them; prometheus: the
+# launcher's head runs it beside Ray (deploy/README.md, step 6; not started here).
 RUN apt-get update \
-    && apt-get install -y --no-install-recommends wget rsync openssh-client \
+    && apt-get install -y --no-install-recommends wget rsync openssh-client prometheus \
     && rm -rf /var/lib/apt/lists/*
 
 # Ray's images run as "ray" (uid 1000) in /home/ray; KubeRay and the launcher expect it.

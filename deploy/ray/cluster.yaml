@@ -28,6 +28,9 @@ docker:
   # host networking (Ray's default with docker): the node's private IP is the container's
   run_options:
     - --ulimit nofile=65536:65536
+    # Ray's temp dir on the host too: Grafana (a container of its own on the head)
+    # reads Ray's provisioning and dashboards there (deploy/README.md, step 6)
+    - -v /tmp/ray:/tmp/ray
 
 provider:                   # PROVIDER
   type: aws
