@@ -13,8 +13,10 @@
 #   Ray's node-to-node ports (raylet, object manager, workers), private network only.
 # The security group Ray creates opens these between the cluster's own nodes and
 # SSH (22) to the machine that runs `ray up`. The dashboard (8265), Prometheus
-# (9090), Grafana (3000) and the zenoh router for outside viewers (7448) listen on
-# the head's loopback only: reach them through SSH (`ray dashboard`, or ssh -L).
+# (9090) and Grafana (3000) listen on the head's loopback only; the zenoh router for
+# outside viewers (7448, TLS with client certificates, deploy/zenoh/router.json5) on
+# the head's addresses, which the security group keeps closed from outside. Reach
+# them through SSH (`ray dashboard`, or ssh -L).
 cluster_name: legbots
 
 max_workers: 8              # worker nodes at most
