@@ -161,7 +161,9 @@ def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int |
                                             if var not in os.environ}}
     os.environ.update(session_env)
     try:
-        info = ray.init(num_cpus=num_cpus, include_dashboard=dashboard,
+        # address="local": a new cluster, even when `ray start` left one on this machine
+        # (without it ray.init attaches to the cluster /tmp/ray/ray_current_cluster names)
+        info = ray.init(address="local", num_cpus=num_cpus, include_dashboard=dashboard,
                         dashboard_host="127.0.0.1", dashboard_port=dashboard_port,
                         namespace=NAMESPACE, log_to_driver=False, configure_logging=False,
                         _node_ip_address=None if node_ip in services.LOOPBACK_HOSTS else node_ip)

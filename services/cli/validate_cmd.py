@@ -11,7 +11,7 @@ from rich.markup import escape
 
 from components import corpus
 from legbots_core.errors import LegbotsError
-from legbots_core.experiment.binding import SearchSpace, bind
+from legbots_core.experiment.binding import SearchSpace
 from legbots_core.experiment.campaign import Run, load_runs
 from legbots_core.experiment.model import (
     BudgetSection,
@@ -20,11 +20,12 @@ from legbots_core.experiment.model import (
     simulation_dict,
     to_dict,
 )
-from legbots_core.experiment.reader import ExperimentError, InvalidValueError
+from legbots_core.experiment.reader import InvalidValueError
 from legbots_core.robot import RobotSpec
 from legbots_core.sim.selfcheck import CHECK_PITCH_MM, FIX_HINT, SelfCheck, self_check
 from legbots_core.solid import CompileSettings
 from legbots_core.strategy.bipop import default_popsize
+from services.campaign.prepare import check_run
 from services.cli.common import USER_ERROR, console, err_console, print_error
 
 FilesArg = Annotated[list[Path], typer.Argument(
@@ -37,31 +38,6 @@ def _budget(b: BudgetSection) -> str:
     parts += [f"at most {b.evaluation_timeout_s:g} s per evaluation"] \
         if b.evaluation_timeout_s is not None else []
     return ", ".join(parts)
-
-
-def check_run(run: Run, robots: dict[str, tuple[RobotSpec, int]]) -> tuple[SearchSpace, int]:
-    """Load the run's robot (cached in ``robots``) and bind the experiment to it.
-
-    Returns:
-        (search space, number of legs).
-
-    Raises:
-        ExperimentError: the robot cannot be loaded or the experiment does not fit it.
-    """
-    exp = run.experiment
-    if exp.robot.ref not in robots:
-        try:
-            spec = corpus.load(exp.robot.ref)
-            robots[exp.robot.ref] = (spec, corpus.counts(spec)[0])
-        except LegbotsError as e:
-            raise run.context.error(InvalidValueError, run.robot_key, str(e)) from None
-    spec, legs = robots[exp.robot.ref]
-    try:
-        return bind(exp, spec, legs, run.context), legs
-    except ExperimentError as e:
-        if not run.robot_key.startswith("campaign."):
-            raise
-        raise type(e)(e.source, e.key, f"{e.reason} (in run {exp.name})", e.line) from None
 
 
 Checks = dict[str, SelfCheck]

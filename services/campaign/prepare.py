@@ -1,0 +1,303 @@
+"""Preparing runs, without Ray: the options, outcomes and reporter of a submission, and
+the checks before a run (:func:`check_run`, shared with ``legbots validate``; the
+ledger's chain and robot file of a resumed run; a finished run answered from its
+ledger). See :mod:`services.campaign` for the phases.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shlex
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
+
+from components import corpus
+from legbots_core.errors import LegbotsError
+from legbots_core.experiment.binding import SearchSpace, bind, strategy_settings
+from legbots_core.experiment.campaign import Run
+from legbots_core.experiment.model import Experiment, run_id, to_dict
+from legbots_core.experiment.reader import ExperimentError, InvalidValueError
+from legbots_core.robot import RobotSpec
+from legbots_core.robot.spec import spec_digest
+from legbots_core.strategy.settings import StrategySettings
+from services.runs import RunSummary, run_status, summarize
+from store import ledger as ledgers
+from store.roots import FsspecRoot, LocalRoot, open_root
+
+if TYPE_CHECKING:  # the coordinator (and pycma) load only when a run is executed
+    from services.coordinator import Progress
+
+Root = LocalRoot | FsspecRoot
+
+
+@dataclass(frozen=True)
+class Options:
+    """How to run (the options of ``legbots submit``).
+
+    Attributes:
+        store: store root (None: the experiment's, else ``$LEGBOTS_STORE`` or the default).
+        restart: start afresh instead of resuming (the ledger is removed).
+        repair_ledger: resume a ledger whose chain does not hold from the records before
+            the first bad one.
+        workers: evaluator actors (None: the experiment's).
+        dashboard: start the embedded Ray's dashboard.
+        dashboard_port: its port (None: 8265 when free, else a free one).
+        stream: zenoh endpoint for viewers (None: the environment's, then the experiment's).
+    """
+
+    store: str | None = None
+    restart: bool = False
+    repair_ledger: bool = False
+    workers: int | None = None
+    dashboard: bool = True
+    dashboard_port: int | None = None
+    stream: str | None = None
+
+
+ProgressFn = Callable[["Progress"], None]
+
+
+class Reporter(Protocol):
+    """Where orchestration tells the user what happens."""
+
+    def note(self, text: str) -> None:
+        """One line of plain text (a command in it must not be wrapped)."""
+
+    def watch(self, run_id: str, max_evaluations: int | None
+              ) -> AbstractContextManager[ProgressFn]:
+        """The progress display of one run while it runs: entered before the coordinator
+        starts, called with each progress, left when the run stops."""
+
+
+class SilentReporter:
+    """A reporter that shows nothing (tests, benchmarks, programs)."""
+
+    def __init__(self) -> None:
+        self.notes: list[str] = []
+
+    def note(self, text: str) -> None:
+        """Keep the line (in :attr:`notes`)."""
+        self.notes.append(text)
+
+    @contextmanager
+    def watch(self, run_id: str, max_evaluations: int | None) -> Iterator[ProgressFn]:
+        """No display."""
+        yield lambda p: None
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a run ended (or stood, when it had finished already).
+
+    Attributes:
+        run_id: the run.
+        run_dir: its ledger's directory (or object prefix).
+        store_flag: `` --store ROOT`` for follow-up commands ('' for the default store).
+        best_score: the best score (inf: none).
+        best_terms: the best's score terms.
+        best_candidate: the best's candidate id.
+        evaluations: evaluations the strategy was told.
+        finished: the strategy finished.
+        interrupted: stopped by Ctrl-C at a resumable point.
+        resubmitted: finished before this submission (nothing was evaluated).
+    """
+
+    run_id: str
+    run_dir: str
+    store_flag: str
+    best_score: float
+    best_terms: dict[str, float] = field(default_factory=dict)
+    best_candidate: str = ""
+    evaluations: int = 0
+    finished: bool = False
+    interrupted: bool = False
+    resubmitted: bool = False
+
+
+class StartupInterrupted(Exception):
+    """Ctrl-C before the run started (while Ray was starting): nothing was evaluated."""
+
+
+def check_run(run: Run, robots: dict[str, tuple[RobotSpec, int]]) -> tuple[SearchSpace, int]:
+    """Load the run's robot (cached in ``robots``) and bind the experiment to it.
+
+    Returns:
+        (search space, number of legs).
+
+    Raises:
+        ExperimentError: the robot cannot be loaded or the experiment does not fit it.
+    """
+    exp = run.experiment
+    if exp.robot.ref not in robots:
+        try:
+            spec = corpus.load(exp.robot.ref)
+            robots[exp.robot.ref] = (spec, corpus.counts(spec)[0])
+        except LegbotsError as e:
+            raise run.context.error(InvalidValueError, run.robot_key, str(e)) from None
+    spec, legs = robots[exp.robot.ref]
+    try:
+        return bind(exp, spec, legs, run.context), legs
+    except ExperimentError as e:
+        if not run.robot_key.startswith("campaign."):
+            raise
+        raise type(e)(e.source, e.key, f"{e.reason} (in run {exp.name})", e.line) from None
+
+
+def store_root(store: str | None, exp: Experiment) -> Root:
+    """The root holding artifacts and run ledgers (a directory is created)."""
+    root = open_root(store or exp.store_root)
+    if root.local is not None:
+        root.local.mkdir(parents=True, exist_ok=True)
+    return root
+
+
+def store_flag(root: Root) -> str:
+    """`` --store ROOT`` for the follow-up commands printed, unless ``root`` is the one
+    they open without it (``$LEGBOTS_STORE`` or the default)."""
+    return "" if root.url == open_root(None).url else f" --store {shlex.quote(root.url)}"
+
+
+def workers_of(exp: Experiment, override: int | None) -> int:
+    """Evaluator actors for ``exp``: ``override``, else the experiment's (``auto``: the
+    machine's CPUs)."""
+    if override is not None:
+        return max(1, override)
+    if exp.workers == "auto":
+        return max(1, os.cpu_count() or 1)
+    return int(exp.workers)
+
+
+def check_ledger(root: Root, rid: str, repair: bool, reporter: Reporter) -> None:
+    """Resume only from a ledger whose chain holds: refuse, or (``repair``) cut it back.
+
+    Repairing copies the whole ledger aside and keeps the records before the first one
+    that does not verify; the run goes on from there (what was cut is evaluated again).
+
+    Raises:
+        LegbotsError: the chain does not hold and ``repair`` is false (one line: the
+            ledger file and line, what is wrong, how to go on).
+    """
+    fault = ledgers.verify(root, rid).fault
+    if fault is None:
+        return
+    if not repair:
+        raise LegbotsError(f"run {rid}: ledger {fault}; resubmit with --repair-ledger to "
+                           f"resume from the {fault.seq} records before it (the ledger is "
+                           "kept aside), or with --restart")
+    with ledgers.LedgerWriter(root, rid, repair=True) as w:
+        fault, aside = w.repaired or (fault, "")
+    reporter.note(f"warning: run {rid}: ledger {fault}; resuming from the {fault.seq} "
+                  f"records before it (the whole ledger was kept as {aside})")
+
+
+def check_robot(s: RunSummary, robot: str, digest: str) -> None:
+    """Resume only with the robot file the run started with (its :func:`spec_digest`).
+
+    The run id names the robot, not what its file says: a run resumed after the file
+    changed would mix two robots in one ledger and one search. A ledger from before
+    runs recorded the digest is resumed as it is.
+
+    Raises:
+        LegbotsError: the run recorded another digest.
+    """
+    recorded = s.meta.get("robot_digest")
+    if recorded is not None and recorded != digest:
+        raise LegbotsError(f"run {s.run_id}: robot {robot}'s file changed since the run started "
+                           f"(parameters, nodes or default gait: digest {digest[:12]}, the "
+                           f"run has {str(recorded)[:12]}); resuming would mix two robots: "
+                           "submit with --restart to start it afresh, or give the experiment "
+                           "another name to keep both")
+
+
+def finished_outcome(s: RunSummary, root: Root, run_path: str) -> Outcome | None:
+    """The outcome of a finished run, from its ledger (None if the run is not finished).
+
+    The run id holds the budget, so a finished run has nothing left to evaluate:
+    submitting it again gives its result without starting Ray.
+    """
+    if s.status != "finished":
+        return None
+    best = s.best or {}
+    return Outcome(s.run_id, str(run_path), store_flag(root), best.get("score", math.inf),
+                   best.get("terms") or {}, best.get("candidate_id", ""), s.evaluations,
+                   finished=True, resubmitted=True)
+
+
+@dataclass(frozen=True)
+class Prepared:
+    """A run checked and ready to execute (what :func:`execute` needs).
+
+    Attributes:
+        run: the run of the file.
+        run_id: its id.
+        root: the store root of its ledger and artifacts.
+        run_path: its ledger's directory (or object prefix).
+        resumed: its ledger existed (the coordinator resumes from it).
+        space: the search space.
+        settings: the strategy settings.
+        robot_digest: the robot file's digest (recorded in the ledger's first record).
+        workers: evaluator actors asked for.
+    """
+
+    run: Run
+    run_id: str
+    root: Root
+    run_path: str
+    resumed: bool
+    space: SearchSpace
+    settings: StrategySettings
+    robot_digest: str
+    workers: int
+
+    @property
+    def experiment(self) -> Experiment:
+        """The run's experiment."""
+        return self.run.experiment
+
+    def meta(self) -> dict[str, Any]:
+        """The ledger's first record (after the coordinator's own fields)."""
+        space, exp = self.space, self.experiment
+        return {"experiment": to_dict(exp), "source": exp.source,
+                "robot_digest": self.robot_digest,
+                "robot_params": list(space.morphology.names)
+                + [n for n, _ in space.morphology_fixed]}
+
+
+def prepare(run: Run, options: Options, reporter: Reporter,
+            robots: dict[str, tuple[RobotSpec, int]] | None = None) -> Prepared | Outcome:
+    """Check one run and its ledger, without Ray: what to execute, or the outcome of a
+    run that had finished already.
+
+    Raises:
+        LegbotsError: the experiment does not fit its robot, a ``--restart`` of a run
+            that is running, a ledger that does not verify (without ``repair_ledger``),
+            a robot file changed since the run started.
+    """
+    exp = run.experiment
+    robots = {} if robots is None else robots
+    space, _ = check_run(run, robots)
+    robot_digest = spec_digest(robots[exp.robot.ref][0])
+    settings = strategy_settings(exp, space)
+    rid = run_id(exp)
+    root = store_root(options.store, exp)
+    run_path = ledgers.describe(root, rid)
+    if options.restart and ledgers.exists(root, rid):
+        if run_status(root, rid) == "running":
+            raise LegbotsError(f"run {rid} is running (its ledger is locked): stop it "
+                               "before --restart")
+        ledgers.remove(root, rid)
+    resumed = ledgers.exists(root, rid)
+    if resumed:
+        check_ledger(root, rid, options.repair_ledger, reporter)
+        summary = summarize(root, rid)  # the ledger, read once for both checks
+        check_robot(summary, exp.robot.ref, robot_digest)
+        done = finished_outcome(summary, root, run_path)
+        if done is not None:  # no Ray to start: the ledger has the result
+            reporter.note(f"run {rid} (resumed): finished already, nothing to evaluate; "
+                          "its ledger holds the result")
+            return done
+    return Prepared(run, rid, root, run_path, resumed, space, settings, robot_digest,
+                    workers_of(exp, options.workers))
