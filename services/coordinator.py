@@ -146,6 +146,17 @@ class Progress:
         return max(0, self.max_evaluations - self.evaluations) / self.evals_per_s
 
 
+def budget_changes(records: tuple[dict[str, Any], ...]) -> list[tuple[int, int]]:
+    """(generations told, evaluation budget before) of each continuation of the run, in
+    order: the ``continues`` field of its ``run`` records (``legbots submit --continue``)."""
+    out = []
+    for r in records:
+        c = r.get("continues") if r.get("type") == "run" else None
+        if isinstance(c, Mapping):
+            out.append((int(c["generations"]), int(c["max_evaluations"])))
+    return out
+
+
 def rebuild_strategy(settings: StrategySettings, problem: Problem,
                      records: tuple[dict[str, Any], ...]) -> Strategy:
     """The strategy after the run's recorded generations, from the ledger alone.
@@ -154,7 +165,8 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
     deterministic) and is told the value the run told it: the penalized score of the
     candidate's own evaluation record, else of the record its memo key was served from
     (as :meth:`Coordinator.run` takes them). One ``generation`` record is written after
-    each tell, so their count is the number of tells to replay.
+    each tell, so their count is the number of tells to replay. A continued run starts
+    from its first budget and has it raised where the ledger says (:func:`budget_changes`).
 
     Raises:
         CheckpointError: a candidate of a recorded generation has no evaluation in the
@@ -163,8 +175,19 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
     evals = [EvalRecord.from_ledger(r) for r in records if r.get("type") == "evaluation"]
     by_id = {r.candidate_id: r for r in evals}
     memo = {r.memo_key: r for r in evals if r.memo_key}
-    strategy = Strategy(settings)
-    for g in range(sum(r.get("type") == "generation" for r in records)):
+    changes = budget_changes(records)
+    budgets = [b for _, b in changes[1:]] + [settings.max_evaluations]
+    strategy = Strategy(replace(settings, max_evaluations=changes[0][1]) if changes
+                        else settings)
+    told = sum(r.get("type") == "generation" for r in records)
+    for g in range(told + 1):
+        while changes and changes[0][0] == g:
+            changes.pop(0)
+            budget = budgets.pop(0)
+            assert budget is not None
+            strategy.extend_budget(budget)
+        if g == told:
+            break
         if strategy.finished:
             raise CheckpointError(f"the ledger records more generations than the strategy "
                                   f"asks ({g} asked): it cannot be rebuilt")
@@ -177,6 +200,40 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
             values[c.id] = rec.told
         strategy.tell(values)
     return strategy
+
+
+def restore_strategy(root: LedgerRoot, run_id: str, settings: StrategySettings,
+                     problem: Problem, records: tuple[dict[str, Any], ...]
+                     ) -> tuple[Strategy | None, str | None]:
+    """The strategy of the run's last checkpoint, rebuilt from the ledger
+    (:func:`rebuild_strategy`) if its blob is missing or corrupt or was never written
+    after a recorded generation; None for a run not begun.
+
+    Returns:
+        (the strategy or None, why it was rebuilt or None).
+    """
+    generations = sum(r.get("type") == "generation" for r in records)
+    try:
+        blob = ledgers.load_checkpoint(root, run_id, "strategy", records)
+    except CheckpointError as e:
+        reason = str(e)
+    else:
+        if blob is not None:
+            return Strategy.restore(blob, expected=settings), None
+        if generations == 0:
+            return None, None
+        reason = f"run {run_id!r}: no strategy checkpoint after {generations} generations"
+    strategy = rebuild_strategy(settings, problem, records)
+    log.warning("%s: strategy rebuilt from the %d generations of the ledger", reason,
+                generations)
+    return strategy, reason
+
+
+def run_record(run_id: str, problem: Problem, meta: Mapping[str, Any]) -> dict[str, Any]:
+    """The fields of a ledger's ``run`` record: what the run is (for ``legbots runs``,
+    ``best``, ``replay``), ``meta`` last."""
+    return {"run_id": run_id, "robot": problem.robot, "task": problem.task,
+            "dimension": problem.dimension, "code_version": CODE_VERSION, **meta}
 
 
 class Coordinator:
@@ -230,7 +287,7 @@ class Coordinator:
                     memo[r["memo_key"]] = EvalRecord.from_ledger(r)
                     written[r["memo_key"]] = r
                 generations += r.get("type") == "generation"
-            strategy = self._checkpointed(got.records, generations)
+            strategy = self._checkpointed(got.records)
         strategy = strategy or Strategy(self.settings)
         for key, rec in memo.items():
             self._track_best(rec, functools.partial(self._request_dict, written[key]))
@@ -238,24 +295,10 @@ class Coordinator:
         self.progress.evaluations = strategy.status.evaluations
         return strategy, memo
 
-    def _checkpointed(self, records: tuple[dict[str, Any], ...],
-                      generations: int) -> Strategy | None:
-        """The strategy of the last checkpoint, rebuilt if its blob is missing or corrupt
-        (or was never written after a recorded generation); None for a run not begun."""
-        try:
-            blob = ledgers.load_checkpoint(self.root, self.run_id, "strategy", records)
-        except CheckpointError as e:
-            reason = str(e)
-        else:
-            if blob is not None:
-                return Strategy.restore(blob, expected=self.settings)
-            if generations == 0:
-                return None
-            reason = f"run {self.run_id!r}: no strategy checkpoint after {generations} generations"
-        strategy = rebuild_strategy(self.settings, self.problem, records)
-        log.warning("%s: strategy rebuilt from the %d generations of the ledger", reason,
-                    generations)
-        self.rebuilt = reason
+    def _checkpointed(self, records: tuple[dict[str, Any], ...]) -> Strategy | None:
+        """The strategy of the last checkpoint (see :func:`restore_strategy`)."""
+        strategy, self.rebuilt = restore_strategy(self.root, self.run_id, self.settings,
+                                                  self.problem, records)
         return strategy
 
     def _request_dict(self, rec: Mapping[str, Any]) -> dict[str, Any]:
@@ -281,9 +324,7 @@ class Coordinator:
         p = self.progress
         with ledgers.LedgerWriter(self.root, self.run_id) as log:
             if log.seq == 0:  # a new ledger: what the run is, for `legbots runs` and `best`
-                log.append("run", {"run_id": self.run_id, "robot": self.problem.robot,
-                                   "task": self.problem.task, "dimension": self.problem.dimension,
-                                   "code_version": CODE_VERSION, **self.meta})
+                log.append("run", run_record(self.run_id, self.problem, self.meta))
             pr = self.problem  # what `legbots replay` needs to re-simulate an evaluation
             log.append("problem", {"robot": pr.robot, "task": pr.task, "duration_s": pr.duration_s,
                                    "simulation": dict(pr.simulation), "seed": pr.seed})

@@ -23,7 +23,7 @@ class RunSummary:
         evaluations: evaluations recorded.
         generations: generations told.
         best: the best evaluation record, or None.
-        meta: the run's first record (experiment, robot, task).
+        meta: the run's ``run`` record (experiment, robot, task; a continued run's last).
         failures: evaluations whose status was not ok.
         history: every generation's statistics, in order.
         fault: where and why the ledger's digest chain does not hold (None if it does);
@@ -101,9 +101,12 @@ def summarize(root: LedgerRoot, run_id: str) -> RunSummary:
     recs = got.records if got.fault is None else ledgers.read(root, run_id).records
     evals = [r for r in recs if r.get("type") == "evaluation"]
     gens = [r for r in recs if r.get("type") == "generation"]
-    meta = next((r for r in recs if r.get("type") == "run"), None) \
-        or next((r for r in recs if r.get("type") == "problem"), {})
-    finished = any(r.get("type") == "finished" for r in recs)
+    # A continued run (``legbots submit --continue``) has a ``run`` record for each
+    # budget: the last says what the run is now, and only a ``finished`` after it counts.
+    starts = [i for i, r in enumerate(recs) if r.get("type") == "run"]
+    meta = recs[starts[-1]] if starts \
+        else next((r for r in recs if r.get("type") == "problem"), {})
+    finished = any(r.get("type") == "finished" for r in recs[starts[-1] if starts else 0:])
     scored = [r for r in evals if _scored(r)]
     best = min(scored, key=lambda r: r["score"]) if scored else None
     status = ("finished" if finished else

@@ -269,3 +269,12 @@ def digest(e: Experiment) -> str:
 def run_id(e: Experiment) -> str:
     """``<name>-<first 12 hex digits of the digest>``: the same experiment, the same run."""
     return f"{e.name}-{digest(e)[:12]}"
+
+
+def lineage(e: Experiment) -> str:
+    """sha256 (hex) of :func:`identity` without the evaluation budget: the experiments
+    that differ from ``e`` in ``budget.max_evaluations`` alone share it (a run of one of
+    them can be continued as a run of another, ``legbots submit --continue``)."""
+    d = identity(e)
+    d["budget"].pop("max_evaluations", None)
+    return hashlib.sha256(canonical_json(d).encode()).hexdigest()

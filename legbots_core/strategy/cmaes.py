@@ -52,7 +52,7 @@ import pickle
 import re
 import warnings
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Final
 
 import numpy as np
@@ -66,6 +66,7 @@ from legbots_core.strategy.bipop import (
     first_run,
     next_run,
     random_x0,
+    regime_totals,
 )
 from legbots_core.strategy.settings import (
     Candidate,
@@ -433,6 +434,64 @@ class Strategy:
         self._closing = None
         if self._plan is not None:  # once finished, the last run's ES stays for inspection
             self._es = self._new_es(self._plan)
+
+    def extend_budget(self, max_evaluations: int) -> None:
+        """Raise the global evaluation budget to ``max_evaluations`` (a run continued).
+
+        The current run's budget grows by the evaluations added (a small run's no further
+        than its share of the BIPOP schedule), and a run closing only because its budget
+        ran out is not closed. A finished strategy whose last run was ended by the budget
+        alone takes that run up again where it stopped (its CMA-ES state, its generation
+        count: candidate ids are never reused); otherwise it asks the schedule for its
+        next run with the larger budget, and stays finished when its restarts are used up
+        or the added budget cannot pay for a generation. What follows is deterministic
+        but not what the larger budget would have given from the start: the ended run's
+        closing generation (its mean, and the samples the last evaluations bought) was
+        evaluated, and is not told to the CMA-ES.
+
+        Raises:
+            StrategyError: a budget that is not larger, or a strategy with a generation
+                asked and not told.
+        """
+        old = self._settings.max_evaluations
+        if old is None or max_evaluations <= old:
+            raise StrategyError(f"the budget can only grow: {old} -> {max_evaluations}")
+        if self._pending is not None:
+            raise StrategyError("a generation is pending: tell it before extending the budget")
+        self._settings = replace(self._settings, max_evaluations=max_evaluations)
+        self._params = _schedule_params(self._settings)
+        if self._plan is None:
+            last = self._runs[-1]
+            if last.stop != ("budget",):
+                self._plan = next_run(self._params, self._runs)
+                if self._plan is not None:
+                    self._es = self._new_es(self._plan)
+                return
+            self._reopen(last)  # the budget alone ended it: its CMA-ES goes on
+        plan = self._plan
+        assert plan is not None
+        if plan.budget is not None:  # the remaining global budget, or a small run's share
+            budget = plan.budget + max_evaluations - old
+            if plan.regime == "small":  # its natural share caps it (Hansen 2009)
+                larges = [r for r in self._runs if r.plan.regime == "large"]
+                small_total, large_total = regime_totals(self._runs)
+                budget = min(budget, larges[-1].evaluations // 2, large_total - small_total)
+            self._plan = replace(plan, budget=budget)
+        if self._closing == ("budget",):
+            self._closing = None
+
+    def _reopen(self, last: RunRecord) -> None:
+        """Make ``last`` (the run a finished strategy ended by its budget alone, whose ES
+        is still there) the current run again, as it stood when it ended."""
+        es = self._es
+        opening = 1 if self._settings.elitism else 0  # x0, told with the first generation
+        closed = last.evaluations > es.countiter * last.plan.popsize + opening
+        self._runs = self._runs[:-1]
+        self._plan = last.plan
+        self._generation = int(es.countiter) + closed  # candidate ids go on, never reused
+        self._run_evals, self._run_best = last.evaluations, last.best_f
+        self._run_flat, self._wide_flat = last.flat_generations, 0
+        self._closing = None
 
     # ------------------------------------------------------------ checkpoints
     def checkpoint(self) -> bytes:

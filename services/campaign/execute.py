@@ -7,7 +7,6 @@ run before anything here starts.
 from __future__ import annotations
 
 from legbots_core.experiment.campaign import Run
-from legbots_core.experiment.model import simulation_dict
 from services import actors, streaming
 from services.campaign.prepare import (
     Options,
@@ -18,14 +17,7 @@ from services.campaign.prepare import (
     prepare,
     store_flag,
 )
-from services.coordinator import Coordinator, Problem, Progress
-
-
-def problem_of(pr: Prepared) -> Problem:
-    """The search space and request template of a prepared run."""
-    exp = pr.experiment
-    return Problem(exp.robot.ref, pr.space, exp.task.name, exp.task.duration_s,
-                   simulation_dict(exp.simulation), exp.seed)
+from services.coordinator import Coordinator, Progress
 
 
 def run_local(run: Run, options: Options, reporter: Reporter) -> Outcome:
@@ -81,7 +73,7 @@ def execute(pr: Prepared, rt: actors.Runtime, options: Options, reporter: Report
                 if live is not None:
                     live.progress(p)
 
-            coord = Coordinator(rid, problem_of(pr), pr.settings, pool, root, exp.budget.max_wall_s,
+            coord = Coordinator(rid, pr.problem, pr.settings, pool, root, exp.budget.max_wall_s,
                                 on_progress=on_progress, meta=pr.meta())
             strategy = coord.run()
     except KeyboardInterrupt:

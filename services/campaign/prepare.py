@@ -1,7 +1,8 @@
 """Preparing runs, without Ray: the options, outcomes and reporter of a submission, and
-the checks before a run (:func:`check_run`, shared with ``legbots validate``; the
-ledger's chain and robot file of a resumed run; a finished run answered from its
-ledger). See :mod:`services.campaign` for the phases.
+the checks before a run (the experiment against its robot,
+:func:`services.campaign.checks.check_run`; the ledger's chain and robot file of a
+resumed run; a finished run answered from its ledger), and a finished run continued
+with a larger budget (:mod:`services.campaign.extend`). See :mod:`services.campaign` for the phases.
 """
 
 from __future__ import annotations
@@ -11,24 +12,22 @@ import os
 import shlex
 from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
 
-from components import corpus
 from legbots_core.errors import LegbotsError
-from legbots_core.experiment.binding import SearchSpace, bind, strategy_settings
+from legbots_core.experiment.binding import SearchSpace, strategy_settings
 from legbots_core.experiment.campaign import Run
-from legbots_core.experiment.model import Experiment, run_id, to_dict
-from legbots_core.experiment.reader import ExperimentError, InvalidValueError
+from legbots_core.experiment.model import Experiment, run_id, simulation_dict, to_dict
 from legbots_core.robot import RobotSpec
 from legbots_core.robot.spec import spec_digest
 from legbots_core.strategy.settings import StrategySettings
+from services.campaign.checks import check_run
+from services.campaign.extend import budget_of, continue_run, predecessor
+from services.coordinator import Problem, Progress
 from services.runs import RunSummary, run_status, summarize
 from store import ledger as ledgers
 from store.roots import FsspecRoot, LocalRoot, open_root
-
-if TYPE_CHECKING:  # the coordinator (and pycma) load only when a run is executed
-    from services.coordinator import Progress
 
 Root = LocalRoot | FsspecRoot
 
@@ -46,6 +45,8 @@ class Options:
         dashboard: start the embedded Ray's dashboard.
         dashboard_port: its port (None: 8265 when free, else a free one).
         stream: zenoh endpoint for viewers (None: the environment's, then the experiment's).
+        extend: a run not begun continues the run of the same experiment with a smaller
+            budget (``--continue``, :mod:`services.campaign.extend`).
     """
 
     store: str | None = None
@@ -55,9 +56,10 @@ class Options:
     dashboard: bool = True
     dashboard_port: int | None = None
     stream: str | None = None
+    extend: bool = False
 
 
-ProgressFn = Callable[["Progress"], None]
+ProgressFn = Callable[[Progress], None]
 
 
 class Reporter(Protocol):
@@ -119,31 +121,6 @@ class Outcome:
 
 class StartupInterrupted(Exception):
     """Ctrl-C before the run started (while Ray was starting): nothing was evaluated."""
-
-
-def check_run(run: Run, robots: dict[str, tuple[RobotSpec, int]]) -> tuple[SearchSpace, int]:
-    """Load the run's robot (cached in ``robots``) and bind the experiment to it.
-
-    Returns:
-        (search space, number of legs).
-
-    Raises:
-        ExperimentError: the robot cannot be loaded or the experiment does not fit it.
-    """
-    exp = run.experiment
-    if exp.robot.ref not in robots:
-        try:
-            spec = corpus.load(exp.robot.ref)
-            robots[exp.robot.ref] = (spec, corpus.counts(spec)[0])
-        except LegbotsError as e:
-            raise run.context.error(InvalidValueError, run.robot_key, str(e)) from None
-    spec, legs = robots[exp.robot.ref]
-    try:
-        return bind(exp, spec, legs, run.context), legs
-    except ExperimentError as e:
-        if not run.robot_key.startswith("campaign."):
-            raise
-        raise type(e)(e.source, e.key, f"{e.reason} (in run {exp.name})", e.line) from None
 
 
 def store_root(store: str | None, exp: Experiment) -> Root:
@@ -253,6 +230,13 @@ class Prepared:
     workers: int
 
     @property
+    def problem(self) -> Problem:
+        """The search space and request template."""
+        exp = self.experiment
+        return Problem(exp.robot.ref, self.space, exp.task.name, exp.task.duration_s,
+                       simulation_dict(exp.simulation), exp.seed)
+
+    @property
     def experiment(self) -> Experiment:
         """The run's experiment."""
         return self.run.experiment
@@ -299,5 +283,28 @@ def prepare(run: Run, options: Options, reporter: Reporter,
             reporter.note(f"run {rid} (resumed): finished already, nothing to evaluate; "
                           "its ledger holds the result")
             return done
-    return Prepared(run, rid, root, run_path, resumed, space, settings, robot_digest,
-                    workers_of(exp, options.workers))
+    prepared = Prepared(run, rid, root, run_path, resumed, space, settings, robot_digest,
+                        workers_of(exp, options.workers))
+    if not resumed:
+        old = predecessor(root, exp, rid)
+        if old is not None and options.extend:
+            check_robot(old, exp.robot.ref, robot_digest)
+            budget = budget_of(old)
+            assert budget is not None  # predecessor() found it
+            rebuilt = continue_run(root, old.run_id, budget, rid, settings, prepared.problem,
+                                   prepared.meta())
+            if rebuilt is not None:
+                reporter.note(f"note: {rebuilt}: the strategy was rebuilt from the ledger")
+            reporter.note(f"run {rid} continues run {old.run_id}: its {old.evaluations} "
+                          f"evaluations (budget {budget}) and its strategy, up to "
+                          f"{exp.budget.max_evaluations} evaluations")
+            return replace(prepared, resumed=True)
+        if old is not None:
+            reporter.note(f"note: run {old.run_id} is this experiment with a budget of "
+                          f"{budget_of(old)} evaluations; `legbots submit {exp.source} "
+                          f"--continue{store_flag(root)}` would go on from it instead")
+        elif options.extend:
+            raise LegbotsError(f"--continue: no run of experiment {exp.name!r} with a smaller "
+                               f"budget.max_evaluations (and otherwise the same) in "
+                               f"{root.url}; `legbots runs` lists the runs")
+    return prepared

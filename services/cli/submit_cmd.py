@@ -21,7 +21,8 @@ from legbots_core.experiment.campaign import load_runs
 from legbots_core.experiment.model import run_id
 from services import actors
 from services.campaign import execute, prepare
-from services.campaign.prepare import Options, Outcome, StartupInterrupted, check_run
+from services.campaign.checks import check_run
+from services.campaign.prepare import Options, Outcome, StartupInterrupted
 from services.cli.common import StoreOpt, console, err_console, user_errors
 from services.progress import Display, PlainProgress
 from services.quantities import physical
@@ -78,6 +79,10 @@ def submit(
     ] = None,
     restart: Annotated[bool, typer.Option(
         "--restart", help="Start afresh instead of resuming.")] = False,
+    extend: Annotated[bool, typer.Option(
+        "--continue", help="Continue the run of this experiment with a smaller "
+        "budget.max_evaluations (its ledger and strategy; that run stays as it is) instead "
+        "of starting afresh; a run begun already is resumed.")] = False,
     repair_ledger: Annotated[bool, typer.Option(
         "--repair-ledger", help="Resume a run whose ledger does not verify from the records "
         "before the first bad one (the ledger is kept aside as ledger.jsonl.corrupt-N).")
@@ -108,6 +113,8 @@ def submit(
             args.append("--restart")
         if repair_ledger:
             args.append("--repair-ledger")
+        if extend:
+            args.append("--continue")
         if store:
             args += ["--store", store]
         if workers is not None:
@@ -120,7 +127,7 @@ def submit(
                       highlight=False)
         return
     options = Options(store, restart, repair_ledger, workers, not no_dashboard,
-                      dashboard_port or None, stream)
+                      dashboard_port or None, stream, extend)
     reporter = TerminalReporter(quiet)
     for run in runs:
         try:

@@ -25,7 +25,7 @@ from legbots_core.robot import RobotSpec
 from legbots_core.sim.selfcheck import CHECK_PITCH_MM, FIX_HINT, SelfCheck, self_check
 from legbots_core.solid import CompileSettings
 from legbots_core.strategy.bipop import default_popsize
-from services.campaign.prepare import check_run
+from services.campaign.checks import check_run
 from services.cli.common import USER_ERROR, console, err_console, print_error
 
 FilesArg = Annotated[list[Path], typer.Argument(

@@ -30,7 +30,7 @@ from legbots_core.experiment.binding import strategy_settings
 from legbots_core.experiment.campaign import parse_runs
 from legbots_core.experiment.model import run_id, simulation_dict
 from services import actors
-from services.campaign.prepare import check_run
+from services.campaign.checks import check_run
 from services.coordinator import Coordinator, Problem
 from services.evaluation import EvalRecord, EvalRequest, WorkerContext, evaluate_request
 from tests.benchmarks.common import write

@@ -520,3 +520,50 @@ def test_the_package_serves_the_one_modules_names_and_left_nothing_at_the_old_pa
         assert getattr(package, name) is getattr(cmaes, name)
     core = Path(package.__file__).parents[1]
     assert not [p.name for p in core.glob("strategy*.py")]
+
+
+# ------------------------------------------------------- a larger budget (--continue)
+
+
+@pytest.mark.parametrize("budget", [57, 60])  # ended at once (57) / after a closing generation
+def test_a_run_ended_by_its_budget_goes_on_where_it_stopped_when_the_budget_grows(
+        budget: int) -> None:
+    s = Strategy(settings(restarts=0, max_evaluations=budget))
+    before = run_to_end(s, sphere)
+    assert s.finished and s.runs[-1].stop == ("budget",)
+    blob = s.checkpoint()
+    a = Strategy.restore(blob)
+    a.extend_budget(150)
+    assert not a.finished
+    more = run_to_end(a, sphere)
+    gens = [int(ID.match(i).group(3)) for i, _ in before]  # type: ignore[union-attr]
+    new_gens = [int(ID.match(i).group(3)) for i, _ in more]  # type: ignore[union-attr]
+    assert new_gens[0] == max(gens) + 1 and not {i for i, _ in more} & {i for i, _ in before}
+    assert {ID.match(i).group(1) for i, _ in more} == {"000"}  # type: ignore[union-attr]
+    assert budget < a.status.evaluations <= 150
+    assert a.status.best_f <= s.status.best_f
+    b = Strategy.restore(blob)  # deterministic: the same extension asks the same
+    b.extend_budget(150)
+    assert run_to_end(b, sphere) == more and b.status == a.status
+
+
+def test_a_run_under_way_gets_the_added_evaluations() -> None:
+    s = Strategy(settings(restarts=0, max_evaluations=60))
+    step(s, sphere)
+    s.extend_budget(150)
+    run_to_end(s, sphere)
+    assert 60 < s.status.evaluations <= 150
+
+
+def test_a_finished_strategy_with_its_restarts_used_stays_finished() -> None:
+    s = Strategy(settings(restarts=1, max_evaluations=100000, tolfun=1e-1, tolx=1e-1))
+    run_to_end(s, sphere)
+    assert s.finished and s.runs[-1].stop != ("budget",)
+    s.extend_budget(200000)
+    assert s.finished
+
+
+def test_the_budget_only_grows() -> None:
+    s = Strategy(settings(max_evaluations=60))
+    with pytest.raises(LegbotsError, match="only grow"):
+        s.extend_budget(60)

@@ -89,3 +89,42 @@ def test_a_run_is_not_resumed_after_its_robot_file_changed(ray_cluster: Any, tmp
     assert code == 2, out
     assert "file changed since the run started" in out and "--restart" in out
     assert "Traceback" not in out
+
+
+@pytest.mark.slow
+def test_a_finished_run_continues_with_a_larger_budget_keeping_its_ledger(
+        ray_cluster: Any, tmp_path: Path, tiny_experiment: Path) -> None:
+    from store import ledger as ledgers
+
+    store = tmp_path / "store"
+    args = ("--store", str(store), "--quiet", "--no-dashboard")
+    code, out = run("submit", str(tiny_experiment), *args)
+    assert code == 0 and "15 evaluations" in out, out
+    short = out.split("legbots best ")[1].split()[0]
+    kept = (ledgers.run_dir(store, short) / ledgers.LEDGER).read_bytes()
+    bigger = tmp_path / "tiny-30.toml"
+    bigger.write_text(tiny_experiment.read_text().replace("max_evaluations = 15",
+                                                          "max_evaluations = 30"))
+    code, out = run("submit", str(bigger), *args, "--continue")
+    assert code == 0, out
+    long = out.split("legbots best ")[1].split()[0]
+    assert long != short and f"continues run {short}: its 15 evaluations" in out
+    evals = int(out.split(f"{long}: ")[1].split()[0])
+    assert 15 < evals <= 30
+    first = [r for r in ledgers.verify(store, short).records if r["type"] == "evaluation"]
+    got = ledgers.verify(store, long)
+    assert got.fault is None
+    cont = [r for r in got.records if r["type"] == "evaluation"]
+    key = ("candidate_id", "params", "scores", "status")
+    assert [[r[k] for k in key] for r in cont[:15]] == [[r[k] for k in key] for r in first]
+    assert len({r["candidate_id"] for r in cont}) == len(cont) == evals
+    assert (ledgers.run_dir(store, short) / ledgers.LEDGER).read_bytes() == kept  # untouched
+    code, out = run("submit", str(bigger), *args)  # the continued run is that file's run
+    assert code == 0 and "finished already" in out and f"{evals} evaluations" in out, out
+    code, out = run("runs", "--store", str(store))
+    assert code == 0 and short in out and long in out
+    # a run of its own file, not begun, with --continue and nothing to continue: exit 2
+    other = tmp_path / "other.toml"
+    other.write_text(bigger.read_text().replace('name = "tiny"', 'name = "other"'))
+    code, out = run("submit", str(other), *args, "--continue")
+    assert code == 2 and "no run of experiment 'other'" in out and "Traceback" not in out

@@ -13,8 +13,10 @@ from legbots_core.experiment.binding import bind, strategy_settings
 from legbots_core.experiment.parse import parse_experiment
 from legbots_core.robot import parse_robot
 from legbots_core.scores import Status, penalty
+from services.campaign.extend import continue_run
 from services.coordinator import Coordinator, Problem
 from services.evaluation import EvalRecord, EvalRequest
+from services.runs import summarize
 from store import ledger as ledgers
 from tests.legbots_core.test_experiment import RATIO_ROBOT
 
@@ -132,3 +134,55 @@ def test_records_round_trip_through_the_ledger_and_old_ledgers_read() -> None:
     timed_out = EvalRecord.not_run(req, Status.TIMEOUT, "too long")
     assert timed_out.score == timed_out.told == penalty(Status.TIMEOUT)
     assert timed_out.memo_key is None and timed_out.seed == req.seed
+
+
+def _r01(budget: int, pool: InProcessPool, root: Path, rid: str,
+         on_progress: Callable[[Any], None] | None = None) -> Coordinator:
+    exp = parse_experiment(R01_EXPERIMENT.replace("max_evaluations = 120",
+                                                  f"max_evaluations = {budget}"))
+    space = bind(exp, corpus.load("r01"), 4)
+    return Coordinator(rid, Problem("r01", space, seed=exp.seed), strategy_settings(exp, space),
+                       pool, root, on_progress=on_progress)
+
+
+def _score(v: Mapping[str, float]) -> float:
+    return ((v["L1"] - 50) / 100) ** 2 + ((v["L2"] - 80) / 100) ** 2
+
+
+def _evals(root: Path, rid: str) -> list[tuple[str, float]]:
+    return [(r["candidate_id"], r["score"]) for r in ledgers.verify(root, rid).records
+            if r["type"] == "evaluation"]
+
+
+def test_a_continued_run_keeps_the_ledger_and_goes_on_deterministically(tmp_path: Path) -> None:
+    roots = [tmp_path / "a", tmp_path / "b"]
+    for root in roots:
+        _r01(40, InProcessPool(_score), root, "short").run()
+    first = _evals(roots[0], "short")
+    kept = (ledgers.run_dir(roots[0], "short") / ledgers.LEDGER).read_bytes()
+    results = []
+    for k, root in enumerate(roots):
+        coord = _r01(100, InProcessPool(_score), root, "long")
+        continue_run(root, "short", 40, "long", coord.settings, coord.problem, {})
+        assert summarize(root, "long").status == "stopped"  # the copied 'finished' is old
+        if k == 1:  # interrupted, its checkpoint lost: rebuilt across the budget change
+            holder: list[Coordinator] = []
+            holder.append(_r01(100, InProcessPool(_score), root, "long",
+                               on_progress=lambda p, h=holder: p.generation >= 10 and h[0].stop()))
+            assert not holder[0].run().finished
+            rec = [r for r in ledgers.read(root, "long").records if r["type"] == "checkpoint"]
+            (ledgers.run_dir(root, "long") / "blobs"
+             / f"strategy-{rec[-1]['sha256'][:16]}.bin").unlink()
+            coord = _r01(100, InProcessPool(_score), root, "long")
+        strategy = coord.run()
+        assert k == 0 or coord.rebuilt is not None
+        results.append((_evals(root, "long"), strategy.status))
+        assert summarize(root, "long").status == "finished"
+    (evals, status), (evals_b, status_b) = results
+    assert evals[:len(first)] == first and 40 < len(evals) <= 100  # appended, not redone
+    assert len({c for c, _ in evals}) == len(evals)  # no candidate id used twice
+    assert evals == evals_b and status == status_b
+    assert (ledgers.run_dir(roots[0], "short") / ledgers.LEDGER).read_bytes() == kept
+    again = InProcessPool(lambda v: 1e9)  # resumed: finished, nothing evaluated
+    _r01(100, again, roots[0], "long").run()
+    assert again.requests == []

@@ -19,7 +19,7 @@ from legbots_core.experiment.campaign import parse_runs
 from legbots_core.experiment.model import run_id, simulation_dict
 from legbots_core.scores import Status, penalty
 from services import actors
-from services.campaign.prepare import check_run
+from services.campaign.checks import check_run
 from services.coordinator import Coordinator, Problem
 from services.evaluation import WorkerContext
 from services.runs import summarize
