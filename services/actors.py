@@ -29,7 +29,7 @@ from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import ray
 from ray._private import ray_constants
@@ -212,51 +212,65 @@ class Evaluator:
     """One worker process: one PyBullet client at a time, compiled robots kept by key."""
 
     def __init__(self, run_id: str, index: int, stream_endpoint: str | None = None,
-                 stream_rates: Mapping[str, float] | None = None) -> None:
-        self.stream = _worker_stream(stream_endpoint, run_id, index, stream_rates or {})
-        self.ctx = WorkerContext() if self.stream is None else self.stream.context
+                 stream_rates: Mapping[str, float] | None = None, announce: bool = True
+                 ) -> None:
+        self.endpoint, self.rates = stream_endpoint, dict(stream_rates or {})
+        self.streams: dict[str, WorkerStream | None] = {}  # run -> its live stream
+        self.ctx = WorkerContext()
         self.run_id, self.index = run_id, index
         self._stats_at = -math.inf  # monotonic s of the last flush of the store counters
-        tags = {"run": run_id}
         keys = ("run",)
         self.m_evals = Counter("legbots_evaluations", "Evaluations finished", keys)
         self.m_seconds = Histogram("legbots_evaluation_seconds", "Wall time of one evaluation",
                                    [0.1, 0.25, 0.5, 1, 2, 4, 8, 16, 32], keys)
         self.m_hits = Counter("legbots_robot_cache_hits", "Compiled robots reused", keys)
         self.m_misses = Counter("legbots_robot_cache_misses", "Robots compiled", keys)
-        for m in (self.m_evals, self.m_seconds, self.m_hits, self.m_misses):
-            m.set_default_tags(tags)
+        if stream_endpoint is not None and announce:  # the pool's run streams from the start
+            self._stream(run_id)
 
-    def evaluate(self, request: EvalRequest) -> EvalRecord:
-        """Run one request (see services.evaluation)."""
+    def _stream(self, run: str) -> WorkerStream | None:
+        """The live stream of ``run`` (opened once; None when no hub listens)."""
+        if run not in self.streams:
+            self.streams[run] = _worker_stream(self.endpoint, run, self.index, self.rates)
+        return self.streams[run]
+
+    def evaluate(self, request: EvalRequest, run: str | None = None,
+                 stream: bool = True) -> EvalRecord:
+        """Run one request of ``run`` (default: the pool's; see services.evaluation),
+        publishing its live frames if ``stream`` and the pool streams."""
         if os.environ.get(HANG_ENV) and request.candidate_id == os.environ[HANG_ENV]:
             time.sleep(3600.0)  # a hung step, for the pool's timeout (tests only)
-        hits, misses = self.ctx.hits, self.ctx.misses
-        if self.stream is None:
-            rec = evaluate_request(request, self.ctx)
+        run = run or self.run_id
+        live = self._stream(run) if stream and self.endpoint is not None else None
+        ctx = self.ctx if live is None else live.context
+        hits, misses = ctx.hits, ctx.misses
+        if live is None:
+            rec = evaluate_request(request, ctx)
         else:  # the wire format is JSON: the request as a dict, the outcome's summary
-            with self.stream.evaluation(request.as_dict()) as frames:
-                rec = evaluate_request(request, self.ctx, frames.on_frame)
+            with live.evaluation(request.as_dict()) as frames:
+                rec = evaluate_request(request, ctx, frames.on_frame)
                 # terms and error too: a watcher says what the robot did, or why it failed
                 frames.end({"score": rec.score, "status": rec.status.value,
                             "robot_address": rec.robot_address, "terms": dict(rec.terms),
                             "error": rec.error})
-        self.m_evals.inc()
-        self.m_seconds.observe(rec.timings_s.get("total_s", 0.0))
-        if self.ctx.hits > hits:
-            self.m_hits.inc(self.ctx.hits - hits)
-        if self.ctx.misses > misses:
-            self.m_misses.inc(self.ctx.misses - misses)
-        self._flush_stats()
+        tags = {"run": run}
+        self.m_evals.inc(tags=tags)
+        self.m_seconds.observe(rec.timings_s.get("total_s", 0.0), tags=tags)
+        if ctx.hits > hits:
+            self.m_hits.inc(ctx.hits - hits, tags=tags)
+        if ctx.misses > misses:
+            self.m_misses.inc(ctx.misses - misses, tags=tags)
+        self._flush_stats(ctx)
         return replace(rec, worker=self.index)
 
-    def _flush_stats(self, force: bool = False) -> None:
-        """Write the store counters (every STATS_EVERY_S at most, unless ``force``)."""
+    def _flush_stats(self, ctx: WorkerContext, force: bool = False) -> None:
+        """Write the store counters of ``ctx`` (every STATS_EVERY_S at most, unless
+        ``force``)."""
         now = time.monotonic()
         if force or now - self._stats_at >= STATS_EVERY_S:
             self._stats_at = now
             try:
-                self.ctx.cache.store.flush_stats()
+                ctx.cache.store.flush_stats()
             except Exception as e:  # counters are best effort: never fail an evaluation
                 logging.getLogger("legbots.actors").warning("store counters not written: %s", e)
 
@@ -265,12 +279,14 @@ class Evaluator:
         return os.getpid()
 
     def close(self) -> None:
-        """Write the store counters and close the worker's zenoh session (before the actor
+        """Write the store counters and close the worker's zenoh sessions (before the actor
         is killed)."""
-        self._flush_stats(force=True)
-        if self.stream is not None:
-            self.stream.close()
-            self.stream = None
+        self._flush_stats(self.ctx, force=True)
+        for live in self.streams.values():
+            if live is not None:
+                self._flush_stats(live.context, force=True)
+                live.close()
+        self.streams = {}
 
 
 def _worker_stream(ep: str | None, run_id: str, index: int,
@@ -319,18 +335,101 @@ def _actor_state(actor: Any) -> str | None:
     return str(info["State"]) if isinstance(info, Mapping) and "State" in info else None
 
 
+@dataclass(frozen=True)
+class Job:
+    """One evaluation for the pool: the request, the run it is for, whether to stream it.
+
+    Attributes:
+        tag: the run's id (metrics, live frames and worker events are the run's).
+        request: what to evaluate.
+        stream: publish its live frames (when the pool has a stream endpoint).
+    """
+
+    tag: str
+    request: EvalRequest
+    stream: bool = True
+
+    @property
+    def key(self) -> tuple[str, str]:
+        """(run, candidate id): unique in a pool that serves several runs."""
+        return self.tag, self.request.candidate_id
+
+
+class Feed(Protocol):
+    """Where :meth:`EvaluatorPool.serve` takes its jobs and delivers their records.
+
+    The pool calls ``take`` whenever an actor is free, ``give_back`` with a job whose call
+    was lost (to be taken again, behind the others), ``done`` once with each job's record,
+    ``event`` with each worker event (``run`` is the run of the job concerned, or of the
+    job the actor ran last; None when it ran none), and stops when ``finished``.
+    """
+
+    def take(self) -> Job | None: ...
+
+    def give_back(self, job: Job) -> None: ...
+
+    def done(self, job: Job, rec: EvalRecord) -> None: ...
+
+    def event(self, run: str | None, ev: dict[str, Any]) -> None: ...
+
+    def finished(self) -> bool: ...
+
+
+class ListFeed:
+    """The jobs of one list of requests of one run (:meth:`EvaluatorPool.run`).
+
+    Attributes:
+        out: the records by candidate id.
+    """
+
+    def __init__(self, tag: str, requests: Iterable[EvalRequest],
+                 on_result: Callable[[EvalRecord], None] | None = None,
+                 on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
+        self.queue = deque(Job(tag, r) for r in {r.candidate_id: r for r in requests}.values())
+        self.wanted = len(self.queue)
+        self.on_result, self.on_event = on_result, on_event
+        self.out: dict[str, EvalRecord] = {}
+
+    def take(self) -> Job | None:
+        """The next request in order."""
+        return self.queue.popleft() if self.queue else None
+
+    def give_back(self, job: Job) -> None:
+        """Behind the others."""
+        self.queue.append(job)
+
+    def done(self, job: Job, rec: EvalRecord) -> None:
+        """Keep the record and pass it on."""
+        self.out[job.request.candidate_id] = rec
+        if self.on_result is not None:
+            self.on_result(rec)
+
+    def event(self, run: str | None, ev: dict[str, Any]) -> None:
+        """Pass it on (every event of the pool is the run's)."""
+        if self.on_event is not None:
+            self.on_event(ev)
+
+    def finished(self) -> bool:
+        """Every request has its record."""
+        return len(self.out) >= self.wanted
+
+
+Finish = Callable[[int | None, Job, EvalRecord], None]
+Emit = Callable[[Job | None, dict[str, Any]], None]
+
+
 @dataclass
 class _Slot:
     """What the pool knows of one actor between calls (loop bookkeeping, not a value).
 
     Attributes:
         pid: process id of the actor's last answer (None: not answered yet).
-        call: (pid ref, evaluate ref, request) in flight; the pid call runs first, so
+        call: (pid ref, evaluate ref, job) in flight; the pid call runs first, so
             when it answered, the process that answered took the request.
         started: monotonic s at which the call's ``pid()`` answered (the evaluation
             began then; its time limit counts from there), None before.
         down_since: monotonic s since a call failed; None while the actor is usable.
-        taken: (request, pid) that was running when the call failed, or None.
+        taken: (job, pid) that was running when the call failed, or None.
         probe: the pid ref sent to find out whether the actor is back.
         probe_sent: monotonic s at which it was sent.
         probe_at: monotonic s at which to send the next probe.
@@ -339,10 +438,11 @@ class _Slot:
     """
 
     pid: int | None = None
-    call: tuple[Any, Any, EvalRequest] | None = None
+    call: tuple[Any, Any, Job] | None = None
     started: float | None = None
     down_since: float | None = None
-    taken: tuple[EvalRequest, int] | None = None
+    taken: tuple[Job, int] | None = None
+    tag: Job | None = None  # the last job dispatched (whose run hears of a restart)
     probe: Any = None
     probe_sent: float = 0.0
     probe_at: float = 0.0
@@ -383,6 +483,8 @@ class EvaluatorPool:
             experiment's ``[streaming]``; missing: the defaults).
         store_root: the artifact store the workers compile parts through (their
             ``LEGBOTS_STORE``; None: the workers' default).
+        shared: the pool serves several runs (:meth:`serve`; ``run_id`` then names the
+            pool only): a worker opens a run's live stream at its first evaluation of it.
 
     Attributes:
         lost: calls that failed and were dispatched again.
@@ -393,7 +495,8 @@ class EvaluatorPool:
                  max_attempts: int = 12, stream_endpoint: str | None = None,
                  store_root: str | None = None,
                  stream_rates: Mapping[str, float] | None = None,
-                 timeout_s: float | None = None) -> None:
+                 timeout_s: float | None = None, shared: bool = False) -> None:
+        self.shared = shared
         if timeout_s is not None and not timeout_s > 0:
             raise ValueError(f"timeout_s must be > 0, got {timeout_s}")
         self.run_id, self.recycle_after, self.max_attempts = run_id, recycle_after, max_attempts
@@ -411,14 +514,13 @@ class EvaluatorPool:
         self.slots = [_Slot() for _ in range(workers)]
         self.done_by = [0] * workers
         self.lost = self.deaths = 0
-        self._deaths: dict[str, int] = {}  # candidate id -> deaths of the worker running it
-        self._errors: dict[str, int] = {}  # candidate id -> failed calls without a death
-        self._sent: dict[str, int] = {}  # candidate id -> dispatches
+        self._deaths: dict[tuple[str, str], int] = {}  # job -> deaths of the worker running it
+        self._errors: dict[tuple[str, str], int] = {}  # job -> failed calls without a death
+        self._sent: dict[tuple[str, str], int] = {}  # job -> dispatches
         self.best = Gauge("legbots_best_score", "Best score so far", ("run",))
         self.best.set_default_tags({"run": run_id})
         self.evals_total = Counter("legbots_coordinator_evaluations",
                                    "Evaluations collected by the coordinator", ("run",))
-        self.evals_total.set_default_tags({"run": run_id})
 
     def _spawn(self, k: int) -> Any:
         name = f"{self.run_id}-eval-{k}"
@@ -429,7 +531,7 @@ class EvaluatorPool:
         remote: Any = Evaluator  # an actor class: ray.remote's typing does not say so
         return remote.options(name=name, namespace=NAMESPACE,
                                  runtime_env=self.runtime_env).remote(
-            self.run_id, k, self.stream_endpoint, self.stream_rates)
+            self.run_id, k, self.stream_endpoint, self.stream_rates, not self.shared)
 
     def pids(self) -> list[int]:
         """Process ids of the actors."""
@@ -451,30 +553,39 @@ class EvaluatorPool:
         ``deaths``) and ``timeout`` (``candidate_id`` ran ``after_s`` on process ``pid``,
         more than ``timeout_s``: the actor was killed and replaced).
         """
-        emit = on_event or (lambda ev: None)
-        wanted = {r.candidate_id: r for r in requests}
-        queue = deque(wanted.values())
-        out: dict[str, EvalRecord] = {}
+        feed = ListFeed(self.run_id, requests, on_result, on_event)
+        self.serve(feed)
+        return feed.out
 
-        def finish(k: int | None, rec: EvalRecord) -> None:
-            cid = rec.candidate_id
-            if cid in out or cid not in wanted:
+    def serve(self, feed: Feed) -> None:
+        """Evaluate what ``feed`` gives until it says it is finished (see :class:`Feed`):
+        each job exactly once, dispatched to whichever actor is free, as :meth:`run`
+        describes (a lost call goes back to the feed, behind the others)."""
+        done: set[tuple[str, str]] = set()
+
+        def finish(k: int | None, job: Job, rec: EvalRecord) -> None:
+            if job.key in done:
                 return
-            out[cid] = rec
-            self.evals_total.inc()
-            if on_result is not None:
-                on_result(rec)
+            done.add(job.key)
+            for counts in (self._sent, self._deaths, self._errors):
+                counts.pop(job.key, None)
+            self.evals_total.inc(tags={"run": job.tag})
             if k is not None:
                 self.done_by[k] += 1
+            feed.done(job, rec)
 
-        while len(out) < len(wanted):
+        def emit(job: Job | None, ev: dict[str, Any]) -> None:
+            feed.event(None if job is None else job.tag, ev)
+
+        while not feed.finished():
             now = time.monotonic()
             for k, s in enumerate(self.slots):
                 if s.down_since is None and s.call is None:
-                    while queue and queue[0].candidate_id in out:
-                        queue.popleft()  # recorded failed while it waited
-                    if queue:
-                        self._dispatch(k, queue.popleft(), emit)
+                    job = feed.take()
+                    while job is not None and job.key in done:
+                        job = feed.take()  # recorded failed while it waited
+                    if job is not None:
+                        self._dispatch(k, job, emit)
                 elif s.down_since is not None and s.probe is None and now >= s.probe_at:
                     if _actor_state(self.actors[k]) in RESTARTING:  # not back yet: look later
                         s.backoff_s = min(2 * s.backoff_s, PROBE_MAX_S)
@@ -482,9 +593,10 @@ class EvaluatorPool:
                     else:
                         s.probe, s.probe_sent = self.actors[k].pid.remote(), now
             if not any(s.respawns <= self.max_attempts for s in self.slots):
-                for req in queue:  # every actor fails to start: nothing can run these
-                    finish(None, _failed(req, "no evaluator could start"))
-                break
+                while (job := feed.take()) is not None:  # every actor fails to start
+                    finish(None, job, _failed(job.request, "no evaluator could start"))
+                if not any(s.call for s in self.slots):
+                    break
             waiting = {s.call[1]: (k, "call") for k, s in enumerate(self.slots) if s.call}
             waiting.update({s.probe: (k, "probe") for k, s in enumerate(self.slots)
                             if s.probe is not None})
@@ -497,14 +609,19 @@ class EvaluatorPool:
                         if s.call and s.started is not None]
             timeout = max(0.0, min(due) - now) if due else None
             if not waiting:  # every actor waits for its next probe
-                assert timeout is not None, "a request is neither queued nor in flight"
+                if timeout is None:  # nothing queued, nothing in flight: the feed is done
+                    break
                 time.sleep(timeout)
                 continue
-            ready, _ = ray.wait(list(waiting), num_returns=1, timeout=timeout)
+            refs = list(waiting)
+            ready, rest = ray.wait(refs, num_returns=1, timeout=timeout)
+            if ready and rest:  # and whatever else is ready too: one pass over the slots
+                more, _ = ray.wait(rest, num_returns=len(rest), timeout=0)
+                ready += more
             for ref in ready:
                 k, kind = waiting[ref]
                 if kind == "call":
-                    self._collected(k, queue, finish)
+                    self._collected(k, feed, finish)
                 elif kind == "started":
                     self.slots[k].started = time.monotonic()
                 else:
@@ -517,38 +634,35 @@ class EvaluatorPool:
             for s in self.slots:  # a probe lost on the way: send another
                 if s.probe is not None and time.monotonic() - s.probe_sent > PROBE_TIMEOUT_S:
                     s.probe, s.probe_at = None, time.monotonic()
-        for cid in wanted:
-            for counts in (self._sent, self._deaths, self._errors):
-                counts.pop(cid, None)
         self._recycle()
-        return out
 
-    def _dispatch(self, k: int, req: EvalRequest,
-                  emit: Callable[[dict[str, Any]], None]) -> None:
-        """Send ``req`` to actor ``k``, after a ``pid()`` that tells which process took it."""
-        a, cid = self.actors[k], req.candidate_id
-        self.slots[k].call = (a.pid.remote(), a.evaluate.remote(req), req)
+    def _dispatch(self, k: int, job: Job, emit: Emit) -> None:
+        """Send ``job`` to actor ``k``, after a ``pid()`` that tells which process took it."""
+        a, cid = self.actors[k], job.request.candidate_id
+        self.slots[k].call = (a.pid.remote(), a.evaluate.remote(job.request, job.tag,
+                                                                job.stream), job)
         self.slots[k].started = None
-        self._sent[cid] = n = self._sent.get(cid, 0) + 1
+        self.slots[k].tag = job
+        self._sent[job.key] = n = self._sent.get(job.key, 0) + 1
         if n > 1:
-            emit({"event": "retry", "worker": k, "candidate_id": cid, "attempt": n,
-                  "deaths": self._deaths.get(cid, 0)})
+            emit(job, {"event": "retry", "worker": k, "candidate_id": cid, "attempt": n,
+                       "deaths": self._deaths.get(job.key, 0)})
 
-    def _timed_out(self, k: int, finish: Callable[[int | None, EvalRecord], None],
-                   emit: Callable[[dict[str, Any]], None]) -> None:
+    def _timed_out(self, k: int, finish: Finish, emit: Emit) -> None:
         """The evaluation on actor ``k`` passed its time limit: kill the actor (the process
         may be stuck in native code, beyond any signal Python would see), start a fresh
         one in its place and record the candidate ``timeout``."""
         s = self.slots[k]
         assert s.call is not None and s.started is not None
-        pid_ref, _, req = s.call
+        pid_ref, _, job = s.call
+        req = job.request
         after_s = time.monotonic() - s.started
         try:
             pid: int | None = int(ray.get(pid_ref, timeout=0))
         except Exception:  # the pid answered (that started the clock), or it was an error
             pid = None
-        emit({"event": "timeout", "worker": k, "pid": pid, "candidate_id": req.candidate_id,
-              "after_s": round(after_s, 3)})
+        emit(job, {"event": "timeout", "worker": k, "pid": pid,
+                   "candidate_id": req.candidate_id, "after_s": round(after_s, 3)})
         try:
             ray.kill(self.actors[k], no_restart=True)
         except Exception:  # already gone
@@ -559,14 +673,13 @@ class EvaluatorPool:
         rec = EvalRecord.not_run(req, Status.TIMEOUT, f"the evaluation took more than "
                                  f"{self.timeout_s:g} s (budget.evaluation_timeout_s): its "
                                  "worker was replaced", {"total_s": after_s})
-        finish(None, replace(rec, worker=k))
+        finish(None, job, replace(rec, worker=k))
 
-    def _collected(self, k: int, queue: deque[EvalRequest],
-                   finish: Callable[[int | None, EvalRecord], None]) -> None:
+    def _collected(self, k: int, feed: Feed, finish: Finish) -> None:
         """The call in flight on actor ``k`` ended: a record, or the actor is down."""
         s = self.slots[k]
         assert s.call is not None
-        pid_ref, ref, req = s.call
+        pid_ref, ref, job = s.call
         s.call = None
         try:
             rec = ray.get(ref)
@@ -578,22 +691,20 @@ class EvaluatorPool:
                 taken = None
             s.down_since, s.probe, s.backoff_s = time.monotonic(), None, PROBE_FIRST_S
             s.probe_at = s.down_since + PROBE_FIRST_S
-            s.taken = (req, taken) if taken is not None else None
+            s.taken = (job, taken) if taken is not None else None
             if taken is not None:
                 s.pid = taken
             # Behind the others (a burst of kills then spreads over candidates instead of
             # hitting the retried one again and again), for whichever actor is free first;
             # the death is counted once the probe tells it was one.
-            queue.append(req)
+            feed.give_back(job)
             return
         except RayTaskError as e:  # a bug in the worker: record, do not crash the run
-            rec = _failed(req, f"{type(e).__name__}: {e}")
+            rec = _failed(job.request, f"{type(e).__name__}: {e}")
         s.pid = int(ray.get(pid_ref))
-        finish(k, rec)
+        finish(k, job, rec)
 
-    def _probed(self, k: int,
-                finish: Callable[[int | None, EvalRecord], None],
-                emit: Callable[[dict[str, Any]], None]) -> None:
+    def _probed(self, k: int, finish: Finish, emit: Emit) -> None:
         """A probe of the unavailable actor ``k`` answered: back (and was it a death?) or not."""
         s = self.slots[k]
         now = time.monotonic()
@@ -609,12 +720,12 @@ class EvaluatorPool:
         if s.pid is not None and pid != s.pid:
             self._died(k, s.pid, finish, emit)
         elif s.taken is not None:  # the process lived: a call error, not the request's death
-            req = s.taken[0]
-            cid = req.candidate_id
-            self._errors[cid] = n = self._errors.get(cid, 0) + 1
-            emit({"event": "unavailable", "worker": k, "pid": pid, "candidate_id": cid})
+            job = s.taken[0]
+            cid = job.request.candidate_id
+            self._errors[job.key] = n = self._errors.get(job.key, 0) + 1
+            emit(job, {"event": "unavailable", "worker": k, "pid": pid, "candidate_id": cid})
             if n >= 4 * self.max_attempts:  # keeps failing on live processes: give up
-                finish(None, _failed(req, f"worker call failed {n} times"))
+                finish(None, job, _failed(job.request, f"worker call failed {n} times"))
         s.taken = None
         if pid is None:
             self.actors[k] = self._spawn(k)
@@ -622,30 +733,29 @@ class EvaluatorPool:
             s.backoff_s = min(2 * s.backoff_s, PROBE_MAX_S)
             return
         if pid != s.pid:
-            emit({"event": "restarted", "worker": k, "pid": pid,
-                  "down_s": round(now - (s.down_since or now), 3)})
+            emit(s.tag, {"event": "restarted", "worker": k, "pid": pid,
+                         "down_s": round(now - (s.down_since or now), 3)})
         s.pid, s.down_since, s.respawns = pid, None, 0
 
-    def _died(self, k: int, pid: int,
-              finish: Callable[[int | None, EvalRecord], None],
-              emit: Callable[[dict[str, Any]], None]) -> None:
+    def _died(self, k: int, pid: int, finish: Finish, emit: Emit) -> None:
         """Process ``pid`` of actor ``k`` died: count it against the request it ran."""
         self.deaths += 1
         s = self.slots[k]
         if s.taken is None or s.taken[1] != pid:  # idle, or restarting before it took one
-            emit({"event": "died", "worker": k, "pid": pid, "candidate_id": None,
-                  "attempt": None})
+            emit(s.tag, {"event": "died", "worker": k, "pid": pid, "candidate_id": None,
+                         "attempt": None})
             return
-        req = s.taken[0]
-        cid = req.candidate_id
-        self._deaths[cid] = n = self._deaths.get(cid, 0) + 1
-        emit({"event": "died", "worker": k, "pid": pid, "candidate_id": cid, "attempt": n})
+        job = s.taken[0]
+        cid = job.request.candidate_id
+        self._deaths[job.key] = n = self._deaths.get(job.key, 0) + 1
+        emit(job, {"event": "died", "worker": k, "pid": pid, "candidate_id": cid,
+                   "attempt": n})
         if n >= self.max_attempts:
-            finish(None, _failed(req, f"worker died {n} times"))
+            finish(None, job, _failed(job.request, f"worker died {n} times"))
 
-    def set_best(self, score: float) -> None:
-        """Publish the best score as a Ray metric."""
-        self.best.set(score)
+    def set_best(self, score: float, run: str | None = None) -> None:
+        """Publish the best score of ``run`` (default: the pool's) as a Ray metric."""
+        self.best.set(score, tags={"run": run or self.run_id})
 
     def _recycle(self) -> None:
         for k, n in enumerate(self.done_by):

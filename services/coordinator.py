@@ -317,82 +317,144 @@ class Coordinator:
             p.best_candidate = rec.candidate_id
             p.best_request = request()
 
+    # ------------------------------------------------------------- stepping
+    # One run is driven by run(); several share one pool through these steps
+    # (services.campaign.scheduler): open, then next_batch / collected / tell until
+    # next_batch says None, then close. The order of asks, tells and ledger records is
+    # the same either way, so a run's ledger does not depend on how it was driven.
+
+    def open(self) -> None:
+        """Restore the strategy and the ledger's evaluations; open the ledger (its ``run``
+        record when new, a ``problem`` record).
+
+        Raises:
+            LedgerCorrupt: the ledger's chain does not hold.
+            LedgerError: another process is writing this run.
+        """
+        self._t0 = time.monotonic()
+        self._strategy, self._memo = self._restore()
+        self._log = ledgers.LedgerWriter(self.root, self.run_id)
+        log = self._log
+        if log.seq == 0:  # a new ledger: what the run is, for `legbots runs` and `best`
+            log.append("run", run_record(self.run_id, self.problem, self.meta))
+        pr = self.problem  # what `legbots replay` needs to re-simulate an evaluation
+        log.append("problem", {"robot": pr.robot, "task": pr.task, "duration_s": pr.duration_s,
+                               "simulation": dict(pr.simulation), "seed": pr.seed})
+
+    @property
+    def strategy(self) -> Strategy:
+        """The strategy (after :meth:`open`)."""
+        return self._strategy
+
+    @property
+    def finished(self) -> bool:
+        """The run was opened and its strategy has finished."""
+        return hasattr(self, "_strategy") and self._strategy.finished
+
+    def next_batch(self) -> list[EvalRequest] | None:
+        """Ask the next generation: its requests not served by the ledger (possibly none:
+        then :meth:`tell` at once), or None when the run ends (finished, stopped, out of
+        wall time)."""
+        strategy, p = self._strategy, self.progress
+        if strategy.finished or self._stop:
+            return None
+        if self.max_wall_s is not None and time.monotonic() - self._t0 >= self.max_wall_s:
+            return None
+        cands = strategy.ask()
+        self._generation = p.generation
+        self._reqs = {c.id: self.problem.request(c) for c in cands}
+        self._params = {cid: {**r.robot_values, **r.gait_values}
+                        for cid, r in self._reqs.items()}
+        self._results: dict[str, EvalRecord] = {}
+        todo = []
+        for cid, req in self._reqs.items():
+            hit = self._memo.get(req.memo_key())
+            if hit is not None:
+                self._results[cid] = replace(hit, candidate_id=cid)
+                p.reused += 1
+            else:
+                todo.append(req)
+        return todo
+
+    @property
+    def complete(self) -> bool:
+        """Every candidate of the generation asked has its record."""
+        return len(self._results) == len(self._reqs)
+
+    def collected(self, rec: EvalRecord) -> None:
+        """Take one evaluation of the generation asked (logged as it arrives: a
+        coordinator killed mid-generation loses nothing; JSON appears here, where the
+        record is written down)."""
+        p = self.progress
+        if rec.candidate_id in self._results or rec.candidate_id not in self._reqs:
+            return
+        self._results[rec.candidate_id] = rec
+        self._log.append("evaluation", rec.ledger_fields(self._generation,
+                                                         self._params[rec.candidate_id]))
+        if rec.memo_key:  # a worker's failure record has none
+            self._memo[rec.memo_key] = rec
+        p.last_worker = -1 if rec.worker is None else rec.worker
+        if rec.robot_cache is not None:
+            p.robot_lookups += 1
+            p.robot_hits += rec.robot_cache == "hit"
+        p.new_evaluations += 1
+        p.evaluations += 1
+        self._track_best(rec, self._reqs[rec.candidate_id].as_dict)
+        p.elapsed_s = time.monotonic() - self._t0
+        if self.on_progress is not None:
+            self.on_progress(p)
+
+    def worker_event(self, event: dict[str, Any]) -> None:
+        """Record a worker event: deaths and retries are facts of the run, not of the
+        evaluations (records of their own, so evaluation records match a fault-free run)."""
+        self._log.append("worker", {**event, "generation": self._generation})
+
+    def tell(self) -> None:
+        """Tell the complete generation, record its statistics and checkpoint."""
+        strategy, p = self._strategy, self.progress
+        values = {cid: self._results[cid].told for cid in self._reqs}
+        strategy.tell(values)
+        st = strategy.status
+        p.generation += 1
+        p.run, p.regime, p.popsize, p.sigma = st.run, str(st.regime), st.popsize, st.sigma
+        p.evaluations = st.evaluations
+        p.elapsed_s = time.monotonic() - self._t0
+        p.finished = st.finished
+        self._log.generation(p.generation, {
+            "run": st.run, "regime": str(st.regime), "popsize": st.popsize,
+            "sigma": st.sigma, "flat": st.flat, "sigma_boost": st.sigma_boost,
+            "evaluations": st.evaluations, "best_f": st.best_f,
+            "generation_best": min(values.values()),
+            "generation_median": float(np.median(list(values.values())))})
+        self._log.checkpoint("strategy", strategy.checkpoint())
+        self.pool.set_best(p.best_score)
+        if self.on_progress is not None:
+            self.on_progress(p)
+
+    def close(self, ended: bool = True) -> Strategy:
+        """Close the ledger, with a ``finished`` record if the strategy finished and the run
+        ``ended`` (not interrupted); returns the strategy."""
+        try:
+            strategy, p = self._strategy, self.progress
+            if ended and strategy.finished:
+                st = strategy.status
+                self._log.append("finished", {"evaluations": st.evaluations,
+                                              "best_f": st.best_f,
+                                              "best_candidate": p.best_candidate})
+        finally:
+            self._log.close()
+        return self._strategy
+
     def run(self) -> Strategy:
         """Run until the strategy finishes, the budget is used or ``stop()`` is called."""
-        t0 = time.monotonic()
-        strategy, memo = self._restore()
-        p = self.progress
-        with ledgers.LedgerWriter(self.root, self.run_id) as log:
-            if log.seq == 0:  # a new ledger: what the run is, for `legbots runs` and `best`
-                log.append("run", run_record(self.run_id, self.problem, self.meta))
-            pr = self.problem  # what `legbots replay` needs to re-simulate an evaluation
-            log.append("problem", {"robot": pr.robot, "task": pr.task, "duration_s": pr.duration_s,
-                                   "simulation": dict(pr.simulation), "seed": pr.seed})
-            while not strategy.finished and not self._stop:
-                if self.max_wall_s is not None and time.monotonic() - t0 >= self.max_wall_s:
-                    break
-                cands = strategy.ask()
-                generation = p.generation
-                reqs = {c.id: self.problem.request(c) for c in cands}
-                params = {cid: {**r.robot_values, **r.gait_values} for cid, r in reqs.items()}
-                results: dict[str, EvalRecord] = {}
-                todo = []
-                for cid, req in reqs.items():
-                    hit = memo.get(req.memo_key())
-                    if hit is not None:
-                        results[cid] = replace(hit, candidate_id=cid)
-                        p.reused += 1
-                    else:
-                        todo.append(req)
-
-                def collected(rec: EvalRecord, params: dict[str, Any] = params,
-                              generation: int = generation,
-                              reqs: dict[str, EvalRequest] = reqs) -> None:
-                    # Logged as it arrives: a coordinator killed mid-generation loses nothing.
-                    # JSON appears here, where the record is written down.
-                    log.append("evaluation", rec.ledger_fields(generation,
-                                                               params[rec.candidate_id]))
-                    if rec.memo_key:  # a worker's failure record has none
-                        memo[rec.memo_key] = rec
-                    p.last_worker = -1 if rec.worker is None else rec.worker
-                    if rec.robot_cache is not None:
-                        p.robot_lookups += 1
-                        p.robot_hits += rec.robot_cache == "hit"
-                    p.new_evaluations += 1
-                    p.evaluations += 1
-                    self._track_best(rec, reqs[rec.candidate_id].as_dict)
-                    p.elapsed_s = time.monotonic() - t0
-                    if self.on_progress is not None:
-                        self.on_progress(p)
-
-                def worker_event(event: dict[str, Any], generation: int = generation) -> None:
-                    # Deaths and retries are facts of the run, not of the evaluations:
-                    # records of their own, so evaluation records match a fault-free run.
-                    log.append("worker", {**event, "generation": generation})
-
+        self.open()
+        ended = False
+        try:
+            while (todo := self.next_batch()) is not None:
                 if todo:
-                    results.update(self.pool.run(todo, on_result=collected,
-                                                 on_event=worker_event))
-                values = {cid: results[cid].told for cid in reqs}
-                strategy.tell(values)
-                st = strategy.status
-                p.generation += 1
-                p.run, p.regime, p.popsize, p.sigma = st.run, str(st.regime), st.popsize, st.sigma
-                p.evaluations = st.evaluations
-                p.elapsed_s = time.monotonic() - t0
-                p.finished = st.finished
-                log.generation(p.generation, {
-                    "run": st.run, "regime": str(st.regime), "popsize": st.popsize,
-                    "sigma": st.sigma, "flat": st.flat, "sigma_boost": st.sigma_boost,
-                    "evaluations": st.evaluations, "best_f": st.best_f,
-                    "generation_best": min(values.values()),
-                    "generation_median": float(np.median(list(values.values())))})
-                log.checkpoint("strategy", strategy.checkpoint())
-                self.pool.set_best(p.best_score)
-                if self.on_progress is not None:
-                    self.on_progress(p)
-            if strategy.finished:
-                st = strategy.status
-                log.append("finished", {"evaluations": st.evaluations, "best_f": st.best_f,
-                                        "best_candidate": p.best_candidate})
-        return strategy
+                    self.pool.run(todo, on_result=self.collected, on_event=self.worker_event)
+                self.tell()
+            ended = True
+        finally:
+            self.close(ended)
+        return self._strategy

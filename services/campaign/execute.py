@@ -1,12 +1,19 @@
-"""Executing prepared runs on Ray: the pool, the live stream, the coordinator.
+"""Executing prepared runs on Ray: one pool shared by every run, a live stream and a
+coordinator per run, stepped together by a :class:`~services.campaign.scheduler.RunScheduler`.
 
 See :mod:`services.campaign` for the phases; :mod:`services.campaign.prepare` checks a
-run before anything here starts.
+run before anything here starts. One run is the case of one: its pool and actors are
+named after it, as they always were.
 """
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Sequence
+from contextlib import ExitStack
+
 from legbots_core.experiment.campaign import Run
+from legbots_core.robot import RobotSpec
 from services import actors, streaming
 from services.campaign.prepare import (
     Options,
@@ -14,76 +21,122 @@ from services.campaign.prepare import (
     Prepared,
     Reporter,
     StartupInterrupted,
+    WatchFn,
     prepare,
     store_flag,
 )
+from services.campaign.scheduler import PoolShare, RunScheduler
 from services.coordinator import Coordinator, Progress
 
 
-def run_local(run: Run, options: Options, reporter: Reporter) -> Outcome:
-    """Run one experiment to its end on an embedded (or the job's) Ray.
+def submit_local(runs: Sequence[Run], options: Options, reporter: Reporter) -> list[Outcome]:
+    """Run every run of a file at once on one embedded (or the job's) Ray; the outcomes
+    in the file's order (a finished run's from its ledger, without Ray).
 
     Raises:
-        StartupInterrupted: Ctrl-C before the run started (what had started is stopped);
-            a Ctrl-C during the run stops it at a resumable point instead.
+        StartupInterrupted: Ctrl-C before the runs started (what had started is
+            stopped); a Ctrl-C while they run stops every one at a resumable point.
+        LegbotsError: a run that cannot start (see :func:`prepare`); nothing has run.
     """
     try:
-        prepared = prepare(run, options, reporter)
-        if isinstance(prepared, Outcome):
-            return prepared
+        robots: dict[str, tuple[RobotSpec, int]] = {}
+        ready = [prepare(run, options, reporter, robots) for run in runs]
+        todo = [p for p in ready if isinstance(p, Prepared)]
+        if not todo:
+            return [p for p in ready if isinstance(p, Outcome)]
         rt = actors.connect(num_cpus=None, dashboard=options.dashboard,
                             dashboard_port=options.dashboard_port)
     except KeyboardInterrupt:
         raise StartupInterrupted() from None
     try:
-        return execute(prepared, rt, options, reporter)
+        done = {o.run_id: o for o in execute(todo, rt, options, reporter)}
     finally:
         if rt.embedded:
             actors.shutdown(rt)
+    return [done[p.run_id] if isinstance(p, Prepared) else p for p in ready]
 
 
-def execute(pr: Prepared, rt: actors.Runtime, options: Options, reporter: Reporter) -> Outcome:
-    """Drive one prepared run on the connected Ray, with a pool of its own."""
-    exp, rid, root = pr.experiment, pr.run_id, pr.root
-    n = pr.workers
+def pool_name(todo: Sequence[Prepared]) -> str:
+    """The shared pool's name (its actors are ``<name>-eval-<k>``): the run's id for one
+    run, ``campaign-<digest of the run ids>`` for several."""
+    if len(todo) == 1:
+        return todo[0].run_id
+    ids = "\n".join(sorted(p.run_id for p in todo))
+    return f"campaign-{hashlib.sha256(ids.encode()).hexdigest()[:12]}"
+
+
+def execute(todo: Sequence[Prepared], rt: actors.Runtime, options: Options,
+            reporter: Reporter) -> list[Outcome]:
+    """Drive the prepared runs together on the connected Ray, on one pool of workers
+    (the most any run asks for, at most the cluster's CPUs), until every run ends or
+    Ctrl-C stops them all at a resumable point."""
+    n = max(p.workers for p in todo)
     cpus = actors.cluster_cpus()
     if n > cpus:
         reporter.note(f"{n} workers asked, the cluster has {cpus} CPUs: using {cpus}")
         n = cpus
-    reporter.note(f"run {rid} ({'resumed' if pr.resumed else 'new'}): {exp.robot.ref}, "
-                  f"{exp.task.name}, dimension {pr.space.dimension}, {n} workers")
-    if rt.dashboard_url:
-        reporter.note(actors.dashboard_line(rt.dashboard_url))
-    reporter.note(f"run directory: {pr.run_path}")
-    live = streaming.open_run_stream(exp.streaming.enabled, rid, exp.streaming.endpoint,
-                                     options.stream)
-    if live is not None:
-        reporter.note(f"live: legbots view --connect {live.endpoint} --run {rid}")
-    pool = actors.EvaluatorPool(rid, n, stream_endpoint=live.endpoint if live else None,
-                                store_root=root.url, timeout_s=exp.budget.evaluation_timeout_s,
-                                stream_rates={"rate_hz": exp.streaming.rate_hz,
-                                              "max_wall_hz": exp.streaming.max_wall_hz})
-    interrupted = False
-    coord: Coordinator | None = None
-    strategy = None
-    try:
-        with reporter.watch(rid, exp.budget.max_evaluations) as show:
-            def on_progress(p: Progress) -> None:
-                show(p)
-                if live is not None:
-                    live.progress(p)
+    shared = "" if len(todo) == 1 else f" (shared by {len(todo)} runs)"
+    first = todo[0].experiment
+    with ExitStack() as stack:
+        lives: dict[str, streaming.RunStream] = {}
+        for pr in todo:
+            exp = pr.experiment
+            reporter.note(f"run {pr.run_id} ({'resumed' if pr.resumed else 'new'}): "
+                          f"{exp.robot.ref}, {exp.task.name}, dimension {pr.space.dimension}, "
+                          f"{n} workers{shared}")
+            if rt.dashboard_url and pr is todo[0]:
+                reporter.note(actors.dashboard_line(rt.dashboard_url))
+            reporter.note(f"run directory: {pr.run_path}")
+            live = streaming.open_run_stream(exp.streaming.enabled, pr.run_id,
+                                             exp.streaming.endpoint, options.stream)
+            if live is not None:
+                stack.callback(live.close)
+                lives[pr.run_id] = live
+                reporter.note(f"live: legbots view --connect {live.endpoint} --run {pr.run_id}")
+        endpoint = next(iter(lives.values())).endpoint if lives else None
+        pool = actors.EvaluatorPool(
+            pool_name(todo), n, stream_endpoint=endpoint, store_root=todo[0].root.url,
+            timeout_s=first.budget.evaluation_timeout_s, shared=len(todo) > 1,
+            stream_rates={"rate_hz": first.streaming.rate_hz,
+                          "max_wall_hz": first.streaming.max_wall_hz})
+        stack.callback(pool.close)
+        watch = stack.enter_context(reporter.watch(
+            [(p.run_id, p.experiment.budget.max_evaluations) for p in todo]))
+        coords = [_coordinator(pr, pool, lives.get(pr.run_id), watch, len(todo) == 1)
+                  for pr in todo]
+        return _drive(todo, coords, pool, lives, reporter)
+    raise AssertionError("unreachable")  # ExitStack does not swallow exceptions
 
-            coord = Coordinator(rid, pr.problem, pr.settings, pool, root, exp.budget.max_wall_s,
-                                on_progress=on_progress, meta=pr.meta())
-            strategy = coord.run()
+
+def _coordinator(pr: Prepared, pool: actors.EvaluatorPool, live: streaming.RunStream | None,
+                 watch: WatchFn, alone: bool) -> Coordinator:
+    rid = pr.run_id
+
+    def on_progress(p: Progress) -> None:
+        watch(rid, p)
+        if live is not None:
+            live.progress(p)
+
+    share = pool if alone else PoolShare(pool.set_best, rid)
+    return Coordinator(rid, pr.problem, pr.settings, share, pr.root,
+                       pr.experiment.budget.max_wall_s, on_progress=on_progress,
+                       meta=pr.meta())
+
+
+def _drive(todo: Sequence[Prepared], coords: list[Coordinator], pool: actors.EvaluatorPool,
+           lives: dict[str, streaming.RunStream], reporter: Reporter) -> list[Outcome]:
+    """Step the coordinators on the pool; the outcomes (interrupted on Ctrl-C)."""
+    scheduler = RunScheduler(coords, streamed=lives)
+    interrupted = False
+    try:
+        scheduler.start()
+        pool.serve(scheduler)
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        pool.close()
-        if live is not None:
-            live.close()
-    assert coord is not None
-    return _ended(pr, coord, bool(strategy and strategy.finished), interrupted, reporter)
+        scheduler.close(not interrupted)
+    return [_ended(pr, c, c.finished, interrupted, reporter)
+            for pr, c in zip(todo, coords, strict=True)]
 
 
 def _ended(pr: Prepared, coord: Coordinator, finished: bool, interrupted: bool,
@@ -97,4 +150,5 @@ def _ended(pr: Prepared, coord: Coordinator, finished: bool, interrupted: bool,
                       f"{pr.experiment.source}{flag}` again to resume")
     st = coord.progress
     return Outcome(pr.run_id, str(pr.run_path), flag, st.best_score, st.best_terms,
-                   st.best_candidate, st.evaluations, finished, interrupted)
+                   st.best_candidate, st.evaluations, finished and not interrupted,
+                   interrupted)

@@ -59,7 +59,8 @@ class Options:
     extend: bool = False
 
 
-ProgressFn = Callable[[Progress], None]
+WatchFn = Callable[[str, Progress], None]
+"""Called with a run's id and its progress, after each evaluation and generation."""
 
 
 class Reporter(Protocol):
@@ -68,10 +69,9 @@ class Reporter(Protocol):
     def note(self, text: str) -> None:
         """One line of plain text (a command in it must not be wrapped)."""
 
-    def watch(self, run_id: str, max_evaluations: int | None
-              ) -> AbstractContextManager[ProgressFn]:
-        """The progress display of one run while it runs: entered before the coordinator
-        starts, called with each progress, left when the run stops."""
+    def watch(self, runs: list[tuple[str, int | None]]) -> AbstractContextManager[WatchFn]:
+        """The progress display of the runs (run id, evaluation budget) while they run:
+        entered before the coordinators start, left when they stop."""
 
 
 class SilentReporter:
@@ -85,9 +85,9 @@ class SilentReporter:
         self.notes.append(text)
 
     @contextmanager
-    def watch(self, run_id: str, max_evaluations: int | None) -> Iterator[ProgressFn]:
+    def watch(self, runs: list[tuple[str, int | None]]) -> Iterator[WatchFn]:
         """No display."""
-        yield lambda p: None
+        yield lambda rid, p: None
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import Group
 from rich.live import Live
 
 from legbots_core.experiment.campaign import load_runs
@@ -40,17 +41,18 @@ class TerminalReporter:
         console.print(text, markup=False, highlight=False, soft_wrap=True)
 
     @contextmanager
-    def watch(self, run_id: str, max_evaluations: int | None
-              ) -> Iterator[prepare.ProgressFn]:
-        """The run's live display (a terminal) or plain progress lines (a log, a pipe)."""
+    def watch(self, runs: list[tuple[str, int | None]]) -> Iterator[prepare.WatchFn]:
+        """The runs' live display (a terminal) or plain progress lines (a log, a pipe)."""
         if self.quiet:
-            yield lambda p: None
+            yield lambda rid, p: None
         elif console.is_terminal:
-            display = Display(run_id, max_evaluations)
-            with Live(display, console=console, refresh_per_second=4, transient=False):
-                yield display.update
+            displays = {rid: Display(rid, total) for rid, total in runs}
+            with Live(Group(*displays.values()), console=console, refresh_per_second=4,
+                      transient=False):
+                yield lambda rid, p: displays[rid].update(p)
         else:
-            yield PlainProgress(run_id, max_evaluations, self.note).update
+            plain = {rid: PlainProgress(rid, total, self.note) for rid, total in runs}
+            yield lambda rid, p: plain[rid].update(p)
 
 
 def print_outcome(s: Outcome) -> None:
@@ -129,13 +131,14 @@ def submit(
     options = Options(store, restart, repair_ledger, workers, not no_dashboard,
                       dashboard_port or None, stream, extend)
     reporter = TerminalReporter(quiet)
-    for run in runs:
-        try:
-            s = execute.run_local(run, options, reporter)
-        except StartupInterrupted:
-            err_console.print(f"interrupted while starting Ray: run {run_id(run.experiment)} "
-                              "did not start, nothing was evaluated", highlight=False)
-            raise typer.Exit(130) from None
-        if s.interrupted:
-            raise typer.Exit(130)
+    try:  # every run of the file at once, sharing one pool of workers
+        outcomes = execute.submit_local(runs, options, reporter)
+    except StartupInterrupted:
+        ids = ", ".join(run_id(r.experiment) for r in runs)
+        err_console.print(f"interrupted while starting Ray: run{'s' if len(runs) > 1 else ''} "
+                          f"{ids} did not start, nothing was evaluated", highlight=False)
+        raise typer.Exit(130) from None
+    if any(s.interrupted for s in outcomes):
+        raise typer.Exit(130)
+    for s in outcomes:
         print_outcome(s)

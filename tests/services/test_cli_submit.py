@@ -128,3 +128,37 @@ def test_a_finished_run_continues_with_a_larger_budget_keeping_its_ledger(
     other.write_text(bigger.read_text().replace('name = "tiny"', 'name = "other"'))
     code, out = run("submit", str(other), *args, "--continue")
     assert code == 2 and "no run of experiment 'other'" in out and "Traceback" not in out
+
+
+@pytest.mark.slow
+def test_a_campaigns_runs_go_together_on_one_pool_and_give_what_each_gives_alone(
+        ray_cluster: Any, tmp_path: Path) -> None:
+    from store import ledger as ledgers
+    from tests.support import TINY
+
+    base = TINY.replace('name = "tiny"\n', "").replace('id = "r01"\n', "").replace(
+        'name = "walk"\n', "").replace("seed = 5\n", "")
+    campaign = tmp_path / "camp.toml"
+    campaign.write_text('[campaign]\nname = "camp"\nrobots = ["r01"]\ntasks = ["walk"]\n'
+                        "seeds = [5, 6]\n" + base)
+    code, out = run("submit", str(campaign), "--store", str(tmp_path / "together"),
+                    "--quiet", "--no-dashboard")
+    assert code == 0, out
+    assert out.count("(shared by 2 runs)") == 2
+    rids = [w for w in out.split() if w.startswith("camp-r01-walk-s")]
+    rids = sorted({r.rstrip(":") for r in rids if r.count("-") == 4})
+    assert len(rids) == 2, out
+    for rid, seed in zip(rids, ("5", "6"), strict=True):
+        alone = tmp_path / f"alone-{seed}.toml"  # the same run, as an experiment of its own
+        alone.write_text(TINY.replace('name = "tiny"', f'name = "camp-r01-walk-s{seed}"')
+                         .replace("seed = 5", f"seed = {seed}"))
+        store = tmp_path / f"alone-{seed}"
+        code, out = run("submit", str(alone), "--store", str(store), "--quiet",
+                        "--no-dashboard")
+        assert code == 0 and f"legbots best {rid}" in out, out  # the same run id
+
+        def evals(root: Path, rid: str = rid) -> dict[str, Any]:
+            return {r["candidate_id"]: (r["params"], r["scores"], r["status"])
+                    for r in ledgers.verify(root, rid).records if r["type"] == "evaluation"}
+
+        assert evals(tmp_path / "together") == evals(store) and len(evals(store)) == 15

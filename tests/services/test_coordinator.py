@@ -8,12 +8,15 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from components import corpus
 from legbots_core.experiment.binding import bind, strategy_settings
 from legbots_core.experiment.parse import parse_experiment
 from legbots_core.robot import parse_robot
 from legbots_core.scores import Status, penalty
 from services.campaign.extend import continue_run
+from services.campaign.scheduler import PoolShare, RunScheduler
 from services.coordinator import Coordinator, Problem
 from services.evaluation import EvalRecord, EvalRequest
 from services.runs import summarize
@@ -186,3 +189,111 @@ def test_a_continued_run_keeps_the_ledger_and_goes_on_deterministically(tmp_path
     again = InProcessPool(lambda v: 1e9)  # resumed: finished, nothing evaluated
     _r01(100, again, roots[0], "long").run()
     assert again.requests == []
+
+
+class InProcessServePool(InProcessPool):
+    """A pool of ``workers`` slots serving a feed (``EvaluatorPool.serve``) in this process:
+    each step fills every free slot, then finishes one in-flight job, chosen by a fixed
+    shuffle (results come back out of order, as from real workers)."""
+
+    def __init__(self, score: Callable[[Mapping[str, float]], float], workers: int,
+                 interrupt_after: int | None = None) -> None:
+        super().__init__(score)
+        self.workers, self.interrupt_after = workers, interrupt_after
+        self.taken: list[tuple[str, int, int]] = []  # (run, jobs waiting, busy slots)
+        self.saturated_steps = self.full_steps = 0
+
+    def serve(self, feed: Any) -> None:
+        import random
+
+        rng = random.Random(7)
+        flight: list[Any] = []
+        answered = 0
+        while not feed.finished():
+            while len(flight) < self.workers and (job := feed.take()) is not None:
+                flight.append(job)
+                self.taken.append((job.tag, feed.pending(), len(flight)))
+            if feed.pending() > 0:  # jobs wait: every slot must be busy
+                self.saturated_steps += 1
+                self.full_steps += len(flight) == self.workers
+            job = flight.pop(rng.randrange(len(flight)))
+            req = job.request
+            rec = EvalRecord(req.candidate_id, self.score(req.robot_values), Status.OK,
+                             memo_key=req.memo_key(), seed=req.seed)
+            feed.done(job, rec)
+            answered += 1
+            if self.interrupt_after is not None and answered >= self.interrupt_after:
+                raise KeyboardInterrupt
+
+
+def _campaign(root: Path, pool: InProcessServePool, seeds: tuple[int, ...]) -> RunScheduler:
+    coords = []
+    for seed in seeds:
+        exp = parse_experiment(R01_EXPERIMENT.replace("seed = 3", f"seed = {seed}"))
+        space = bind(exp, corpus.load("r01"), 4)
+        coords.append(Coordinator(f"run-{seed}", Problem("r01", space, seed=exp.seed),
+                                  strategy_settings(exp, space), PoolShare(
+                                      lambda score, run: None, f"run-{seed}"), root))
+    return RunScheduler(coords)
+
+
+def _drive(scheduler: RunScheduler, pool: InProcessServePool) -> None:
+    ended = False
+    try:
+        scheduler.start()
+        pool.serve(scheduler)
+        ended = True
+    finally:
+        scheduler.close(ended)
+
+
+def _by_id(root: Path, rid: str) -> dict[str, float]:
+    return dict(_evals(root, rid))
+
+
+SEEDS = (3, 4, 5)
+
+
+def test_runs_of_a_campaign_give_what_each_gives_alone(tmp_path: Path) -> None:
+    alone = {}
+    for seed in SEEDS:
+        root = tmp_path / f"alone-{seed}"
+        sched = _campaign(root, InProcessServePool(_score, 1), (seed,))
+        _drive(sched, InProcessServePool(_score, 1))
+        alone[seed] = (_by_id(root, f"run-{seed}"), sched.coords[f"run-{seed}"].strategy.status)
+    pool = InProcessServePool(_score, 5)
+    sched = _campaign(tmp_path / "together", pool, SEEDS)
+    _drive(sched, pool)
+    for seed in SEEDS:
+        got = _by_id(tmp_path / "together", f"run-{seed}")
+        assert got == alone[seed][0] and len(got) > 40  # the same candidates, the same values
+        assert sched.coords[f"run-{seed}"].strategy.status == alone[seed][1]
+        assert summarize(tmp_path / "together", f"run-{seed}").status == "finished"
+    assert "r000.default.g0000.c001" in set.intersection(  # ids alike: keyed by run too
+        *(set(a[0]) for a in alone.values()))
+    assert len({tuple(a[0].values()) for a in alone.values()}) == 3  # the seeds differ
+
+
+def test_free_workers_go_to_the_runs_in_turn_and_none_idles_while_jobs_wait(
+        tmp_path: Path) -> None:
+    pool = InProcessServePool(_score, 4)
+    _drive(_campaign(tmp_path, pool, SEEDS), pool)
+    assert pool.saturated_steps > 20 and pool.full_steps == pool.saturated_steps
+    first = [tag for tag, _, _ in pool.taken[:9]]  # every run has a generation queued
+    assert [first[i:i + 3] for i in range(0, 9, 3)] == [["run-3", "run-4", "run-5"]] * 3
+
+
+def test_an_interrupted_campaign_resumes_to_the_same_results(tmp_path: Path) -> None:
+    ref = tmp_path / "ref"
+    pool = InProcessServePool(_score, 3)
+    _drive(_campaign(ref, pool, SEEDS), pool)
+    root = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        _drive(_campaign(root, InProcessServePool(_score, 3), SEEDS),
+               InProcessServePool(_score, 3, interrupt_after=50))
+    assert all(summarize(root, f"run-{s}").status == "stopped" for s in SEEDS)
+    again = InProcessServePool(_score, 3)
+    _drive(_campaign(root, again, SEEDS), again)
+    for seed in SEEDS:
+        assert _by_id(root, f"run-{seed}") == _by_id(ref, f"run-{seed}")
+    assert len(again.taken) < len(pool.taken)  # what the ledgers held was not evaluated again
