@@ -1,13 +1,21 @@
 """Campaigns that fill a cluster: many runs on one shared pool, against one run at a time.
 
-Issue [scale] item 6. A campaign of ``RUNS`` runs (the r01 gait search of the tiny test
-experiment, one seed each, population 8 + x0) on a local Ray declared with more CPUs
-than the machine has (``ray.init(num_cpus=128)``), for 8, 32 and 128 virtual workers:
+Issue [scale] item 6. A campaign of as many runs as workers (the r01 gait search of the
+tiny test experiment with a budget of 40, one seed each, population 8 + x0) on a local
+Ray declared with more CPUs than the machine has (``ray.init(num_cpus=128)``), for 8, 32
+and 128 virtual workers. As many runs as workers, because a run keeps far fewer
+candidates outstanding than its population: most of a generation's time is spent
+waiting for its slowest candidate (a crawling gait takes 30 times an infeasible one),
+so about 2.3 of its 9 are outstanding on average (measured here at 128 workers with 32
+runs: 75 outstanding, the pool busy with all of them); a campaign keeps W workers busy
+only with more than W / 2.3 runs.
 
 - **concurrent**: every run at once on one pool (services.campaign.scheduler, what
   ``legbots submit campaign.toml`` does);
-- **sequential**: the same runs one after another on the same pool (what it did
-  before; without the Ray start and stop each run paid then).
+- **sequential**: runs one after another on the same pool (what it did before;
+  without the Ray start and stop each run paid then), measured on the first
+  ``SEQUENTIAL_RUNS`` runs and reported as measured and extrapolated to the campaign
+  (× runs / SEQUENTIAL_RUNS: one run at a time makes the makespan a sum over runs).
 
 **The stand-in (used only here).** Evaluations are replaced by sleeps, so that 128
 workers fit on 2 cores: the real evaluation is tested elsewhere, and what is measured
@@ -15,8 +23,15 @@ here is the scheduling. Each candidate gets a status and a duration drawn from i
 memo key (deterministic): infeasible 25 %, ok 60 %, crawling (an ok evaluation whose
 robot crawls) 15 %, with the median wall times measured per status in a real campaign
 (infeasible 0.13 s, ok 2.76 s, crawling 4.14 s) and a log-normal spread (σ = 0.3; the
-mix and the spread are assumptions), all multiplied by ``SCALE`` = 0.05 so that the
-benchmark runs in a few minutes. The virtual workers are threads of ``PROCESSES`` Ray
+mix and the spread are assumptions), all multiplied by a time scale of W / 128 for W
+workers, so that the whole benchmark runs in a few minutes: 128 workers get the real
+durations, fewer workers proportionally shorter ones. The scale keeps the rate of
+evaluations the coordinators must handle (W / (scale × mean evaluation), about 55 per
+second) the same at every W: the rate 128 real workers ask for. A uniform scale (×0.01
+to ×0.05) would ask the one driver for 1 000 to 5 500 evaluations a second at 128
+workers, 20 to 100 times what a real campaign asks, and measure that instead (on this
+machine each evaluation costs the driver about 2.5 ms of CPU and 2.2 ms of fsync for its
+ledger record). The virtual workers are threads of ``PROCESSES`` Ray
 actor processes (``max_concurrency``): 128 processes would not fit in memory; the pool
 sees one slot per worker as with real actors.
 
@@ -54,12 +69,11 @@ from services.evaluation import EvalRecord, EvalRequest
 from tests.benchmarks.common import write
 from tests.support import TINY
 
-SCALE = 0.05
 MEDIAN_S = {"infeasible": 0.13, "ok": 2.76, "crawling": 4.14}
 SHARE = {"infeasible": 0.25, "ok": 0.60, "crawling": 0.15}
 SPREAD = 0.3
-RUNS = 32
 BUDGET = 40
+SEQUENTIAL_RUNS = 2
 PROCESSES = 4
 WORKERS = (8, 32, 128)
 MEAN_REAL_S = sum(SHARE[k] * MEDIAN_S[k] * math.exp(SPREAD ** 2 / 2) for k in SHARE)
@@ -89,7 +103,11 @@ def _erfinv(y: float) -> float:
 
 @ray.remote(num_cpus=0)
 class SleepEvaluator:
-    """Threads that sleep for the stand-in's duration (see the module docstring)."""
+    """Threads that sleep for the stand-in's duration × ``scale`` (see the module
+    docstring)."""
+
+    def __init__(self, scale: float) -> None:
+        self.scale = scale
 
     def pid(self) -> int:
         return os.getpid()
@@ -98,7 +116,7 @@ class SleepEvaluator:
                  stream: bool = True) -> EvalRecord:
         status, seconds, u = stand_in(request)
         t0 = time.monotonic()
-        time.sleep(seconds * SCALE)
+        time.sleep(seconds * self.scale)
         t1 = time.monotonic()
         st = Status.INFEASIBLE if status == "infeasible" else Status.OK
         if st is Status.INFEASIBLE:
@@ -116,10 +134,10 @@ class SleepEvaluator:
 class StandInPool(EvaluatorPool):
     """The evaluator pool over ``workers`` threads of a few sleeping processes."""
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, scale: float) -> None:
         per = math.ceil(workers / PROCESSES)
         remote: Any = SleepEvaluator
-        self._procs = [remote.options(max_concurrency=2 * per + 2).remote()
+        self._procs = [remote.options(max_concurrency=2 * per + 2).remote(scale)
                        for _ in range(PROCESSES)]
         ray.get([p.pid.remote() for p in self._procs])
         super().__init__("bench-scale", workers, recycle_after=10**9, shared=True)
@@ -204,10 +222,11 @@ def saturated_utilization(spans: list[dict[str, Any]], workers: int) -> float | 
 
 
 def measure(workers: int, concurrent: bool) -> dict[str, Any]:
+    scale = workers / 128
     with tempfile.TemporaryDirectory() as tmp:
-        pool = StandInPool(workers)
+        pool = StandInPool(workers, scale)
         try:
-            seeds = list(range(1, RUNS + 1))
+            seeds = list(range(1, (workers if concurrent else SEQUENTIAL_RUNS) + 1))
             groups = [seeds] if concurrent else [[s] for s in seeds]
             t0 = time.monotonic()
             spans = [drive(pool, coordinators(Path(tmp), g)) for g in groups]
@@ -231,13 +250,16 @@ def measure(workers: int, concurrent: bool) -> dict[str, Any]:
             [sum(r.timings_s["total_s"] for r in s["records"].values()) for s in spans],
             chains, strict=True))
     cpu = sum(s["cpu_s"] for s in spans)
+    runs = workers if concurrent else len(spans)
     return {"workers": workers, "mode": "concurrent" if concurrent else "sequential",
-            "evaluations": len(recs), "makespan_s": makespan, "ideal_s": ideal,
+            "time_scale": scale, "runs": runs, "evaluations": len(recs),
+            "makespan_s": makespan, "ideal_s": ideal,
+            "campaign_makespan_s": makespan * workers / runs,
             "makespan_vs_ideal": makespan / ideal, "utilization": work / (workers * makespan),
             "saturated_utilization": saturated_utilization(spans, workers),
             "driver_cpu_per_evaluation_ms": 1e3 * cpu / len(recs),
             "overhead_vs_real_evaluation": cpu / len(recs) / MEAN_REAL_S,
-            "overhead_vs_scaled_evaluation": cpu / len(recs) / (MEAN_REAL_S * SCALE)}
+            "overhead_vs_scaled_evaluation": cpu / len(recs) / (MEAN_REAL_S * scale)}
 
 
 def main(out: Path) -> None:
@@ -249,8 +271,10 @@ def main(out: Path) -> None:
                 row = measure(workers, concurrent)
                 rows.append(row)
                 sat = row["saturated_utilization"]
-                print(f"{workers:4d} workers {row['mode']:10s}: {row['evaluations']} "
-                      f"evaluations, makespan {row['makespan_s']:.1f} s (ideal "
+                print(f"{workers:4d} workers {row['mode']:10s} (time ×{row['time_scale']:.4g}, "
+                      f"{row['runs']} runs): {row['evaluations']} "
+                      f"evaluations, makespan {row['makespan_s']:.1f} s (campaign "
+                      f"{row['campaign_makespan_s']:.1f} s; ideal "
                       f"{row['ideal_s']:.1f} s, ×{row['makespan_vs_ideal']:.2f}), "
                       f"utilization {row['utilization']:.2f}, while candidates outnumber "
                       f"workers {'—' if sat is None else f'{sat:.2f}'}, driver "
@@ -260,7 +284,7 @@ def main(out: Path) -> None:
                       flush=True)
     finally:
         actors.shutdown(rt)
-    path = write(out, "scale", {"scale": SCALE, "runs": RUNS, "budget": BUDGET,
+    path = write(out, "scale", {"runs": "as many as workers", "budget": BUDGET,
                                 "mean_real_evaluation_s": MEAN_REAL_S, "rows": rows})
     print(f"written {path}")
 
