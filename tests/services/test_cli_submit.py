@@ -9,8 +9,15 @@ import pytest
 from typer.testing import CliRunner
 
 from services.cli.app import app
+from tests.support import TINY
 
 runner = CliRunner()
+
+TINY_CAMPAIGN = ('[campaign]\nname = "camp"\nrobots = ["r01"]\ntasks = ["walk"]\n'
+                 "seeds = [5, 6]\n" + TINY.replace('name = "tiny"\n', "")
+                 .replace('id = "r01"\n', "").replace('name = "walk"\n', "")
+                 .replace("seed = 5\n", ""))
+"""The tiny experiment as a campaign of two runs (seeds 5 and 6): camp-r01-walk-s5, -s6."""
 
 
 def run(*args: str) -> tuple[int, str]:
@@ -134,13 +141,9 @@ def test_a_finished_run_continues_with_a_larger_budget_keeping_its_ledger(
 def test_a_campaigns_runs_go_together_on_one_pool_and_give_what_each_gives_alone(
         ray_cluster: Any, tmp_path: Path) -> None:
     from store import ledger as ledgers
-    from tests.support import TINY
 
-    base = TINY.replace('name = "tiny"\n', "").replace('id = "r01"\n', "").replace(
-        'name = "walk"\n', "").replace("seed = 5\n", "")
     campaign = tmp_path / "camp.toml"
-    campaign.write_text('[campaign]\nname = "camp"\nrobots = ["r01"]\ntasks = ["walk"]\n'
-                        "seeds = [5, 6]\n" + base)
+    campaign.write_text(TINY_CAMPAIGN)
     code, out = run("submit", str(campaign), "--store", str(tmp_path / "together"),
                     "--quiet", "--no-dashboard")
     assert code == 0, out

@@ -21,6 +21,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -292,3 +293,41 @@ def test_an_explicit_busy_dashboard_port_is_one_line_and_exit_2(
     lines = [ln for ln in err.splitlines() if ln.strip() and "pybullet build time" not in ln]
     assert len(lines) == 1 and str(port) in lines[0], err
     assert "Traceback" not in out + err
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_stops_every_run_of_a_campaign_and_a_resubmit_ends_them_as_uninterrupted(
+        ray_cluster: Any, submit_factory: type[Submit], tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from services.cli.app import app
+    from store import ledger as ledgers
+    from tests.services.test_cli_submit import TINY_CAMPAIGN
+
+    campaign = TINY_CAMPAIGN.replace("max_evaluations = 15", "max_evaluations = 40")
+    run = submit_factory("--no-dashboard", experiment=campaign)
+    run.wait_for("evaluation")
+    run.proc.send_signal(signal.SIGINT)
+    out, err = run.communicate()
+    assert run.proc.returncode == 130, out + err
+    assert out.count("stopped at a resumable point") == 2, out  # both runs, at once
+    rids = sorted(p.name for p in (run.store / "runs").iterdir())
+    assert len(rids) == 2
+    cut = {rid: len([r for r in ledgers.read(run.store, rid).records
+                     if r["type"] == "evaluation"]) for rid in rids}
+    assert sum(cut.values()) < 80, cut
+    reference = tmp_path / "reference.toml"
+    reference.write_text(campaign)
+    cli = CliRunner()
+    args = ["--quiet", "--no-dashboard"]
+    for store, file in ((tmp_path / "ref-store", reference),
+                        (run.store, tmp_path / "s0" / "exp.toml")):
+        r = cli.invoke(app, ["submit", str(file), "--store", str(store), *args])
+        assert r.exit_code == 0, r.output
+    for rid in rids:
+        def evals(root: Path, rid: str = rid) -> dict[str, Any]:
+            return {r["candidate_id"]: r["scores"] for r in ledgers.verify(root, rid).records
+                    if r["type"] == "evaluation"}
+
+        resumed, ref = evals(run.store), evals(tmp_path / "ref-store")
+        assert resumed == ref and len(ref) >= 30  # nothing told twice, the same result
