@@ -343,11 +343,13 @@ class Job:
         tag: the run's id (metrics, live frames and worker events are the run's).
         request: what to evaluate.
         stream: publish its live frames (when the pool has a stream endpoint).
+        timeout_s: the wall time it may take, s (None: the pool's ``timeout_s``).
     """
 
     tag: str
     request: EvalRequest
     stream: bool = True
+    timeout_s: float | None = None
 
     @property
     def key(self) -> tuple[str, str]:
@@ -602,11 +604,13 @@ class EvaluatorPool:
                             if s.probe is not None})
             due = [s.probe_at if s.probe is None else s.probe_sent + PROBE_TIMEOUT_S
                    for s in self.slots if s.down_since is not None]
-            if self.timeout_s is not None:  # when each evaluation began, and its deadline
-                waiting.update({s.call[0]: (k, "started") for k, s in enumerate(self.slots)
-                                if s.call and s.started is None})
-                due += [s.started + self.timeout_s for s in self.slots
-                        if s.call and s.started is not None]
+            # when each evaluation with a time limit began, and its deadline
+            waiting.update({s.call[0]: (k, "started") for k, s in enumerate(self.slots)
+                            if s.call and s.started is None
+                            and self._limit(s.call[2]) is not None})
+            due += [s.started + limit for s in self.slots
+                    if s.call and s.started is not None
+                    and (limit := self._limit(s.call[2])) is not None]
             timeout = max(0.0, min(due) - now) if due else None
             if not waiting:  # every actor waits for its next probe
                 if timeout is None:  # nothing queued, nothing in flight: the feed is done
@@ -626,15 +630,19 @@ class EvaluatorPool:
                     self.slots[k].started = time.monotonic()
                 else:
                     self._probed(k, finish, emit)
-            if self.timeout_s is not None:
-                for k, s in enumerate(self.slots):
-                    if s.call and s.started is not None \
-                            and time.monotonic() - s.started > self.timeout_s:
-                        self._timed_out(k, finish, emit)
+            for k, s in enumerate(self.slots):
+                if s.call and s.started is not None \
+                        and (limit := self._limit(s.call[2])) is not None \
+                        and time.monotonic() - s.started > limit:
+                    self._timed_out(k, finish, emit)
             for s in self.slots:  # a probe lost on the way: send another
                 if s.probe is not None and time.monotonic() - s.probe_sent > PROBE_TIMEOUT_S:
                     s.probe, s.probe_at = None, time.monotonic()
         self._recycle()
+
+    def _limit(self, job: Job) -> float | None:
+        """The wall time ``job`` may take, s: its own, else the pool's (None: no limit)."""
+        return self.timeout_s if job.timeout_s is None else job.timeout_s
 
     def _dispatch(self, k: int, job: Job, emit: Emit) -> None:
         """Send ``job`` to actor ``k``, after a ``pid()`` that tells which process took it."""
@@ -671,7 +679,7 @@ class EvaluatorPool:
         self.slots[k] = _Slot()
         self.done_by[k] = 0
         rec = EvalRecord.not_run(req, Status.TIMEOUT, f"the evaluation took more than "
-                                 f"{self.timeout_s:g} s (budget.evaluation_timeout_s): its "
+                                 f"{self._limit(job):g} s (budget.evaluation_timeout_s): its "
                                  "worker was replaced", {"total_s": after_s})
         finish(None, job, replace(rec, worker=k))
 

@@ -12,6 +12,7 @@ import hashlib
 from collections.abc import Sequence
 from contextlib import ExitStack
 
+from legbots_core.errors import LegbotsError
 from legbots_core.experiment.campaign import Run
 from legbots_core.robot import RobotSpec
 from services import actors, streaming
@@ -36,7 +37,8 @@ def submit_local(runs: Sequence[Run], options: Options, reporter: Reporter) -> l
     Raises:
         StartupInterrupted: Ctrl-C before the runs started (what had started is
             stopped); a Ctrl-C while they run stops every one at a resumable point.
-        LegbotsError: a run that cannot start (see :func:`prepare`); nothing has run.
+        LegbotsError: a run that cannot start (see :func:`prepare`), or runs with
+            different stores; nothing has run.
     """
     try:
         robots: dict[str, tuple[RobotSpec, int]] = {}
@@ -44,6 +46,11 @@ def submit_local(runs: Sequence[Run], options: Options, reporter: Reporter) -> l
         todo = [p for p in ready if isinstance(p, Prepared)]
         if not todo:
             return [p for p in ready if isinstance(p, Outcome)]
+        stores = sorted({p.root.url for p in todo})
+        if len(stores) > 1:  # the workers compile through one store
+            raise LegbotsError(f"the runs use {len(stores)} stores ({', '.join(stores)}): "
+                               "one pool of workers compiles through one; give the campaign "
+                               "one [store] root, or --store")
         rt = actors.connect(num_cpus=None, dashboard=options.dashboard,
                             dashboard_port=options.dashboard_port)
     except KeyboardInterrupt:
@@ -94,9 +101,9 @@ def execute(todo: Sequence[Prepared], rt: actors.Runtime, options: Options,
                 lives[pr.run_id] = live
                 reporter.note(f"live: legbots view --connect {live.endpoint} --run {pr.run_id}")
         endpoint = next(iter(lives.values())).endpoint if lives else None
-        pool = actors.EvaluatorPool(
+        pool = actors.EvaluatorPool(  # each run's evaluation time limit rides on its jobs
             pool_name(todo), n, stream_endpoint=endpoint, store_root=todo[0].root.url,
-            timeout_s=first.budget.evaluation_timeout_s, shared=len(todo) > 1,
+            shared=len(todo) > 1,
             stream_rates={"rate_hz": first.streaming.rate_hz,
                           "max_wall_hz": first.streaming.max_wall_hz})
         stack.callback(pool.close)
@@ -126,7 +133,8 @@ def _coordinator(pr: Prepared, pool: actors.EvaluatorPool, live: streaming.RunSt
 def _drive(todo: Sequence[Prepared], coords: list[Coordinator], pool: actors.EvaluatorPool,
            lives: dict[str, streaming.RunStream], reporter: Reporter) -> list[Outcome]:
     """Step the coordinators on the pool; the outcomes (interrupted on Ctrl-C)."""
-    scheduler = RunScheduler(coords, streamed=lives)
+    scheduler = RunScheduler(coords, streamed=lives, timeouts={
+        pr.run_id: pr.experiment.budget.evaluation_timeout_s for pr in todo})
     interrupted = False
     try:
         scheduler.start()

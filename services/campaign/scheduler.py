@@ -18,7 +18,7 @@ between two runs alone.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 from services.actors import Job
@@ -52,15 +52,19 @@ class RunScheduler:
     Args:
         coordinators: one per run (distinct run ids), not opened yet.
         streamed: the run ids whose evaluations publish live frames.
+        timeouts: run id -> the wall time one of its evaluations may take, s (missing or
+            None: the pool's).
 
     Attributes:
         ended: run ids whose coordinator has no more to ask, in the order they ended.
     """
 
     def __init__(self, coordinators: Iterable[Coordinator],
-                 streamed: Iterable[str] = ()) -> None:
+                 streamed: Iterable[str] = (),
+                 timeouts: Mapping[str, float | None] | None = None) -> None:
         self.coords = {c.run_id: c for c in coordinators}
         self.streamed = set(streamed)
+        self.timeouts = dict(timeouts or {})
         self.queues: dict[str, deque[Job]] = {rid: deque() for rid in self.coords}
         self.order = list(self.coords)
         self._turn = 0
@@ -91,8 +95,8 @@ class RunScheduler:
                 self.ended.append(c.run_id)
                 return
             if todo:
-                stream = c.run_id in self.streamed
-                self.queues[c.run_id].extend(Job(c.run_id, r, stream) for r in todo)
+                stream, limit = c.run_id in self.streamed, self.timeouts.get(c.run_id)
+                self.queues[c.run_id].extend(Job(c.run_id, r, stream, limit) for r in todo)
                 return
             c.tell()  # the ledger served the whole generation
 

@@ -165,3 +165,12 @@ def test_a_campaigns_runs_go_together_on_one_pool_and_give_what_each_gives_alone
                     for r in ledgers.verify(root, rid).records if r["type"] == "evaluation"}
 
         assert evals(tmp_path / "together") == evals(store) and len(evals(store)) == 15
+
+
+def test_a_campaign_whose_runs_use_two_stores_exits_2_before_ray(tmp_path: Path) -> None:
+    campaign = tmp_path / "two.toml"
+    campaign.write_text(TINY_CAMPAIGN.replace("seeds = [5, 6]\n", "")
+                        + "".join(f'\n[[campaign.variant]]\nname = "{v}"\n'
+                                  f'store.root = "{tmp_path / v}"\n' for v in ("a", "b")))
+    code, out = run("submit", str(campaign), "--quiet", "--no-dashboard")
+    assert code == 2 and "2 stores" in out and "Traceback" not in out, out

@@ -297,3 +297,16 @@ def test_an_interrupted_campaign_resumes_to_the_same_results(tmp_path: Path) -> 
     for seed in SEEDS:
         assert _by_id(root, f"run-{seed}") == _by_id(ref, f"run-{seed}")
     assert len(again.taken) < len(pool.taken)  # what the ledgers held was not evaluated again
+
+
+def test_each_runs_jobs_carry_its_own_evaluation_time_limit(tmp_path: Path) -> None:
+    sched = _campaign(tmp_path, InProcessServePool(_score, 1), (3, 4))
+    sched.timeouts = {"run-3": 5.0}
+    sched.start()
+    try:
+        limits = {}
+        while (job := sched.take()) is not None:
+            limits[job.tag] = job.timeout_s
+    finally:
+        sched.close(False)
+    assert limits == {"run-3": 5.0, "run-4": None}  # None: the pool's own
