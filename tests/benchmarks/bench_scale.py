@@ -30,7 +30,7 @@ evaluations the coordinators must handle (W / (scale × mean evaluation), about 
 second) the same at every W: the rate 128 real workers ask for. A uniform scale (×0.01
 to ×0.05) would ask the one driver for 1 000 to 5 500 evaluations a second at 128
 workers, 20 to 100 times what a real campaign asks, and measure that instead (on this
-machine each evaluation costs the driver about 2.5 ms of CPU and 2.2 ms of fsync for its
+machine each evaluation costs the driver about 3.5 ms of CPU and 2.2 ms of fsync for its
 ledger record). The virtual workers are threads of ``PROCESSES`` Ray
 actor processes (``max_concurrency``): 128 processes would not fit in memory; the pool
 sees one slot per worker as with real actors.
