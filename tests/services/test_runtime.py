@@ -149,7 +149,9 @@ class Submit:
 
     def evaluated(self) -> bool:
         """Whether the ledger holds an evaluation."""
-        return any('"score"' in f.read_text() for f in self.store.glob("runs/*/ledger.jsonl"))
+        # the record's type, not '"score"': the run record's experiment has task.score
+        return any('"type":"evaluation"' in f.read_text()
+                   for f in self.store.glob("runs/*/ledger.jsonl"))
 
     def wait_for(self, what: str, timeout_s: float = 120.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -311,8 +313,8 @@ def test_a_ctrl_c_stops_every_run_of_a_campaign_and_a_resubmit_ends_them_as_unin
     out, err = run.communicate()
     assert run.proc.returncode == 130, out + err
     assert out.count("stopped at a resumable point") == 2, out  # both runs, at once
-    rids = sorted(p.name for p in (run.store / "runs").iterdir())
-    assert len(rids) == 2
+    rids = ledgers.runs(run.store)
+    assert len(rids) == 2, (rids, sorted(p.name for p in (run.store / "runs").iterdir()), out)
     cut = {rid: len([r for r in ledgers.read(run.store, rid).records
                      if r["type"] == "evaluation"]) for rid in rids}
     assert sum(cut.values()) < 80, cut
