@@ -21,6 +21,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -148,7 +149,9 @@ class Submit:
 
     def evaluated(self) -> bool:
         """Whether the ledger holds an evaluation."""
-        return any('"score"' in f.read_text() for f in self.store.glob("runs/*/ledger.jsonl"))
+        # the record's type, not '"score"': the run record's experiment has task.score
+        return any('"type":"evaluation"' in f.read_text()
+                   for f in self.store.glob("runs/*/ledger.jsonl"))
 
     def wait_for(self, what: str, timeout_s: float = 120.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -319,3 +322,41 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced(tmp_path: 
     assert out.returncode == 0, out.stderr[-2000:]
     embedded, address = out.stdout.split()[-2:]
     assert embedded == "True" and address != dead
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_stops_every_run_of_a_campaign_and_a_resubmit_ends_them_as_uninterrupted(
+        ray_cluster: Any, submit_factory: type[Submit], tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from services.cli.app import app
+    from store import ledger as ledgers
+    from tests.services.test_cli_submit import TINY_CAMPAIGN
+
+    campaign = TINY_CAMPAIGN.replace("max_evaluations = 15", "max_evaluations = 40")
+    run = submit_factory("--no-dashboard", experiment=campaign)
+    run.wait_for("evaluation")
+    run.proc.send_signal(signal.SIGINT)
+    out, err = run.communicate()
+    assert run.proc.returncode == 130, out + err
+    assert out.count("stopped at a resumable point") == 2, out  # both runs, at once
+    rids = ledgers.runs(run.store)
+    assert len(rids) == 2, (rids, sorted(p.name for p in (run.store / "runs").iterdir()), out)
+    cut = {rid: len([r for r in ledgers.read(run.store, rid).records
+                     if r["type"] == "evaluation"]) for rid in rids}
+    assert sum(cut.values()) < 80, cut
+    reference = tmp_path / "reference.toml"
+    reference.write_text(campaign)
+    cli = CliRunner()
+    args = ["--quiet", "--no-dashboard"]
+    for store, file in ((tmp_path / "ref-store", reference),
+                        (run.store, tmp_path / "s0" / "exp.toml")):
+        r = cli.invoke(app, ["submit", str(file), "--store", str(store), *args])
+        assert r.exit_code == 0, r.output
+    for rid in rids:
+        def evals(root: Path, rid: str = rid) -> dict[str, Any]:
+            return {r["candidate_id"]: r["scores"] for r in ledgers.verify(root, rid).records
+                    if r["type"] == "evaluation"}
+
+        resumed, ref = evals(run.store), evals(tmp_path / "ref-store")
+        assert resumed == ref and len(ref) >= 30  # nothing told twice, the same result
