@@ -43,8 +43,8 @@ from legbots_core.experiment.binding import SearchSpace
 from legbots_core.objectives import minimized, objectives_of
 from legbots_core.scores import Status
 from legbots_core.sim.episode import task as task_of
+from legbots_core.strategy import registry as strategies
 from legbots_core.strategy.base import SearchStrategy, Told
-from legbots_core.strategy.registry import new_strategy, restore_strategy
 from legbots_core.strategy.settings import Candidate, StrategySettings
 from services.evaluation import CODE_VERSION, EvalRecord, EvalRequest, ledger_request
 from store import ledger as ledgers
@@ -164,6 +164,17 @@ class Progress:
         return max(0, self.max_evaluations - self.evaluations) / self.evals_per_s
 
 
+def budget_changes(records: tuple[dict[str, Any], ...]) -> list[tuple[int, int]]:
+    """(generations told, evaluation budget before) of each continuation of the run, in
+    order: the ``continues`` field of its ``run`` records (``legbots submit --continue``)."""
+    out = []
+    for r in records:
+        c = r.get("continues") if r.get("type") == "run" else None
+        if isinstance(c, Mapping):
+            out.append((int(c["generations"]), int(c["max_evaluations"])))
+    return out
+
+
 def rebuild_strategy(settings: StrategySettings, problem: Problem,
                      records: tuple[dict[str, Any], ...]) -> SearchStrategy:
     """The strategy after the run's recorded generations, from the ledger alone.
@@ -172,7 +183,8 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
     deterministic) and is told the value the run told it: the penalized score of the
     candidate's own evaluation record, else of the record its memo key was served from
     (as :meth:`Coordinator.run` takes them). One ``generation`` record is written after
-    each tell, so their count is the number of tells to replay.
+    each tell, so their count is the number of tells to replay. A continued run starts
+    from its first budget and has it raised where the ledger says (:func:`budget_changes`).
 
     Raises:
         CheckpointError: a candidate of a recorded generation has no evaluation in the
@@ -181,8 +193,19 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
     evals = [EvalRecord.from_ledger(r) for r in records if r.get("type") == "evaluation"]
     by_id = {r.candidate_id: r for r in evals}
     memo = {r.memo_key: r for r in evals if r.memo_key}
-    strategy = new_strategy(settings)
-    for g in range(sum(r.get("type") == "generation" for r in records)):
+    changes = budget_changes(records)
+    budgets = [b for _, b in changes[1:]] + [settings.max_evaluations]
+    strategy = strategies.new_strategy(replace(settings, max_evaluations=changes[0][1])
+                                       if changes else settings)
+    told = sum(r.get("type") == "generation" for r in records)
+    for g in range(told + 1):
+        while changes and changes[0][0] == g:
+            changes.pop(0)
+            budget = budgets.pop(0)
+            assert budget is not None
+            strategy.extend_budget(budget)
+        if g == told:
+            break
         if strategy.finished:
             raise CheckpointError(f"the ledger records more generations than the strategy "
                                   f"asks ({g} asked): it cannot be rebuilt")
@@ -195,6 +218,40 @@ def rebuild_strategy(settings: StrategySettings, problem: Problem,
             values[c.id] = problem.told(rec)
         strategy.tell(values)
     return strategy
+
+
+def restore_strategy(root: LedgerRoot, run_id: str, settings: StrategySettings,
+                     problem: Problem, records: tuple[dict[str, Any], ...]
+                     ) -> tuple[SearchStrategy | None, str | None]:
+    """The strategy of the run's last checkpoint, rebuilt from the ledger
+    (:func:`rebuild_strategy`) if its blob is missing or corrupt or was never written
+    after a recorded generation; None for a run not begun.
+
+    Returns:
+        (the strategy or None, why it was rebuilt or None).
+    """
+    generations = sum(r.get("type") == "generation" for r in records)
+    try:
+        blob = ledgers.load_checkpoint(root, run_id, "strategy", records)
+    except CheckpointError as e:
+        reason = str(e)
+    else:
+        if blob is not None:
+            return strategies.restore_strategy(blob, expected=settings), None
+        if generations == 0:
+            return None, None
+        reason = f"run {run_id!r}: no strategy checkpoint after {generations} generations"
+    strategy = rebuild_strategy(settings, problem, records)
+    log.warning("%s: strategy rebuilt from the %d generations of the ledger", reason,
+                generations)
+    return strategy, reason
+
+
+def run_record(run_id: str, problem: Problem, meta: Mapping[str, Any]) -> dict[str, Any]:
+    """The fields of a ledger's ``run`` record: what the run is (for ``legbots runs``,
+    ``best``, ``replay``), ``meta`` last."""
+    return {"run_id": run_id, "robot": problem.robot, "task": problem.task,
+            "dimension": problem.dimension, "code_version": CODE_VERSION, **meta}
 
 
 class Coordinator:
@@ -248,32 +305,18 @@ class Coordinator:
                     memo[r["memo_key"]] = EvalRecord.from_ledger(r)
                     written[r["memo_key"]] = r
                 generations += r.get("type") == "generation"
-            strategy = self._checkpointed(got.records, generations)
-        strategy = strategy or new_strategy(self.settings)
+            strategy = self._checkpointed(got.records)
+        strategy = strategy or strategies.new_strategy(self.settings)
         for key, rec in memo.items():
             self._track_best(rec, functools.partial(self._request_dict, written[key]))
         self.progress.generation = generations
         self.progress.evaluations = strategy.status.evaluations
         return strategy, memo
 
-    def _checkpointed(self, records: tuple[dict[str, Any], ...],
-                      generations: int) -> SearchStrategy | None:
-        """The strategy of the last checkpoint, rebuilt if its blob is missing or corrupt
-        (or was never written after a recorded generation); None for a run not begun."""
-        try:
-            blob = ledgers.load_checkpoint(self.root, self.run_id, "strategy", records)
-        except CheckpointError as e:
-            reason = str(e)
-        else:
-            if blob is not None:
-                return restore_strategy(blob, expected=self.settings)
-            if generations == 0:
-                return None
-            reason = f"run {self.run_id!r}: no strategy checkpoint after {generations} generations"
-        strategy = rebuild_strategy(self.settings, self.problem, records)
-        log.warning("%s: strategy rebuilt from the %d generations of the ledger", reason,
-                    generations)
-        self.rebuilt = reason
+    def _checkpointed(self, records: tuple[dict[str, Any], ...]) -> SearchStrategy | None:
+        """The strategy of the last checkpoint (see :func:`restore_strategy`)."""
+        strategy, self.rebuilt = restore_strategy(self.root, self.run_id, self.settings,
+                                                  self.problem, records)
         return strategy
 
     def _request_dict(self, rec: Mapping[str, Any]) -> dict[str, Any]:
@@ -292,86 +335,146 @@ class Coordinator:
             p.best_candidate = rec.candidate_id
             p.best_request = request()
 
+    # ------------------------------------------------------------- stepping
+    # One run is driven by run(); several share one pool through these steps
+    # (services.campaign.scheduler): open, then next_batch / collected / tell until
+    # next_batch says None, then close. The order of asks, tells and ledger records is
+    # the same either way, so a run's ledger does not depend on how it was driven.
+
+    def open(self) -> None:
+        """Restore the strategy and the ledger's evaluations; open the ledger (its ``run``
+        record when new, a ``problem`` record).
+
+        Raises:
+            LedgerCorrupt: the ledger's chain does not hold.
+            LedgerError: another process is writing this run.
+        """
+        self._t0 = time.monotonic()
+        self._strategy, self._memo = self._restore()
+        self._log = ledgers.LedgerWriter(self.root, self.run_id)
+        log = self._log
+        if log.seq == 0:  # a new ledger: what the run is, for `legbots runs` and `best`
+            log.append("run", run_record(self.run_id, self.problem, self.meta))
+        pr = self.problem  # what `legbots replay` needs to re-simulate an evaluation
+        log.append("problem", {"robot": pr.robot, "task": pr.task, "duration_s": pr.duration_s,
+                               "simulation": dict(pr.simulation), "seed": pr.seed,
+                               **({"objectives": list(pr.objectives)} if pr.objectives
+                                  else {})})
+
+    @property
+    def strategy(self) -> SearchStrategy:
+        """The strategy (after :meth:`open`)."""
+        return self._strategy
+
+    @property
+    def finished(self) -> bool:
+        """The run was opened and its strategy has finished."""
+        return hasattr(self, "_strategy") and self._strategy.finished
+
+    def next_batch(self) -> list[EvalRequest] | None:
+        """Ask the next generation: its requests not served by the ledger (possibly none:
+        then :meth:`tell` at once), or None when the run ends (finished, stopped, out of
+        wall time)."""
+        strategy, p = self._strategy, self.progress
+        if strategy.finished or self._stop:
+            return None
+        if self.max_wall_s is not None and time.monotonic() - self._t0 >= self.max_wall_s:
+            return None
+        cands = strategy.ask()
+        self._generation = p.generation
+        self._reqs = {c.id: self.problem.request(c) for c in cands}
+        self._params = {cid: {**r.robot_values, **r.gait_values}
+                        for cid, r in self._reqs.items()}
+        self._results: dict[str, EvalRecord] = {}
+        todo = []
+        for cid, req in self._reqs.items():
+            hit = self._memo.get(req.memo_key())
+            if hit is not None:
+                self._results[cid] = replace(hit, candidate_id=cid)
+                p.reused += 1
+            else:
+                todo.append(req)
+        return todo
+
+    @property
+    def complete(self) -> bool:
+        """Every candidate of the generation asked has its record."""
+        return len(self._results) == len(self._reqs)
+
+    def collected(self, rec: EvalRecord) -> None:
+        """Take one evaluation of the generation asked (logged as it arrives: a
+        coordinator killed mid-generation loses nothing; JSON appears here, where the
+        record is written down)."""
+        p = self.progress
+        if rec.candidate_id in self._results or rec.candidate_id not in self._reqs:
+            return
+        self._results[rec.candidate_id] = rec
+        self._log.append("evaluation", rec.ledger_fields(self._generation,
+                                                         self._params[rec.candidate_id]))
+        if rec.memo_key:  # a worker's failure record has none
+            self._memo[rec.memo_key] = rec
+        p.last_worker = -1 if rec.worker is None else rec.worker
+        if rec.robot_cache is not None:
+            p.robot_lookups += 1
+            p.robot_hits += rec.robot_cache == "hit"
+        p.new_evaluations += 1
+        p.evaluations += 1
+        self._track_best(rec, self._reqs[rec.candidate_id].as_dict)
+        p.elapsed_s = time.monotonic() - self._t0
+        if self.on_progress is not None:
+            self.on_progress(p)
+
+    def worker_event(self, event: dict[str, Any]) -> None:
+        """Record a worker event: deaths and retries are facts of the run, not of the
+        evaluations (records of their own, so evaluation records match a fault-free run)."""
+        self._log.append("worker", {**event, "generation": self._generation})
+
+    def tell(self) -> None:
+        """Tell the complete generation, record its statistics and checkpoint."""
+        strategy, p = self._strategy, self.progress
+        values = {cid: self._results[cid].told for cid in self._reqs}
+        strategy.tell({cid: self.problem.told(self._results[cid]) for cid in self._reqs})
+        st = strategy.status
+        p.generation += 1
+        p.run, p.regime, p.popsize, p.sigma = st.run, str(st.regime), st.popsize, st.sigma
+        p.evaluations = st.evaluations
+        p.elapsed_s = time.monotonic() - self._t0
+        p.finished = st.finished
+        self._log.generation(p.generation, {
+            "run": st.run, "regime": str(st.regime), "popsize": st.popsize,
+            "sigma": st.sigma, "flat": st.flat, "sigma_boost": st.sigma_boost,
+            "evaluations": st.evaluations, "best_f": st.best_f,
+            "generation_best": min(values.values()),
+            "generation_median": float(np.median(list(values.values())))})
+        self._log.checkpoint("strategy", strategy.checkpoint())
+        self.pool.set_best(p.best_score)
+        if self.on_progress is not None:
+            self.on_progress(p)
+
+    def close(self, ended: bool = True) -> SearchStrategy:
+        """Close the ledger, with a ``finished`` record if the strategy finished and the run
+        ``ended`` (not interrupted); returns the strategy."""
+        try:
+            strategy, p = self._strategy, self.progress
+            if ended and strategy.finished:
+                st = strategy.status
+                self._log.append("finished", {"evaluations": st.evaluations,
+                                              "best_f": st.best_f,
+                                              "best_candidate": p.best_candidate})
+        finally:
+            self._log.close()
+        return self._strategy
+
     def run(self) -> SearchStrategy:
         """Run until the strategy finishes, the budget is used or ``stop()`` is called."""
-        t0 = time.monotonic()
-        strategy, memo = self._restore()
-        p = self.progress
-        with ledgers.LedgerWriter(self.root, self.run_id) as log:
-            if log.seq == 0:  # a new ledger: what the run is, for `legbots runs` and `best`
-                log.append("run", {"run_id": self.run_id, "robot": self.problem.robot,
-                                   "task": self.problem.task, "dimension": self.problem.dimension,
-                                   "code_version": CODE_VERSION, **self.meta})
-            pr = self.problem  # what `legbots replay` needs to re-simulate an evaluation
-            log.append("problem", {"robot": pr.robot, "task": pr.task, "duration_s": pr.duration_s,
-                                   "simulation": dict(pr.simulation), "seed": pr.seed,
-                                   **({"objectives": list(pr.objectives)} if pr.objectives
-                                      else {})})
-            while not strategy.finished and not self._stop:
-                if self.max_wall_s is not None and time.monotonic() - t0 >= self.max_wall_s:
-                    break
-                cands = strategy.ask()
-                generation = p.generation
-                reqs = {c.id: self.problem.request(c) for c in cands}
-                params = {cid: {**r.robot_values, **r.gait_values} for cid, r in reqs.items()}
-                results: dict[str, EvalRecord] = {}
-                todo = []
-                for cid, req in reqs.items():
-                    hit = memo.get(req.memo_key())
-                    if hit is not None:
-                        results[cid] = replace(hit, candidate_id=cid)
-                        p.reused += 1
-                    else:
-                        todo.append(req)
-
-                def collected(rec: EvalRecord, params: dict[str, Any] = params,
-                              generation: int = generation,
-                              reqs: dict[str, EvalRequest] = reqs) -> None:
-                    # Logged as it arrives: a coordinator killed mid-generation loses nothing.
-                    # JSON appears here, where the record is written down.
-                    log.append("evaluation", rec.ledger_fields(generation,
-                                                               params[rec.candidate_id]))
-                    if rec.memo_key:  # a worker's failure record has none
-                        memo[rec.memo_key] = rec
-                    p.last_worker = -1 if rec.worker is None else rec.worker
-                    if rec.robot_cache is not None:
-                        p.robot_lookups += 1
-                        p.robot_hits += rec.robot_cache == "hit"
-                    p.new_evaluations += 1
-                    p.evaluations += 1
-                    self._track_best(rec, reqs[rec.candidate_id].as_dict)
-                    p.elapsed_s = time.monotonic() - t0
-                    if self.on_progress is not None:
-                        self.on_progress(p)
-
-                def worker_event(event: dict[str, Any], generation: int = generation) -> None:
-                    # Deaths and retries are facts of the run, not of the evaluations:
-                    # records of their own, so evaluation records match a fault-free run.
-                    log.append("worker", {**event, "generation": generation})
-
+        self.open()
+        ended = False
+        try:
+            while (todo := self.next_batch()) is not None:
                 if todo:
-                    results.update(self.pool.run(todo, on_result=collected,
-                                                 on_event=worker_event))
-                values = {cid: results[cid].told for cid in reqs}
-                strategy.tell({cid: self.problem.told(results[cid]) for cid in reqs})
-                st = strategy.status
-                p.generation += 1
-                p.run, p.regime, p.popsize, p.sigma = st.run, str(st.regime), st.popsize, st.sigma
-                p.evaluations = st.evaluations
-                p.elapsed_s = time.monotonic() - t0
-                p.finished = st.finished
-                log.generation(p.generation, {
-                    "run": st.run, "regime": str(st.regime), "popsize": st.popsize,
-                    "sigma": st.sigma, "flat": st.flat, "sigma_boost": st.sigma_boost,
-                    "evaluations": st.evaluations, "best_f": st.best_f,
-                    "generation_best": min(values.values()),
-                    "generation_median": float(np.median(list(values.values())))})
-                log.checkpoint("strategy", strategy.checkpoint())
-                self.pool.set_best(p.best_score)
-                if self.on_progress is not None:
-                    self.on_progress(p)
-            if strategy.finished:
-                st = strategy.status
-                log.append("finished", {"evaluations": st.evaluations, "best_f": st.best_f,
-                                        "best_candidate": p.best_candidate})
-        return strategy
+                    self.pool.run(todo, on_result=self.collected, on_event=self.worker_event)
+                self.tell()
+            ended = True
+        finally:
+            self.close(ended)
+        return self._strategy

@@ -19,6 +19,7 @@ import math
 import re
 import struct
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from typing import Any, ClassVar, Final, Protocol, TypeVar
 
 import numpy as np
@@ -61,6 +62,8 @@ class SearchStrategy(Protocol):
     def tell(self, results: Mapping[str, Told]) -> None: ...
 
     def checkpoint(self) -> bytes: ...
+
+    def extend_budget(self, max_evaluations: int) -> None: ...
 
 
 def candidate_id(generation: int, index: int) -> str:
@@ -118,6 +121,7 @@ class Batched:
         self._pending: tuple[Candidate, ...] | None = None
         self._history: list[tuple[str, list[list[float]]]] = []  # (digest, told values)
         self._best: tuple[tuple[float, ...], float] | None = None
+        self._budgets: list[tuple[int, int]] = [(0, self._budget)]  # (generation, budget)
 
     # ------------------------------------------------------------ subclasses
     def _sample(self, n: int, generation: int) -> list[tuple[float, ...]]:
@@ -238,6 +242,23 @@ class Batched:
                             "(scores.penalty)")
         return vector
 
+    def extend_budget(self, max_evaluations: int) -> None:
+        """Raise the evaluation budget to ``max_evaluations`` (a run continued): the search
+        goes on from where it stands, as if the budget had been larger from the start
+        except for a last generation the smaller budget cut short.
+
+        Raises:
+            StrategyError: a budget that is not larger, or a generation asked and not told.
+        """
+        if max_evaluations <= self._budget:
+            raise StrategyError(f"the budget can only grow: {self._budget} -> "
+                                f"{max_evaluations}")
+        if self._pending is not None:
+            raise StrategyError("a generation is pending: tell it before extending the budget")
+        self._settings = replace(self._settings, max_evaluations=max_evaluations)
+        self._budget = max_evaluations
+        self._budgets.append((self._generation, max_evaluations))
+
     # ----------------------------------------------------------- checkpoints
     def checkpoint(self) -> bytes:
         """The state as data: header, then JSON of the settings and the told history
@@ -245,19 +266,29 @@ class Batched:
         strategy asks it again, the same."""
         body = {"version": JSON_VERSION, "name": self.name,
                 "settings": settings_dict(self._settings),
-                "generations": [{"digest": d, "values": v} for d, v in self._history]}
+                "generations": [{"digest": d, "values": v} for d, v in self._history],
+                "budgets": [list(b) for b in self._budgets]}
         return JSON_MAGIC + json.dumps(body, sort_keys=True, allow_nan=False).encode()
 
     @classmethod
     def replay(cls: type[S], settings: StrategySettings,
-               generations: Sequence[Mapping[str, Any]]) -> S:
-        """A fresh strategy asked and told ``generations`` again (each ``digest``, ``values``).
+               generations: Sequence[Mapping[str, Any]],
+               budgets: Sequence[Sequence[int]] = ()) -> S:
+        """A fresh strategy asked and told ``generations`` again (each ``digest``, ``values``),
+        its budget raised where ``budgets`` ((generation, budget) pairs, the first the
+        initial budget) says.
 
         Raises:
             StrategyError: a replayed generation is not the one recorded.
         """
-        s = cls(settings)
-        for g, rec in enumerate(generations):
+        changes = [(int(g), int(b)) for g, b in budgets] or [(0, settings.max_evaluations or 0)]
+        s = cls(replace(settings, max_evaluations=changes[0][1]))
+        changes.pop(0)
+        for g, rec in enumerate([*generations, None]):
+            while changes and changes[0][0] == g:
+                s.extend_budget(changes.pop(0)[1])
+            if rec is None:
+                break
             if s.finished:
                 raise StrategyError(f"the checkpoint has more generations than the budget "
                                     f"allows ({g} replayed)")

@@ -71,5 +71,6 @@ def restore_strategy(blob: bytes, expected: StrategySettings | None = None) -> S
                             f"{settings} (expected {expected})")
     if not issubclass(cls, Batched) or settings.name != body["name"]:
         raise StrategyError(f"corrupt strategy checkpoint: {body['name']!r}")
-    strategy: SearchStrategy = cls.replay(settings, body.get("generations", []))
+    strategy: SearchStrategy = cls.replay(settings, body.get("generations", []),
+                                          body.get("budgets", ()))
     return strategy

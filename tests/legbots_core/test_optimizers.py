@@ -234,3 +234,22 @@ def test_the_front_and_hypervolume_agree_with_brute_force() -> None:
         cells = sum(any(p[0] <= cx and p[1] <= cy for p in pts)
                     for cx, cy in itertools.product(range(8), range(8)))
         assert hypervolume_2d(pts, ref) == cells
+
+
+@pytest.mark.parametrize("name", OTHERS)
+def test_a_continued_budget_goes_on_and_its_checkpoint_replays_the_smaller_budget(
+        name: str) -> None:
+    """32 evaluations end with a generation of 2 (5 + 5 ... + 2); raised to 45, the search
+    goes on, and a restore replays the short generation as it was asked."""
+    s = new_strategy(settings(name, max_evaluations=32))
+    first = run(s)
+    assert len(first) == 32 and s.finished
+    s.extend_budget(45)
+    assert not s.finished and s.settings.max_evaluations == 45
+    blob = s.checkpoint()
+    rest = run(s)
+    assert len(rest) == 13 and s.finished
+    restored = restore_strategy(blob, expected=settings(name, max_evaluations=45))
+    assert run(restored) == rest
+    with pytest.raises(StrategyError, match="only grow"):
+        s.extend_budget(40)

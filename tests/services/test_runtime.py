@@ -21,6 +21,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -148,7 +149,9 @@ class Submit:
 
     def evaluated(self) -> bool:
         """Whether the ledger holds an evaluation."""
-        return any('"score"' in f.read_text() for f in self.store.glob("runs/*/ledger.jsonl"))
+        # the record's type, not '"score"': the run record's experiment has task.score
+        return any('"type":"evaluation"' in f.read_text()
+                   for f in self.store.glob("runs/*/ledger.jsonl"))
 
     def wait_for(self, what: str, timeout_s: float = 120.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -292,3 +295,68 @@ def test_an_explicit_busy_dashboard_port_is_one_line_and_exit_2(
     lines = [ln for ln in err.splitlines() if ln.strip() and "pybullet build time" not in ln]
     assert len(lines) == 1 and str(port) in lines[0], err
     assert "Traceback" not in out + err
+
+
+@pytest.mark.slow
+def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced(tmp_path: Path) -> None:
+    """Ray's temp dir names the cluster `ray start` (or a test cluster) started last, and a
+    ``ray.init()`` without an address attaches to it: the embedded Ray asks for a new one.
+    Here the announced cluster is gone (nothing listens at its address)."""
+    ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))
+    try:
+        (ray_dir / "ray").mkdir()
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            dead = f"127.0.0.1:{s.getsockname()[1]}"
+        (ray_dir / "ray" / "ray_current_cluster").write_text(dead)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+        env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
+        child = ("from services import actors\n"
+                 "rt = actors.connect(num_cpus=1, dashboard=False)\n"
+                 "print(rt.embedded, rt.address)\n"
+                 "actors.shutdown(rt)\n")
+        out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True,
+                             text=True, timeout=120)
+    finally:
+        shutil.rmtree(ray_dir, ignore_errors=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    embedded, address = out.stdout.split()[-2:]
+    assert embedded == "True" and address != dead
+
+
+@pytest.mark.slow
+def test_a_ctrl_c_stops_every_run_of_a_campaign_and_a_resubmit_ends_them_as_uninterrupted(
+        ray_cluster: Any, submit_factory: type[Submit], tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from services.cli.app import app
+    from store import ledger as ledgers
+    from tests.services.test_cli_submit import TINY_CAMPAIGN
+
+    campaign = TINY_CAMPAIGN.replace("max_evaluations = 15", "max_evaluations = 40")
+    run = submit_factory("--no-dashboard", experiment=campaign)
+    run.wait_for("evaluation")
+    run.proc.send_signal(signal.SIGINT)
+    out, err = run.communicate()
+    assert run.proc.returncode == 130, out + err
+    assert out.count("stopped at a resumable point") == 2, out  # both runs, at once
+    rids = ledgers.runs(run.store)
+    assert len(rids) == 2, (rids, sorted(p.name for p in (run.store / "runs").iterdir()), out)
+    cut = {rid: len([r for r in ledgers.read(run.store, rid).records
+                     if r["type"] == "evaluation"]) for rid in rids}
+    assert sum(cut.values()) < 80, cut
+    reference = tmp_path / "reference.toml"
+    reference.write_text(campaign)
+    cli = CliRunner()
+    args = ["--quiet", "--no-dashboard"]
+    for store, file in ((tmp_path / "ref-store", reference),
+                        (run.store, tmp_path / "s0" / "exp.toml")):
+        r = cli.invoke(app, ["submit", str(file), "--store", str(store), *args])
+        assert r.exit_code == 0, r.output
+    for rid in rids:
+        def evals(root: Path, rid: str = rid) -> dict[str, Any]:
+            return {r["candidate_id"]: r["scores"] for r in ledgers.verify(root, rid).records
+                    if r["type"] == "evaluation"}
+
+        resumed, ref = evals(run.store), evals(tmp_path / "ref-store")
+        assert resumed == ref and len(ref) >= 30  # nothing told twice, the same result
