@@ -72,3 +72,29 @@ def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0) -> Any:
             return v
         time.sleep(0.01)
     return cond()
+
+
+def kill_after_evaluations(args: list[str], root: Any, rid: str, n: int = 7,
+                           timeout_s: float = 120.0) -> None:
+    """Run ``args`` (a coordinator child) in the repo and SIGKILL it once run ``rid``'s
+    ledger under ``root`` holds ``n`` evaluation records (or after ``timeout_s``)."""
+    import signal
+    import subprocess
+    from pathlib import Path
+
+    from store import ledger as ledgers
+
+    child = subprocess.Popen(args, cwd=Path(__file__).resolve().parents[1])
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            done = 0
+            if rid in ledgers.runs(root):
+                done = sum(1 for r in ledgers.read(root, rid).records
+                           if r["type"] == "evaluation")
+            if done >= n:
+                break
+            time.sleep(0.05)
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(timeout=30)

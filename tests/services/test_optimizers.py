@@ -5,10 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -22,13 +19,13 @@ from legbots_core.objectives import minimized, objectives_of
 from legbots_core.scores import Status
 from legbots_core.strategy.registry import new_strategy
 from services import actors
+from services.campaign.checks import check_run
 from services.cli.app import app
-from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem, rebuild_strategy
 from services.evaluation import EvalRecord
 from store import ledger as ledgers
 from tests.services.test_service import by_id
-from tests.support import TINY
+from tests.support import TINY, kill_after_evaluations
 
 CASES = {
     "tpe": 'name = "tpe"',
@@ -87,20 +84,8 @@ def test_a_killed_and_resumed_coordinator_ends_like_an_uninterrupted_one(
     rid, _, _ = setup(case)
     reference, ref_records = run_to_end(tmp_path / "ref", case)
     root = tmp_path / "run"
-    child = subprocess.Popen([sys.executable, "-c", CHILD, ray_cluster.address, str(root), case],
-                             cwd=Path(__file__).resolve().parents[2])
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:  # kill it once it has logged a few evaluations
-            n = 0
-            if rid in ledgers.runs(root):
-                n = sum(1 for r in ledgers.read(root, rid).records if r["type"] == "evaluation")
-            if n >= 7:
-                break
-            time.sleep(0.05)
-        child.send_signal(signal.SIGKILL)
-    finally:
-        child.wait(timeout=30)
+    kill_after_evaluations([sys.executable, "-c", CHILD, ray_cluster.address, str(root), case],
+                           root, rid)
     before = [r for r in ledgers.read(root, rid).records if r["type"] == "evaluation"]
     assert 7 <= len(before) < 15, "killed mid-run (the whole run makes 15)"
     resumed, records = run_to_end(root, case)

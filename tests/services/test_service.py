@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import sys
 import time
 import urllib.request
@@ -28,7 +27,7 @@ from store.artifacts import Store, open_store
 from store.roots import open_root
 from tests.services.conftest import Burst
 from tests.store.conftest import BUCKET, s3_options
-from tests.support import TINY
+from tests.support import TINY, kill_after_evaluations
 
 
 def setup(text: str = TINY) -> tuple[str, Problem, Any]:
@@ -254,20 +253,8 @@ def test_a_killed_and_resumed_coordinator_ends_like_an_uninterrupted_one(
     rid, _, _ = setup()
     reference, ref_evals = run_to_end(tmp_path / "ref", 2)
     root = tmp_path / "run"
-    child = subprocess.Popen([sys.executable, "-c", CHILD, ray_cluster.address, str(root)],
-                             cwd=Path(__file__).resolve().parents[2])
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:  # kill it once it has logged a few evaluations
-            n = 0
-            if rid in ledgers.runs(root):
-                n = sum(1 for r in ledgers.read(root, rid).records if r["type"] == "evaluation")
-            if n >= 7:
-                break
-            time.sleep(0.05)
-        child.send_signal(signal.SIGKILL)
-    finally:
-        child.wait(timeout=30)
+    kill_after_evaluations([sys.executable, "-c", CHILD, ray_cluster.address, str(root)],
+                           root, rid)
     before = sum(1 for r in ledgers.read(root, rid).records if r["type"] == "evaluation")
     assert 7 <= before < 15, "killed mid-run (the whole run makes 15)"
     resumed, evals = run_to_end(root, 2, rid)
