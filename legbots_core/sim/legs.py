@@ -61,22 +61,24 @@ def fk_batch(g: LegGroup, q: Array) -> tuple[Array, Array, Array]:
 def _fk(origins: Array, tip: Array, q: Array) -> tuple[Array, Array, Array]:
     """:func:`fk_batch` on stacked origins (L, n, 4, 4) and tips (L, 3), any subset of legs."""
     n_legs, n = q.shape
-    c, s = np.cos(q), np.sin(q)
-    axes = np.empty((n_legs, n, 3))
-    orig = np.empty((n_legs, n, 3))
-    t = origins[:, 0].copy()  # the identity times the first origin, exactly
+    # Right-multiplying a frame by Rz(q) turns columns 0 and 1 and keeps the rest:
+    # [c0, c1] <- [c0, c1]·cos q + [c1, c0]·[sin q, −sin q], that is c0·cos + c1·sin
+    # and c1·cos − c0·sin with the same roundings (x + (−y) is x − y exactly).
+    c = np.cos(q)[:, :, None, None]
+    s = np.sin(q)[:, :, None, None] * _SIGNS
+    frames = np.empty((n_legs, n, 3, 2))  # [..., 0] the joint axes, [..., 1] the origins
+    t = origins[:, 0]
     for k in range(n):
-        if k:
-            t = t @ origins[:, k]  # a new array: safe to edit in place below
-        # Right-multiplying by Rz(q): columns 0 and 1 turn, the rest stays.
-        c0 = t[:, :, 0].copy()
-        c1 = t[:, :, 1].copy()
-        t[:, :, 0] = c0 * c[:, k, None] + c1 * s[:, k, None]
-        t[:, :, 1] = c1 * c[:, k, None] - c0 * s[:, k, None]
-        axes[:, k] = t[:, :3, 2]
-        orig[:, k] = t[:, :3, 3]
-    tips = np.einsum("lij,lj->li", t[:, :3, :3], tip) + t[:, :3, 3]
-    return axes, orig, tips
+        t = t.copy() if k == 0 else t @ origins[:, k]  # a new array: edited in place below
+        cols = t[:, :, :2]
+        cols[...] = cols * c[:, k] + t[:, :, 1::-1] * s[:, k]
+        frames[:, k] = t[:, :3, 2:]
+    tips = _einsum("lij,lj->li", t[:, :3, :3], tip)
+    tips += t[:, :3, 3]
+    return frames[..., 0], frames[..., 1], tips
+
+
+_SIGNS = np.array([1.0, -1.0])
 
 
 def _cross(a: Array, b: Array) -> Array:
@@ -84,10 +86,21 @@ def _cross(a: Array, b: Array) -> Array:
     out = np.empty(np.broadcast_shapes(a.shape, b.shape))
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
+    np.subtract(a1 * b2, a2 * b1, out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out[..., 2])
     return out
+
+
+def _clip(x: Array, lower: Array, upper: Array) -> Array:
+    """``np.clip(x, lower, upper)`` for lower ≤ upper (the same numbers, NaN kept)."""
+    out = np.maximum(x, lower)
+    return np.minimum(out, upper, out=out)
+
+
+def _sq(e: Array) -> Array:
+    """(L,) squared norms of the rows of (L, 3) e, as ``einsum("li,li->l")``."""
+    return _einsum("li,li->l", e, e)
 
 
 def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
@@ -107,45 +120,80 @@ def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
     Returns:
         (L, n) angles within the IK ranges, rad. A leg whose step does not
         reduce its error keeps its previous angles (the step is halved once).
+
+    The loop runs at 50 Hz on a handful of legs, where numpy's Python-level
+    wrappers cost more than the arithmetic: it calls the kernels behind
+    ``np.einsum``, ``np.linalg.solve`` and ``np.clip`` directly and reads small
+    boolean arrays as Python lists. The numbers are the same (the tests compare
+    it bit for bit with the plain numpy version).
     """
-    q = np.clip(q0, g.lower, g.upper)
+    lower, upper = g.lower, g.upper
+    q = _clip(q0, lower, upper)
     n = q.shape[1]
     lam = damping_mm**2 * np.eye(n)
+    tol2 = tol_mm**2
     axes, orig, tips = fk_batch(g, q)
     e = targets_mm - tips
-    err = np.einsum("li,li->l", e, e)
+    err = _sq(e)
     for _ in range(max_iter):
-        if float(err.max()) <= tol_mm**2:
+        if _max(err) <= tol2:
             break
         jac = _cross(axes, (tips[:, None, :] - orig))            # (L, n, 3) rows = J columns
-        jtj = np.einsum("lki,lmi->lkm", jac, jac) + lam
-        jte = np.einsum("lki,li->lk", jac, e)
-        step = np.linalg.solve(jtj, jte[..., None])[..., 0]
-        cand = np.clip(q + step, g.lower, g.upper)
+        jtj = _einsum("lki,lmi->lkm", jac, jac)
+        jtj += lam
+        jte = _einsum("lki,li->lk", jac, e)
+        step = _solve(jtj, jte)
+        cand = _clip(q + step, lower, upper)
         a2, o2, t2 = fk_batch(g, cand)
         e2 = targets_mm - t2
-        err2 = np.einsum("li,li->l", e2, e2)
+        err2 = _sq(e2)
         better = err2 < err
-        if not better.all():
+        better_l = better.tolist()
+        if not all(better_l):
             # The legs whose full step did not help try half of it (only those: every
             # leg's arithmetic is its own, so a subset computes the same numbers).
-            worse = np.flatnonzero(~better)
-            half = np.clip(q[worse] + 0.5 * step[worse], g.lower[worse], g.upper[worse])
+            worse = np.array([i for i, b in enumerate(better_l) if not b], dtype=np.intp)
+            half = _clip(q[worse] + 0.5 * step[worse], lower[worse], upper[worse])
             a3, o3, t3 = _fk(g.origins[worse], g.tip[worse], half)
             e3 = targets_mm[worse] - t3
-            err3 = np.einsum("li,li->l", e3, e3)
+            err3 = _sq(e3)
             ok3 = err3 < err[worse]
-            if ok3.any():
+            if any(ok3.tolist()):
                 use = worse[ok3]
                 cand[use], a2[use], o2[use] = half[ok3], a3[ok3], o3[ok3]
                 t2[use], e2[use], err2[use] = t3[ok3], e3[ok3], err3[ok3]
                 better[use] = True
-        if not better.any() or bool(np.all(err - err2 <= stall * err)):
+            better_l = better.tolist()
+        if not any(better_l) or all((err - err2 <= stall * err).tolist()):
             q[better] = cand[better]
             break
-        if better.all():
+        if all(better_l):
             q, axes, orig, tips, e, err = cand, a2, o2, t2, e2, err2
         else:
             q[better], axes[better], orig[better] = cand[better], a2[better], o2[better]
             tips[better], e[better], err[better] = t2[better], e2[better], err2[better]
     return q
+
+
+def _max(x: Array) -> float:
+    """``float(x.max())`` (NaN if any is NaN)."""
+    return float(np.maximum.reduce(x))
+
+
+def _solve_public(a: Array, b: Array) -> Array:
+    """(L, n) x of a x = b for (L, n, n) a and (L, n) b, by ``np.linalg.solve``."""
+    return np.linalg.solve(a, b[..., None])[..., 0]
+
+
+try:  # the kernels behind np.einsum (optimize=False) and np.linalg.solve
+    from numpy._core._multiarray_umath import c_einsum as _einsum
+    from numpy.linalg import _umath_linalg
+
+    def _solve(a: Array, b: Array) -> Array:
+        """:func:`_solve_public` by its LAPACK gufunc (the wrapper's checks cost more
+        than the solve; JᵀJ + λ²I is never singular)."""
+        out: Array = _umath_linalg.solve1(a, b, signature="dd->d")
+        return out
+except ImportError:  # pragma: no cover - another numpy layout: the public functions
+    _einsum = np.einsum
+    _solve = _solve_public
