@@ -9,8 +9,9 @@ angles, a few iterations reach sub-micrometre error on a smooth gait.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -100,7 +101,8 @@ def _clip(x: Array, lower: Array, upper: Array) -> Array:
 
 def _sq(e: Array) -> Array:
     """(L,) squared norms of the rows of (L, 3) e, as ``einsum("li,li->l")``."""
-    return _einsum("li,li->l", e, e)
+    out: Array = _einsum("li,li->l", e, e)
+    return out
 
 
 def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
@@ -182,18 +184,22 @@ def _max(x: Array) -> float:
 
 def _solve_public(a: Array, b: Array) -> Array:
     """(L, n) x of a x = b for (L, n, n) a and (L, n) b, by ``np.linalg.solve``."""
-    return np.linalg.solve(a, b[..., None])[..., 0]
+    out: Array = np.linalg.solve(a, b[..., None])[..., 0].astype(np.float64, copy=False)
+    return out
 
 
+_einsum: Callable[..., Any] = np.einsum
+_solve: Callable[[Array, Array], Array] = _solve_public
 try:  # the kernels behind np.einsum (optimize=False) and np.linalg.solve
-    from numpy._core._multiarray_umath import c_einsum as _einsum
+    from numpy._core._multiarray_umath import c_einsum  # type: ignore[import-not-found]
     from numpy.linalg import _umath_linalg
-
-    def _solve(a: Array, b: Array) -> Array:
+except ImportError:  # pragma: no cover - another numpy layout: the public functions
+    pass
+else:
+    def _solve_kernel(a: Array, b: Array) -> Array:
         """:func:`_solve_public` by its LAPACK gufunc (the wrapper's checks cost more
         than the solve; JᵀJ + λ²I is never singular)."""
         out: Array = _umath_linalg.solve1(a, b, signature="dd->d")
         return out
-except ImportError:  # pragma: no cover - another numpy layout: the public functions
-    _einsum = np.einsum
-    _solve = _solve_public
+
+    _einsum, _solve = c_einsum, _solve_kernel
