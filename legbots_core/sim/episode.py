@@ -303,17 +303,19 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
         xy.append(np.zeros(2))
         waypoint = 0
         c_impulse = 0.0
-        feet_now: frozenset[int] = frozenset()
         t_sim0 = time.perf_counter()
         step = 0
+        # The 1 ms loop, with its calls bound once (a method lookup per call is a few
+        # per cent of a step).
+        read, torques, apply = world.joint_angles, servo.step, world.apply_torques
+        advance, normals = world.step, world.contact_normals
         for tick in range(n_ctrl):
             for _ in range(per):
-                q = world.joint_angles()
-                world.apply_torques(servo.step(q, q_target))
-                world.step()
-                self_n, ground_n, feet_now = world.contacts()
+                apply(torques(read(), q_target))
+                advance()
+                self_n, ground_n = normals()
                 c_impulse += (self_n + ground_n) * dt
-                step += 1
+            step += per
             t = step * dt
             pos, orn = world.base_pose()
             v, _ = world.base_velocity()
@@ -343,6 +345,7 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
                     rec["poses"].append(poses)
                     rec["q"].append(world.joint_angles())
                     rec["target"].append(q_target.copy())
+                    feet_now = world.contacts()[2]  # still the last step's contacts
                     rec["feet"].append(np.array([world._layout.link_of[f] in feet_now
                                                  for f in foot_of_leg]))
             del tick

@@ -427,6 +427,20 @@ class World:
                 ground_n += cp[9]
         return self_n, ground_n, frozenset(feet)
 
+    def contact_normals(self) -> tuple[float, float]:
+        """:meth:`contacts` without the feet: (self-collision, non-foot ground) normal sums, N.
+
+        The per-step read of an episode: the same sums in the same order, and no set
+        built for every step."""
+        self_n = ground_n = 0.0
+        body, feet = self.body, self.foot_links
+        for cp in pb.getContactPoints(bodyA=body, physicsClientId=self._c):
+            if cp[2] == body:
+                self_n += cp[9]
+            elif cp[3] not in feet:
+                ground_n += cp[9]
+        return self_n, ground_n
+
     def ground_forces(self) -> tuple[float, dict[int, float]]:
         """Sum of ground normal forces (N), and per robot link index."""
         per: dict[int, float] = {}
