@@ -18,6 +18,7 @@ achieves against it.
 
 from __future__ import annotations
 
+import json
 import tempfile
 import time
 from dataclasses import replace
@@ -30,10 +31,12 @@ from legbots_core.experiment.binding import strategy_settings
 from legbots_core.experiment.campaign import parse_runs
 from legbots_core.experiment.model import run_id, simulation_dict
 from services import actors
+from services.cli.submit_cmd import run_local
 from services.cli.validate_cmd import check_run
 from services.coordinator import Coordinator, Problem
 from services.evaluation import EvalRecord, EvalRequest, WorkerContext, evaluate_request
 from tests.benchmarks.common import write
+from tests.support import free_endpoint
 
 EXPERIMENT = """
 [experiment]
@@ -52,6 +55,8 @@ name = "walk"
 max_evaluations = 200
 """
 N = 10
+QUICKSTART = Path(__file__).parents[2] / "experiments" / "quickstart.toml"
+E2E_WORKERS = 2
 
 
 def requests(problem: Problem, n: int) -> list[EvalRequest]:
@@ -94,6 +99,33 @@ class InstantPool:
 
     def set_best(self, score: float) -> None:
         pass
+
+
+def end_to_end(store: Path) -> dict[str, Any]:
+    """The quick start through the service; wall, throughput and the time it spent off the
+    simulation (see the module docstring)."""
+    (run,) = parse_runs(QUICKSTART.read_text(), str(QUICKSTART))
+    t = time.perf_counter()
+    summary = run_local(run, str(store), restart=False, workers=E2E_WORKERS, dashboard=False,
+                        quiet=True, stream=free_endpoint())
+    wall = time.perf_counter() - t
+    recs = [json.loads(line) for line in
+            (Path(summary["run_dir"]) / "ledger.jsonl").read_text().splitlines()]
+    evals = [r for r in recs if r.get("type") == "evaluation"]
+    sums = {k: sum(float((r.get("timings_s") or {}).get(k, 0.0)) for r in evals)
+            for k in ("compile_s", "setup_s", "sim_s", "total_s")}
+    core_s = wall * E2E_WORKERS
+    n = len(evals)
+    return {"evaluations": n, "workers": E2E_WORKERS, "wall_s": wall,
+            "evals_per_s": n / wall, "evals_per_s_per_core": n / core_s,
+            "sim_only_evals_per_s_per_core": n / sums["sim_s"] if sums["sim_s"] else None,
+            "sums_s": sums, "overhead": 1.0 - sums["sim_s"] / core_s,
+            "split": {"compile": sums["compile_s"] / core_s, "setup": sums["setup_s"] / core_s,
+                      "worker_rest": (sums["total_s"] - sums["compile_s"] - sums["setup_s"]
+                                      - sums["sim_s"]) / core_s,
+                      "outside_workers": 1.0 - sums["total_s"] / core_s},
+            "statuses": {s: sum(r["status"] == s for r in evals)
+                         for s in sorted({r["status"] for r in evals})}}
 
 
 def main(out_dir: Path) -> dict[str, Any]:
@@ -145,6 +177,7 @@ def main(out_dir: Path) -> dict[str, Any]:
         st = coord.run()
         t_coord = time.perf_counter() - t
         per_eval = t_coord / st.status.evaluations
+        e2e = end_to_end(Path(tmp) / "quickstart-store")
     print(f"{'':22} {'wall s':>8} {'evals/s':>8} {'efficiency':>10} {'schedule s':>10} "
           f"{'sched. eff.':>11} {'pool/sched.':>11}")
     for r in rows:
@@ -156,7 +189,17 @@ def main(out_dir: Path) -> dict[str, Any]:
     print(f"one evaluation (r01, 6 s, backlash): {eval_s:.3f} s; coordinator overhead "
           f"{per_eval * 1e3:.2f} ms per evaluation = {per_eval / eval_s:.2%} of an evaluation "
           f"({st.status.evaluations} evaluations)")
+    sp = e2e["split"]
+    print(f"quick start end to end: {e2e['evaluations']} evaluations in {e2e['wall_s']:.1f} s on "
+          f"{e2e['workers']} workers = {e2e['evals_per_s']:.3f}/s, "
+          f"{e2e['evals_per_s_per_core']:.3f}/s per core; simulation alone "
+          f"{e2e['sim_only_evals_per_s_per_core']:.3f}/s per core; off the simulation "
+          f"{e2e['overhead']:.1%} of the total (target ≤ 5 %): compile {sp['compile']:.1%}, "
+          f"setup {sp['setup']:.1%}, rest of the worker {sp['worker_rest']:.1%}, outside the "
+          f"workers (Ray start, schedule, coordinator, ledger, display) "
+          f"{sp['outside_workers']:.1%}; statuses {e2e['statuses']}")
     figures = {"rows": rows, "durations_s": durations, "evaluation_s": eval_s,
+               "end_to_end": e2e,
                "coordinator_ms_per_eval": per_eval * 1e3,
                "coordinator_fraction": per_eval / eval_s, "requests": N}
     write(out_dir, "service", figures)
