@@ -10,7 +10,7 @@ angles, a few iterations reach sub-micrometre error on a smooth gait.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,8 @@ class LegGroup:
         tip: (L, 3) tips in their last link frames, mm.
         lower: (L, n) IK lower bounds, rad.
         upper: (L, n) IK upper bounds, rad.
+        pair: origins, tip, lower and upper stacked twice (2L legs): the IK's full and
+            half steps in one FK call.
     """
 
     legs: tuple[int, ...]
@@ -40,6 +42,11 @@ class LegGroup:
     tip: Array
     lower: Array
     upper: Array
+    pair: tuple[Array, Array, Array, Array] = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "pair", tuple(np.concatenate((a, a)) for a in (
+            self.origins, self.tip, self.lower, self.upper)))
 
 
 def group_legs(chains: Sequence[LegChain]) -> list[LegGroup]:
@@ -137,6 +144,7 @@ def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
     axes, orig, tips = fk_batch(g, q)
     e = targets_mm - tips
     err = _sq(e)
+    n_legs, paired = q.shape[0], False
     for _ in range(max_iter):
         if _max(err) <= tol2:
             break
@@ -145,18 +153,31 @@ def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
         jtj += lam
         jte = _einsum("lki,li->lk", jac, e)
         step = _solve(jtj, jte)
-        cand = _clip(q + step, lower, upper)
-        a2, o2, t2 = fk_batch(g, cand)
+        if paired:  # the full and the half step of every leg in one FK call
+            p_origins, p_tip, p_lower, p_upper = g.pair
+            both = _clip(np.concatenate((q + step, q + 0.5 * step)), p_lower, p_upper)
+            ab, ob, tb = _fk(p_origins, p_tip, both)
+            cand, a2, o2, t2 = both[:n_legs], ab[:n_legs], ob[:n_legs], tb[:n_legs]
+        else:
+            cand = _clip(q + step, lower, upper)
+            a2, o2, t2 = fk_batch(g, cand)
         e2 = targets_mm - t2
         err2 = _sq(e2)
         better = err2 < err
         better_l = better.tolist()
         if not all(better_l):
-            # The legs whose full step did not help try half of it (only those: every
-            # leg's arithmetic is its own, so a subset computes the same numbers).
+            # The legs whose full step did not help try half of it (every leg's
+            # arithmetic is its own, so a subset or a doubled stack computes the same
+            # numbers). Once a tick has needed a half step, its next iterations compute
+            # the half steps with the full ones.
             worse = np.array([i for i, b in enumerate(better_l) if not b], dtype=np.intp)
-            half = _clip(q[worse] + 0.5 * step[worse], lower[worse], upper[worse])
-            a3, o3, t3 = _fk(g.origins[worse], g.tip[worse], half)
+            if paired:
+                rows = worse + n_legs
+                half, a3, o3, t3 = both[rows], ab[rows], ob[rows], tb[rows]
+            else:
+                half = _clip(q[worse] + 0.5 * step[worse], lower[worse], upper[worse])
+                a3, o3, t3 = _fk(g.origins[worse], g.tip[worse], half)
+                paired = True
             e3 = targets_mm[worse] - t3
             err3 = _sq(e3)
             ok3 = err3 < err[worse]
