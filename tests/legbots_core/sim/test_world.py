@@ -122,3 +122,29 @@ def test_bad_physics_settings_are_rejected() -> None:
 
     with pytest.raises(LegbotsError, match="friction"):
         PhysicsSettings(friction=-1)
+
+
+def test_contact_normals_sum_what_the_per_link_queries_find(robot: CompiledRobot) -> None:
+    """The per-step read against Bullet's filtered queries, on a robot that falls limp from
+    its joints at 1.5 rad (its body then lies on the ground and its legs touch it)."""
+    with World(robot, PhysicsSettings(backlash=False), np.full(len(robot.joints), 1.5)) as w:
+        seen = 0
+        for k in range(1500):
+            w.apply_torques(np.zeros(w.n_joints))
+            w.step()
+            if k % 50:
+                continue
+            self_n, ground_n = w.contact_normals()
+            assert (self_n, ground_n) == w.contacts()[:2]
+            c = w._c
+            self_ref = sum(cp[9] for cp in pb.getContactPoints(w.body, w.body, physicsClientId=c))
+            ground_ref = sum(cp[9] for link in range(pb.getNumJoints(w.body, physicsClientId=c))
+                             if link not in w.foot_links
+                             for cp in pb.getContactPoints(w.body, w.plane, link,
+                                                           physicsClientId=c))
+            ground_ref += sum(cp[9] for cp in pb.getContactPoints(w.body, w.plane, -1,
+                                                                  physicsClientId=c))
+            assert self_n == pytest.approx(self_ref, rel=1e-9, abs=1e-9)
+            assert ground_n == pytest.approx(ground_ref, rel=1e-9, abs=1e-9)
+            seen += ground_n > 0.0 and self_n > 0.0
+        assert seen > 0  # it did lie on links other than its feet, and touched itself
