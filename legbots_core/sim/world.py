@@ -372,7 +372,7 @@ class World:
     def joint_angles(self) -> Array:
         """(n_joints,) actuated joint angles, rad (rotor angles with backlash)."""
         states = pb.getJointStates(self.body, self._actuated, physicsClientId=self._c)
-        return np.fromiter((st[0] for st in states), dtype=np.float64, count=self.n_joints)
+        return np.array([st[0] for st in states], dtype=np.float64)
 
     def play_angles(self) -> Array:
         """(n_joints,) backlash play angles, rad (empty without backlash)."""
