@@ -180,11 +180,11 @@ def main(out_dir: Path) -> dict[str, Any]:
         e2e = end_to_end(Path(tmp) / "quickstart-store")
     print(f"{'':22} {'wall s':>8} {'evals/s':>8} {'efficiency':>10} {'schedule s':>10} "
           f"{'sched. eff.':>11} {'pool/sched.':>11}")
-    for r in rows:
-        extra = (f" {r['schedule_bound_s']:10.2f} {r['schedule_efficiency']:11.3f} "
-                 f"{r['pool_vs_schedule']:11.3f}" if r["workers"] else "")
-        print(f"{r['label']:22} {r['wall_s']:8.2f} {r['evals_per_s']:8.2f} "
-              f"{r['efficiency']:10.3f}{extra}")
+    for row in rows:
+        extra = (f" {row['schedule_bound_s']:10.2f} {row['schedule_efficiency']:11.3f} "
+                 f"{row['pool_vs_schedule']:11.3f}" if row["workers"] else "")
+        print(f"{row['label']:22} {row['wall_s']:8.2f} {row['evals_per_s']:8.2f} "
+              f"{row['efficiency']:10.3f}{extra}")
     print("request durations (serial, s): " + " ".join(f"{d:.2f}" for d in durations))
     print(f"one evaluation (r01, 6 s, backlash): {eval_s:.3f} s; coordinator overhead "
           f"{per_eval * 1e3:.2f} ms per evaluation = {per_eval / eval_s:.2%} of an evaluation "

@@ -108,7 +108,7 @@ def bare_stepping(robot: CompiledRobot, gait: Mapping[str, float], s: SimSetting
 
 
 def main(out_dir: Path) -> dict[str, Any]:
-    rows = []
+    rows: list[dict[str, Any]] = []
     for rid, label in CASES:
         if rid not in corpus.ids():
             print(f"{rid}: not in the corpus yet, skipped")
