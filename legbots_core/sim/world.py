@@ -372,7 +372,7 @@ class World:
     def joint_angles(self) -> Array:
         """(n_joints,) actuated joint angles, rad (rotor angles with backlash)."""
         states = pb.getJointStates(self.body, self._actuated, physicsClientId=self._c)
-        return np.fromiter((st[0] for st in states), dtype=np.float64, count=self.n_joints)
+        return np.array([st[0] for st in states], dtype=np.float64)
 
     def play_angles(self) -> Array:
         """(n_joints,) backlash play angles, rad (empty without backlash)."""
@@ -426,6 +426,20 @@ class World:
             else:
                 ground_n += cp[9]
         return self_n, ground_n, frozenset(feet)
+
+    def contact_normals(self) -> tuple[float, float]:
+        """:meth:`contacts` without the feet: (self-collision, non-foot ground) normal sums, N.
+
+        The per-step read of an episode: the same sums in the same order, and no set
+        built for every step."""
+        self_n = ground_n = 0.0
+        body, feet = self.body, self.foot_links
+        for cp in pb.getContactPoints(bodyA=body, physicsClientId=self._c):
+            if cp[2] == body:
+                self_n += cp[9]
+            elif cp[3] not in feet:
+                ground_n += cp[9]
+        return self_n, ground_n
 
     def ground_forces(self) -> tuple[float, dict[int, float]]:
         """Sum of ground normal forces (N), and per robot link index."""
