@@ -120,3 +120,77 @@ def summarize(root: LedgerRoot, run_id: str) -> RunSummary:
 def all_runs(root: LedgerRoot) -> list[RunSummary]:
     """Every run under ``root``."""
     return [summarize(root, r) for r in ledgers.runs(root)]
+
+
+@dataclass(frozen=True)
+class CampaignProgress:
+    """How far a campaign is, from the ``campaign`` field of its runs' ``run`` records
+    (``legbots submit CAMPAIGN.toml`` writes it; a run without it belongs to none).
+
+    Attributes:
+        id: the campaign's id (its name and a digest of its run ids).
+        name: its ``[campaign] name``.
+        runs: every run id of the campaign, in its file's order, begun or not.
+        members: the summaries of its runs that have a ledger, in ``runs``' order.
+        budget: the sum of its runs' ``budget.max_evaluations`` (None if one is unbounded).
+    """
+
+    id: str
+    name: str
+    runs: tuple[str, ...]
+    members: tuple[RunSummary, ...]
+    budget: int | None
+
+    @property
+    def finished(self) -> int:
+        """Runs finished."""
+        return sum(1 for s in self.members if s.status == "finished")
+
+    @property
+    def evaluations(self) -> int:
+        """Evaluations recorded by all its runs."""
+        return sum(s.evaluations for s in self.members)
+
+    @property
+    def not_started(self) -> tuple[str, ...]:
+        """Its runs without a ledger yet."""
+        begun = {s.run_id for s in self.members}
+        return tuple(r for r in self.runs if r not in begun)
+
+    def unfinished(self) -> str:
+        """How its unfinished runs stand: ``1 running, 2 not started`` ('' if none)."""
+        running = sum(1 for s in self.members if s.status == "running")
+        stopped = sum(1 for s in self.members if s.status == "stopped")
+        return ", ".join(f"{n} {what}" for n, what in ((running, "running"),
+                                                        (stopped, "stopped"),
+                                                        (len(self.not_started), "not started"))
+                         if n)
+
+    def line(self) -> str:
+        """``campaign NAME: F/T runs finished (...), E/B evaluations``."""
+        rest = self.unfinished()
+        budget = "" if self.budget is None else f"/{self.budget}"
+        return (f"campaign {self.name}: {self.finished}/{len(self.runs)} runs finished"
+                f"{f' ({rest})' if rest else ''}, {self.evaluations}{budget} evaluations")
+
+
+def campaigns(summaries: list[RunSummary]) -> list[CampaignProgress]:
+    """The campaigns the runs belong to, in the order their first run is listed; a run
+    whose ``run`` record has no ``campaign`` (an experiment file's, or a ledger from
+    before campaigns were recorded) is in none."""
+    found: dict[str, tuple[dict[str, Any], list[RunSummary]]] = {}
+    for s in summaries:
+        c = s.meta.get("campaign")
+        if isinstance(c, dict) and isinstance(c.get("id"), str) \
+                and isinstance(c.get("runs"), dict):
+            found.setdefault(c["id"], (c, []))[1].append(s)
+    out = []
+    for cid, (c, members) in found.items():
+        runs = tuple(str(r) for r in c["runs"])
+        budgets = list(c["runs"].values())
+        order = {r: k for k, r in enumerate(runs)}
+        inside = sorted((s for s in members if s.run_id in order),
+                        key=lambda s: order[s.run_id])
+        total = sum(budgets) if all(isinstance(b, int) for b in budgets) else None
+        out.append(CampaignProgress(cid, str(c.get("name", cid)), runs, tuple(inside), total))
+    return out

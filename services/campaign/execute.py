@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from contextlib import ExitStack
+from typing import Any
 
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment.campaign import Run
@@ -30,9 +31,11 @@ from services.campaign.scheduler import PoolShare, RunScheduler
 from services.coordinator import Coordinator, Progress
 
 
-def submit_local(runs: Sequence[Run], options: Options, reporter: Reporter) -> list[Outcome]:
+def submit_local(runs: Sequence[Run], options: Options, reporter: Reporter,
+                 campaign: dict[str, Any] | None = None) -> list[Outcome]:
     """Run every run of a file at once on one embedded (or the job's) Ray; the outcomes
-    in the file's order (a finished run's from its ledger, without Ray).
+    in the file's order (a finished run's from its ledger, without Ray). ``campaign``
+    (:func:`~services.campaign.prepare.campaign_of`) goes in each new run's ledger.
 
     Raises:
         StartupInterrupted: Ctrl-C before the runs started (what had started is
@@ -42,7 +45,7 @@ def submit_local(runs: Sequence[Run], options: Options, reporter: Reporter) -> l
     """
     try:
         robots: dict[str, tuple[RobotSpec, int]] = {}
-        ready = [prepare(run, options, reporter, robots) for run in runs]
+        ready = [prepare(run, options, reporter, robots, campaign) for run in runs]
         todo = [p for p in ready if isinstance(p, Prepared)]
         if not todo:
             return [p for p in ready if isinstance(p, Outcome)]

@@ -7,18 +7,22 @@ with a larger budget (:mod:`services.campaign.extend`). See :mod:`services.campa
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import shlex
-from collections.abc import Callable, Iterator
+import tomllib
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any, Protocol
 
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment.binding import SearchSpace, strategy_settings
 from legbots_core.experiment.campaign import Run
 from legbots_core.experiment.model import Experiment, run_id, simulation_dict, to_dict
+from legbots_core.experiment.parse import read_text
 from legbots_core.robot import RobotSpec
 from legbots_core.robot.spec import spec_digest
 from legbots_core.strategy.settings import StrategySettings
@@ -119,6 +123,26 @@ class Outcome:
     resubmitted: bool = False
 
 
+def campaign_of(path: str | Path, runs: Sequence[Run]) -> dict[str, Any] | None:
+    """The ``campaign`` field of the ``run`` record of each run of a campaign file (None
+    for an experiment file): ``name`` (its ``[campaign] name``), ``id`` (the name and a
+    digest of its run ids: the same campaign whatever its file's layout) and ``runs``
+    (every run id of the campaign and its ``budget.max_evaluations``, None if unbounded),
+    so that ``legbots runs`` counts the runs that have not started.
+
+    ``path`` is read again only for the name: :func:`load_runs` has checked it.
+    """
+    table = tomllib.loads(read_text(path)).get("campaign")
+    if not isinstance(table, dict):
+        return None
+    ids = [run_id(r.experiment) for r in runs]
+    digest = hashlib.sha256("\n".join(sorted(ids)).encode()).hexdigest()[:12]
+    name = str(table.get("name", Path(path).stem))
+    return {"name": name, "id": f"{name}-{digest}",
+            "runs": {rid: r.experiment.budget.max_evaluations
+                     for rid, r in zip(ids, runs, strict=True)}}
+
+
 class StartupInterrupted(Exception):
     """Ctrl-C before the run started (while Ray was starting): nothing was evaluated."""
 
@@ -217,6 +241,8 @@ class Prepared:
         settings: the strategy settings.
         robot_digest: the robot file's digest (recorded in the ledger's first record).
         workers: evaluator actors asked for.
+        campaign: the campaign it belongs to (:func:`campaign_of`; None: an experiment
+            file's run), recorded in the ledger's first record.
     """
 
     run: Run
@@ -228,6 +254,7 @@ class Prepared:
     settings: StrategySettings
     robot_digest: str
     workers: int
+    campaign: dict[str, Any] | None = None
 
     @property
     def problem(self) -> Problem:
@@ -244,14 +271,16 @@ class Prepared:
     def meta(self) -> dict[str, Any]:
         """The ledger's first record (after the coordinator's own fields)."""
         space, exp = self.space, self.experiment
-        return {"experiment": to_dict(exp), "source": exp.source,
+        meta = {"experiment": to_dict(exp), "source": exp.source,
                 "robot_digest": self.robot_digest,
                 "robot_params": list(space.morphology.names)
                 + [n for n, _ in space.morphology_fixed]}
+        return meta if self.campaign is None else {**meta, "campaign": self.campaign}
 
 
 def prepare(run: Run, options: Options, reporter: Reporter,
-            robots: dict[str, tuple[RobotSpec, int]] | None = None) -> Prepared | Outcome:
+            robots: dict[str, tuple[RobotSpec, int]] | None = None,
+            campaign: dict[str, Any] | None = None) -> Prepared | Outcome:
     """Check one run and its ledger, without Ray: what to execute, or the outcome of a
     run that had finished already.
 
@@ -284,7 +313,7 @@ def prepare(run: Run, options: Options, reporter: Reporter,
                           "its ledger holds the result")
             return done
     prepared = Prepared(run, rid, root, run_path, resumed, space, settings, robot_digest,
-                        workers_of(exp, options.workers))
+                        workers_of(exp, options.workers), campaign)
     if not resumed:
         old = predecessor(root, exp, rid)
         if old is not None and options.extend:

@@ -8,6 +8,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.table import Column, Table
+from rich.text import Text
 
 from legbots_core.errors import LegbotsError
 from services.cli.common import StoreOpt, console, err_console, existing_root, user_errors
@@ -20,7 +21,7 @@ from services.quantities import (
     term_unit,
     why,
 )
-from services.runs import RunSummary, all_runs, resolve_run, summarize
+from services.runs import CampaignProgress, RunSummary, all_runs, campaigns, resolve_run, summarize
 
 RunArg = Annotated[str, typer.Argument(help="Run id, or its beginning (see `legbots runs`).")]
 
@@ -68,30 +69,69 @@ def _run_json(s: RunSummary) -> dict[str, Any]:
                 "summary": _figures(b)}}
 
 
+def _campaign_json(c: CampaignProgress) -> dict[str, Any]:
+    """A campaign's progress as ``runs --json`` gives it (in each of its runs)."""
+    return {"id": c.id, "name": c.name, "runs": len(c.runs), "runs_finished": c.finished,
+            "runs_not_started": list(c.not_started), "evaluations": c.evaluations,
+            "budget": c.budget}
+
+
+def _grouped(summaries: list[RunSummary]) -> list[tuple[CampaignProgress | None,
+                                                        list[RunSummary]]]:
+    """The runs by campaign (each campaign where its first run is listed, its runs in
+    its file's order), a run in none as a group of its own."""
+    of = {s.run_id: c for c in campaigns(summaries) for s in c.members}
+    out: list[tuple[CampaignProgress | None, list[RunSummary]]] = []
+    shown: set[str] = set()
+    for s in summaries:
+        c = of.get(s.run_id)
+        if c is None:
+            out.append((None, [s]))
+        elif c.id not in shown:
+            shown.add(c.id)
+            out.append((c, list(c.members)))
+    return out
+
+
 @user_errors
 def runs(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
-    """Every run in the store with its status and its best in physical units."""
+    """Every run in the store with its status and its best in physical units; the runs of
+    a campaign together, under a line with its progress."""
     summaries = all_runs(existing_root(store))
+    groups = _grouped(summaries)
     if as_json:
-        typer.echo(json.dumps([_run_json(s) for s in summaries], indent=2))
+        typer.echo(json.dumps([{**_run_json(s),
+                                "campaign": None if c is None else _campaign_json(c)}
+                               for c, members in groups for s in members], indent=2))
         return
-    width = max((len(s.run_id) for s in summaries), default=0) + 110
+    width = max((len(s.run_id) for s in summaries), default=0) + 112
     if console.width < width:  # a table this narrow wraps every cell: one line per run
-        for s in summaries:
-            b = s.best or {}
-            console.print(f"{s.run_id}  {s.status}  {s.meta.get('robot', '?')} "
-                          f"{s.meta.get('task', '?')}  {s.evaluations} evaluations  best "
-                          f"{_figures(s.best) if s.best else '—'} (score "
-                          f"{fmt_score(b.get('score'))})", highlight=False, markup=False,
-                          soft_wrap=True)
+        for c, members in groups:
+            if c is not None:
+                console.print(c.line(), highlight=False, markup=False, soft_wrap=True)
+            for s in members:
+                b = s.best or {}
+                console.print(f"{'  ' if c else ''}{s.run_id}  {s.status}  "
+                              f"{s.meta.get('robot', '?')} {s.meta.get('task', '?')}  "
+                              f"{s.evaluations} evaluations  best "
+                              f"{_figures(s.best) if s.best else '—'} (score "
+                              f"{fmt_score(b.get('score'))})", highlight=False, markup=False,
+                              soft_wrap=True)
         return
     t = Table(Column("run", no_wrap=True), Column("status", no_wrap=True), "robot", "task",
               "evals", Column("best", ratio=1), Column("score", no_wrap=True))
-    for s in summaries:
-        b = s.best or {}
-        t.add_row(s.run_id, s.status, str(s.meta.get("robot", "?")),
-                  str(s.meta.get("task", "?")), str(s.evaluations),
-                  _figures(s.best) if s.best else "—", fmt_score(b.get("score")))
+    for c, members in groups:
+        if c is not None:
+            budget = "" if c.budget is None else f"/{c.budget}"
+            t.add_row(Text(f"campaign {c.name}", style="bold"),
+                      f"{c.finished}/{len(c.runs)} runs finished", "", "",
+                      f"{c.evaluations}{budget}", c.unfinished(), "")
+        for s in members:
+            b = s.best or {}
+            t.add_row(("  " if c else "") + s.run_id, s.status, str(s.meta.get("robot", "?")),
+                      str(s.meta.get("task", "?")), str(s.evaluations),
+                      _figures(s.best) if s.best else "—", fmt_score(b.get("score")),
+                      end_section=c is not None and s is members[-1])
     console.print(t)
 
 

@@ -7,7 +7,6 @@ here.
 
 from __future__ import annotations
 
-import hashlib
 import shlex
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -105,11 +104,11 @@ def submit(
 ) -> None:
     """Run an experiment; submitting the same experiment again resumes it."""
     runs = load_runs(file)
+    campaign = prepare.campaign_of(file, runs)
     if address is not None:
         for run in runs:
             check_run(run, {})
-        rid = run_id(runs[0].experiment) if len(runs) == 1 else \
-            f"{file.stem}-{hashlib.sha256(file.read_bytes()).hexdigest()[:12]}"
+        rid = run_id(runs[0].experiment) if campaign is None else str(campaign["id"])
         args = ["legbots", "submit", file.name]  # the job's log: one line per generation
         if restart:
             args.append("--restart")
@@ -132,7 +131,7 @@ def submit(
                       dashboard_port or None, stream, extend)
     reporter = TerminalReporter(quiet)
     try:  # every run of the file at once, sharing one pool of workers
-        outcomes = execute.submit_local(runs, options, reporter)
+        outcomes = execute.submit_local(runs, options, reporter, campaign)
     except StartupInterrupted:
         ids = ", ".join(run_id(r.experiment) for r in runs)
         err_console.print(f"interrupted while starting Ray: run{'s' if len(runs) > 1 else ''} "

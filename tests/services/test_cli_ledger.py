@@ -142,3 +142,45 @@ def test_an_unknown_or_ambiguous_run_is_one_error_line_with_the_candidates(
     assert code == 2 and "is ambiguous" in out and f"{RUN}, {RUN}-2" in out
     code, out = cli("status", RUN, "--store", str(root))  # a whole id is never ambiguous
     assert code == 0
+
+
+def _ledger(root: Path, rid: str, campaign: dict[str, object] | None, evaluations: int,
+            finished: bool) -> None:
+    """A run's ledger as a coordinator writes it: its ``run`` record (with ``campaign``
+    when given), evaluations, and ``finished`` when it finished."""
+    with LedgerWriter(root, rid) as log:
+        log.append("run", {"run_id": rid, "robot": "r01", "task": "walk",
+                           **({} if campaign is None else {"campaign": campaign})})
+        for k in range(evaluations):
+            log.append("evaluation", {"candidate_id": f"{rid}.c{k}", "score": 1.0 + k,
+                                      "terms": {}, "status": "ok", "params": {}})
+        if finished:
+            log.append("finished", {})
+
+
+def test_runs_groups_a_campaigns_runs_under_its_progress(tmp_path: Path) -> None:
+    """A campaign of three runs (one finished, one stopped, one not begun) beside a run
+    of an experiment file and a ledger from before runs recorded campaigns."""
+    root = tmp_path / "store"
+    c = {"name": "duo", "id": "duo-0123456789ab",
+         "runs": {"duo-r01-walk": 4, "duo-r03-walk": 6, "duo-r05-walk": 5}}
+    _ledger(root, "alone", None, 2, True)
+    _ledger(root, "duo-r03-walk", c, 2, False)
+    _ledger(root, "duo-r01-walk", c, 4, True)
+    with LedgerWriter(root, "old") as log:  # no run record at all: an old ledger
+        log.append("problem", {"robot": "r01", "task": "walk"})
+    code, out = cli("runs", "--store", str(root), "--json")
+    assert code == 0, out
+    listed = json.loads(out)
+    assert [r["run_id"] for r in listed] == ["alone", "duo-r01-walk", "duo-r03-walk", "old"]
+    by = {r["run_id"]: r for r in listed}
+    assert by["alone"]["campaign"] is None and by["old"]["campaign"] is None
+    expected = {"id": "duo-0123456789ab", "name": "duo", "runs": 3, "runs_finished": 1,
+                "runs_not_started": ["duo-r05-walk"], "evaluations": 6, "budget": 15}
+    assert by["duo-r01-walk"]["campaign"] == by["duo-r03-walk"]["campaign"] == expected
+    code, out = cli("runs", "--store", str(root))  # the test console: one line per run
+    assert code == 0, out
+    assert ("campaign duo: 1/3 runs finished (1 stopped, 1 not started), 6/15 evaluations "
+            "duo-r01-walk finished") in out, out
+    assert out.index("alone") < out.index("campaign duo") < out.index("duo-r03-walk") \
+        < out.index("old")
