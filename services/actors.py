@@ -800,20 +800,44 @@ def wait_until_ready(pool: EvaluatorPool, timeout_s: float = 60.0) -> None:
             raise TimeoutError("evaluator actors did not start") from None
 
 
-def submit_job(address: str, entrypoint: str, submission_id: str,
-               working_dir: str | None = None, env: Mapping[str, str] | None = None) -> str:
-    """Submit ``entrypoint`` as a Ray Job to the cluster whose dashboard is ``address``.
+@dataclass(frozen=True)
+class Submission:
+    """A Ray Job of ``legbots submit --address``.
 
-    Returns the submission id; a job already submitted under that id is left alone
-    (submitting the same experiment again resumes it when that job ends).
+    Attributes:
+        submission_id: the job's id.
+        running: a job of that id was running already, and was left alone (nothing
+            submitted).
+        ended: how the job of the requested id had ended (``SUCCEEDED``, ``STOPPED``,
+            ``FAILED``) when this one was submitted under a new id; None otherwise.
     """
+
+    submission_id: str
+    running: bool = False
+    ended: str | None = None
+
+
+def _job_client(address: str) -> Any:
     from ray.job_submission import JobSubmissionClient
 
     try:
-        client = JobSubmissionClient(address)
+        return JobSubmissionClient(address)
     except Exception as e:  # unreachable, not a dashboard, refused token...
         raise LegbotsError(f"--address {address}: cannot reach a Ray dashboard there "
                            f"({type(e).__name__}: {e})") from None
+
+
+def submit_job(address: str, entrypoint: str, submission_id: str,
+               working_dir: str | None = None,
+               env: Mapping[str, str] | None = None) -> Submission:
+    """Submit ``entrypoint`` as a Ray Job to the cluster whose dashboard is ``address``.
+
+    A job running under ``submission_id`` is left alone; when it has ended (finished,
+    stopped, failed) the new job gets ``<submission_id>-<unix time>`` (Ray keeps ended
+    jobs' ids): submitting the same experiment or campaign again resumes its runs from
+    their ledgers.
+    """
+    client = _job_client(address)
     runtime_env: dict[str, Any] = {"env_vars": {**LOOPBACK_ENV, **dict(env or {})}}
     if working_dir is not None:
         runtime_env["working_dir"] = working_dir
@@ -822,14 +846,43 @@ def submit_job(address: str, entrypoint: str, submission_id: str,
     except Exception:  # unknown id: submit it
         existing = None
     if existing is not None and not existing.is_terminal():
-        return submission_id
+        return Submission(submission_id, running=True)
     sid = submission_id if existing is None else f"{submission_id}-{int(time.time())}"
     deadline = time.monotonic() + 90.0
     while True:
         try:
-            return str(client.submit_job(entrypoint=entrypoint, submission_id=sid,
-                                         runtime_env=runtime_env))
+            got = str(client.submit_job(entrypoint=entrypoint, submission_id=sid,
+                                        runtime_env=runtime_env))
+            return Submission(got, ended=None if existing is None else str(existing.value))
         except RuntimeError as e:  # a fresh cluster's job agent answers "try again later"
             if "try again" not in str(e) or time.monotonic() > deadline:
                 raise LegbotsError(f"--address {address}: the job was refused: {e}") from None
             time.sleep(2.0)
+
+
+def follow_job(address: str, submission_id: str, on_line: Callable[[str], None]) -> str:
+    """Give each line of the job's log to ``on_line`` as it comes, until the job ends;
+    its final status (``SUCCEEDED``, ``STOPPED``, ``FAILED``).
+
+    A KeyboardInterrupt leaves the job running: only this client stops following.
+    """
+    import asyncio
+
+    client = _job_client(address)
+
+    async def tail() -> None:
+        pending = ""
+        async for chunk in client.tail_job_logs(submission_id):
+            *lines, pending = (pending + chunk).split("\n")
+            for line in lines:
+                on_line(line)
+        if pending:
+            on_line(pending)
+
+    asyncio.run(tail())
+    for _ in range(30):  # the log closes a moment before the status is terminal
+        status = client.get_job_status(submission_id)
+        if status.is_terminal():
+            break
+        time.sleep(1.0)
+    return str(status.value)

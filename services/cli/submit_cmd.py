@@ -17,7 +17,7 @@ import typer
 from rich.console import Group
 from rich.live import Live
 
-from legbots_core.experiment.campaign import load_runs
+from legbots_core.experiment.campaign import Run, load_runs
 from legbots_core.experiment.model import run_id
 from services import actors
 from services.campaign import execute, prepare
@@ -72,6 +72,59 @@ def print_outcome(s: Outcome) -> None:
                   highlight=False, soft_wrap=True)  # a command to copy: never wrapped
 
 
+def submit_to_cluster(address: str, args: list[str], rid: str, file: Path, runs: list[Run],
+                      store: str | None, detach: bool) -> None:
+    """Submit ``args`` as the Ray Job ``rid`` (or follow the one running under that id),
+    say how to follow and stop it, and follow its log until it ends (not ``detach``).
+
+    Ctrl-C stops only this client, and says so: the job goes on on the cluster.
+    Exits 1 when the job failed, 130 when it was stopped (or on Ctrl-C).
+    """
+    env = f"RAY_ADDRESS={address}"
+    try:
+        sub = actors.submit_job(address, shlex.join(args), rid,
+                                working_dir=str(file.resolve().parent))
+    except KeyboardInterrupt:
+        err_console.print(f"interrupted while submitting Ray job {rid} (or one named after "
+                          f"it): `{env} ray job list` tells whether it was submitted, "
+                          f"`{env} ray job stop ID` stops it", highlight=False,
+                          markup=False, soft_wrap=True)
+        raise typer.Exit(130) from None
+    sid = sub.submission_id
+    if sub.running:
+        console.print(f"Ray job {sid} runs these {len(runs)} run(s) already: following it "
+                      "(submit again once it ends to resume its runs)", highlight=False)
+    else:
+        again = "" if sub.ended is None else \
+            f" (job {rid} had ended, {sub.ended}: this one resumes its runs' ledgers)"
+        console.print(f"submitted {len(runs)} run(s) as Ray job {sid}{again}",
+                      highlight=False, soft_wrap=True)
+    flag = f" --store {shlex.quote(store)}" if store else ""
+    console.print(f"  follow: {env} ray job logs --follow {sid}\n"
+                  f"  stop:   {env} ray job stop {sid}   (its runs stop; submit the same "
+                  f"file again to resume them)\n"
+                  f"  progress: legbots runs{flag}", highlight=False, markup=False,
+                  soft_wrap=True)
+    if detach:
+        return
+    try:
+        status = actors.follow_job(address, sid, lambda line: console.print(
+            line, highlight=False, markup=False, soft_wrap=True))
+    except KeyboardInterrupt:
+        err_console.print(f"Ctrl-C stops this client only: Ray job {sid} goes on running on "
+                          f"the cluster; follow it with `{env} ray job logs --follow {sid}`, "
+                          f"stop it with `{env} ray job stop {sid}`", highlight=False,
+                          markup=False, soft_wrap=True)
+        raise typer.Exit(130) from None
+    if status == "SUCCEEDED":
+        return
+    err_console.print(f"Ray job {sid} {status.lower()}"
+                      + (": submit the same file again to resume its runs"
+                         if status == "STOPPED" else ": its log above says why"),
+                      highlight=False, markup=False, soft_wrap=True)
+    raise typer.Exit(130 if status == "STOPPED" else 1)
+
+
 @user_errors
 def submit(
     file: Annotated[Path, typer.Argument(help="Experiment or campaign file (TOML).")],
@@ -98,6 +151,9 @@ def submit(
         help="Port of the embedded Ray's dashboard on 127.0.0.1 (0: 8265 when free, else "
         "a free one; a port in use is an error).")] = 0,
     quiet: Annotated[bool, typer.Option("--quiet", help="No live display.")] = False,
+    detach: Annotated[bool, typer.Option(
+        "--detach", help="With --address: return once the job is submitted instead of "
+        "following its log until it ends.")] = False,
     stream: Annotated[str | None, typer.Option(
         "--stream", help="zenoh endpoint to listen on for viewers (default: $LEGBOTS_ZENOH, "
         "then the experiment's [streaming], tcp/127.0.0.1:7447).")] = None,
@@ -120,12 +176,7 @@ def submit(
             args += ["--store", store]
         if workers is not None:
             args += ["--workers", str(workers)]
-        sid = actors.submit_job(address, shlex.join(args), rid,
-                                working_dir=str(file.resolve().parent))
-        console.print(f"submitted {len(runs)} run(s) as Ray job {sid}; follow it with\n"
-                      f"  RAY_ADDRESS={address} ray job logs --follow {sid}\n"
-                      f"  legbots runs{' --store ' + shlex.quote(store) if store else ''}",
-                      highlight=False)
+        submit_to_cluster(address, args, rid, file, runs, store, detach)
         return
     options = Options(store, restart, repair_ledger, workers, not no_dashboard,
                       dashboard_port or None, stream, extend)
