@@ -800,6 +800,13 @@ def wait_until_ready(pool: EvaluatorPool, timeout_s: float = 60.0) -> None:
             raise TimeoutError("evaluator actors did not start") from None
 
 
+JOB_STOP_ENV = {"RAY_JOB_STOP_SIGNAL": "SIGINT", "RAY_JOB_STOP_WAIT_TIME_S": "60"}
+"""How `ray job stop` ends a legbots job (read by the job's supervisor, which has the
+job's environment): SIGINT, the Ctrl-C that stops every run at a resumable point,
+and a minute for it before SIGKILL (Ray's default: SIGTERM, SIGKILL 3 s later; the
+ledgers survive that too, only less tidily)."""
+
+
 @dataclass(frozen=True)
 class Submission:
     """A Ray Job of ``legbots submit --address``.
@@ -838,7 +845,8 @@ def submit_job(address: str, entrypoint: str, submission_id: str,
     their ledgers.
     """
     client = _job_client(address)
-    runtime_env: dict[str, Any] = {"env_vars": {**LOOPBACK_ENV, **dict(env or {})}}
+    runtime_env: dict[str, Any] = {"env_vars": {**LOOPBACK_ENV, **JOB_STOP_ENV,
+                                                **dict(env or {})}}
     if working_dir is not None:
         runtime_env["working_dir"] = working_dir
     try:

@@ -144,3 +144,61 @@ def test_a_campaign_job_outlives_its_client_and_a_resubmission_resumes_it(
     assert new is not None and new[2] == sid[1] and new[1].startswith(sid[1] + "-"), \
         again.stdout
     assert again.stdout.count("finished already, nothing to evaluate") == 2, again.stdout
+
+
+@pytest.mark.slow
+def test_a_stopped_campaign_job_stops_its_runs_resumably_and_a_resubmission_ends_them(
+        head: Head, tmp_path: Path) -> None:
+    """`ray job stop` while the client follows: the job's driver gets the Ctrl-C of a
+    local submit (every run stops at a resumable point), the client says how to resume;
+    the same file submitted again (--detach) resumes both runs to their budgets, each
+    candidate evaluated once."""
+    from store import ledger as ledgers
+    from tests.services.test_cli_submit import TINY_CAMPAIGN
+
+    camp = tmp_path / "job" / "camp.toml"
+    camp.parent.mkdir()
+    camp.write_text(TINY_CAMPAIGN.replace("max_evaluations = 15", "max_evaluations = 40")
+                    .replace('name = "camp"', 'name = "stopped"'))
+    store = tmp_path / "store"
+    args = [str(BIN / "legbots"), "submit", str(camp), "--address", head.address,
+            "--store", str(store)]
+    client = subprocess.Popen(args, env=head.env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not any('"type":"evaluation"' in f.read_text()
+                  for f in store.glob("runs/*/ledger.jsonl")):
+        assert client.poll() is None and time.monotonic() < deadline, client.communicate()
+        time.sleep(0.5)
+    ray_env = {**head.env, "RAY_ADDRESS": head.address}
+    ids = subprocess.run([str(BIN / "ray"), "job", "list"], env=ray_env, capture_output=True,
+                         text=True, timeout=120).stdout
+    sid = re.search(r"submission_id='(stopped-[0-9a-f]+)'", ids)
+    assert sid is not None, ids
+    stop = subprocess.run([str(BIN / "ray"), "job", "stop", sid[1]], env=ray_env,
+                          capture_output=True, text=True, timeout=180)
+    assert stop.returncode == 0, stop.stdout + stop.stderr
+    out, err = client.communicate(timeout=120)
+    assert client.returncode == 130, out + err
+    assert f"Ray job {sid[1]} stopped: submit the same file again to resume" in err, err
+    assert out.count("stopped at a resumable point") == 2, out  # the job's log, followed
+    rids = ledgers.runs(store)
+    cut = sum(1 for rid in rids for r in ledgers.verify(store, rid).records
+              if r["type"] == "evaluation")
+    assert len(rids) == 2 and cut < 80, (rids, cut)
+
+    again = head.legbots("submit", str(camp), "--address", head.address, "--store",
+                         str(store), "--detach")
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert f"(job {sid[1]} had ended, STOPPED" in again.stdout, again.stdout
+    listed: list[dict[str, Any]] = []
+    while time.monotonic() < deadline + 240:
+        listed = _runs(head, store)
+        if len(listed) == 2 and all(r["status"] == "finished" for r in listed):
+            break
+        time.sleep(2)
+    assert [r["status"] for r in listed] == ["finished", "finished"], listed
+    for rid in rids:
+        evals = [e["candidate_id"] for e in ledgers.verify(store, rid).records
+                 if e["type"] == "evaluation"]
+        assert len(evals) == len(set(evals)) == 40, rid
