@@ -162,7 +162,7 @@ def test_runs_groups_a_campaigns_runs_under_its_progress(tmp_path: Path) -> None
     """A campaign of three runs (one finished, one stopped, one not begun) beside a run
     of an experiment file and a ledger from before runs recorded campaigns."""
     root = tmp_path / "store"
-    c = {"name": "duo", "id": "duo-0123456789ab",
+    c: dict[str, object] = {"name": "duo", "id": "duo-0123456789ab",
          "runs": {"duo-r01-walk": 4, "duo-r03-walk": 6, "duo-r05-walk": 5}}
     _ledger(root, "alone", None, 2, True)
     _ledger(root, "duo-r03-walk", c, 2, False)
