@@ -873,6 +873,9 @@ def follow_job(address: str, submission_id: str, on_line: Callable[[str], None])
     its final status (``SUCCEEDED``, ``STOPPED``, ``FAILED``).
 
     A KeyboardInterrupt leaves the job running: only this client stops following.
+
+    Raises:
+        LegbotsError: the log could not be read to its end (the job is not stopped).
     """
     import asyncio
 
@@ -887,7 +890,12 @@ def follow_job(address: str, submission_id: str, on_line: Callable[[str], None])
         if pending:
             on_line(pending)
 
-    asyncio.run(tail())
+    try:
+        asyncio.run(tail())
+    except Exception as e:  # the dashboard went away, the connection dropped...
+        raise LegbotsError(f"--address {address}: lost the log of Ray job {submission_id} "
+                           f"({type(e).__name__}: {e}); the job itself is not stopped: "
+                           f"RAY_ADDRESS={address} ray job status {submission_id}") from None
     for _ in range(30):  # the log closes a moment before the status is terminal
         status = client.get_job_status(submission_id)
         if status.is_terminal():

@@ -95,8 +95,10 @@ def _grouped(summaries: list[RunSummary]) -> list[tuple[CampaignProgress | None,
 
 @user_errors
 def runs(store: StoreOpt = None, as_json: JsonOpt = False) -> None:
-    """Every run in the store with its status and its best in physical units; the runs of
-    a campaign together, under a line with its progress."""
+    """Every run in the store with its status and its best in physical units.
+
+    The runs of a campaign are listed together, under a line with its progress (runs
+    finished of its runs, evaluations done of its budget)."""
     summaries = all_runs(existing_root(store))
     groups = _grouped(summaries)
     if as_json:
