@@ -181,6 +181,7 @@ def test_a_stopped_campaign_job_stops_its_runs_resumably_and_a_resubmission_ends
     out, err = client.communicate(timeout=120)
     assert client.returncode == 130, out + err
     assert f"Ray job {sid[1]} stopped: submit the same file again to resume" in err, err
+    assert out.count("workers (shared by 2 runs)") == 2, out  # one pool for the campaign
     assert out.count("stopped at a resumable point") == 2, out  # the job's log, followed
     rids = ledgers.runs(store)
     cut = sum(1 for rid in rids for r in ledgers.verify(store, rid).records
