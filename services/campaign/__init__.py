@@ -11,6 +11,8 @@ A run goes through two phases:
    workers), to their ends, or to a resumable stop of all on Ctrl-C.
    :func:`services.campaign.execute.submit_local` does both for the runs of a file.
 
+The runs of a campaign file carry the campaign in their ledgers' ``run`` records
+(:func:`services.campaign.prepare.campaign_of`), for ``legbots runs`` to group them.
 A run not begun can start from a finished run of the same experiment with a smaller
 budget (``--continue``, :mod:`services.campaign.extend`).
 
