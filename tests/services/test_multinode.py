@@ -196,6 +196,11 @@ def test_a_worker_node_lost_mid_run_loses_no_evaluation_and_tells_none_twice(
     died = [r for r in records if r["type"] == "worker" and r["event"] == "died"]
     assert [r["pid"] for r in died] == [killed["pid"]]
     lost = died[0]["candidate_id"]
+    if lost is None:
+        # The process title still said ``evaluate`` while its record was already on its
+        # way (the call had just ended): the node died idle, and nothing was to retry.
+        assert not any(r["type"] == "worker" and r["event"] == "retry" for r in records)
+        return
     assert lost in {e["candidate_id"] for e in evals}, "lost mid-evaluation, evaluated again"
     assert any(r["type"] == "worker" and r["event"] == "retry" and r["candidate_id"] == lost
                for r in records)
