@@ -35,7 +35,7 @@ from legbots_core.cache import CacheError
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
 _PACKED = "packed_bool_shape"
 ZSTD_LEVEL = 3
-_ZSTD = Zstd()
+_ZSTD = Zstd(level=ZSTD_LEVEL, checksum=False)
 _DTYPES = frozenset({"bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32",
                      "uint64", "float32", "float64"})
 
@@ -71,12 +71,33 @@ def _json_native(value: Any, where: str) -> Any:
 def encode(attrs: Mapping[str, Any], arrays: Mapping[str, NDArray[Any]]) -> dict[str, bytes]:
     """A zarr group of ``attrs`` and ``arrays`` as relative path -> file bytes.
 
+    Writes the files directly (:func:`_direct_files`): the bytes zarr 3 writes
+    for this layout (:func:`encode_with_zarr`), without zarr's event-loop round
+    trips, which cost about 5 ms per array. An array outside that layout (a
+    0-d one) goes through zarr.
+
     Raises:
         CacheError: a bad array name, a non-numeric array or non-JSON metadata.
     """
     native = _json_native(dict(attrs), "attrs")
-    files: dict[str, Buffer] = {}
-    group = zarr.open_group(store=MemoryStore(files), mode="w", attributes=native)
+    prepared = _prepared(arrays)
+    if any(data.ndim == 0 or data.dtype.name not in _DTYPES for data, _ in prepared.values()):
+        return encode_with_zarr(attrs, arrays)
+    files = {"zarr.json": _dumps({"attributes": native, "zarr_format": 3,
+                                  "node_type": "group"})}
+    for name, (data, extra) in prepared.items():
+        files.update(_direct_files(name, data, extra))
+    return files
+
+
+def _prepared(arrays: Mapping[str, NDArray[Any]]) -> dict[str, tuple[NDArray[Any],
+                                                                     dict[str, Any]]]:
+    """Name -> (the C-ordered array as stored, its zarr attributes), in sorted name order.
+
+    Raises:
+        CacheError: a bad array name or a non-numeric array.
+    """
+    out = {}
     for name in sorted(arrays):
         if _NAME.fullmatch(name) is None:
             raise CacheError(f"bad array name {name!r}")
@@ -87,6 +108,53 @@ def encode(attrs: Mapping[str, Any], arrays: Mapping[str, NDArray[Any]]) -> dict
             data = np.packbits(data if data.ndim else data.reshape(1), axis=-1)
         if data.dtype.kind not in "biuf":
             raise CacheError(f"array {name!r}: dtype {data.dtype} is not numeric")
+        out[name] = (data, extra)
+    return out
+
+
+def _dumps(doc: Mapping[str, Any]) -> bytes:
+    """JSON as zarr 3 writes its metadata documents."""
+    return json.dumps(doc, indent=2, allow_nan=True).encode()
+
+
+def _direct_files(name: str, data: NDArray[Any], extra: Mapping[str, Any]) -> dict[str, bytes]:
+    """The files zarr 3 writes for one array of ``data`` (n-d, a single chunk, zstd).
+
+    zarr omits a chunk whose bytes all equal the fill value 0 (for floats it
+    compares bit patterns, so −0.0 is written), and gives one-byte types the
+    ``bytes`` codec without an endianness.
+    """
+    shape = [int(n) for n in data.shape]
+    little = data.astype(data.dtype.newbyteorder("<"), copy=False)
+    codecs: list[dict[str, Any]] = [{"name": "bytes"}]
+    if data.dtype.itemsize > 1:
+        codecs[0]["configuration"] = {"endian": "little"}
+    codecs.append({"name": "zstd", "configuration": {"level": ZSTD_LEVEL, "checksum": False}})
+    meta = {"shape": shape, "data_type": data.dtype.name,
+            "chunk_grid": {"name": "regular",
+                           "configuration": {"chunk_shape": [max(1, n) for n in shape]}},
+            "chunk_key_encoding": {"name": "default", "configuration": {"separator": "/"}},
+            "fill_value": 0.0 if data.dtype.kind == "f" else 0, "codecs": codecs,
+            "attributes": dict(extra), "zarr_format": 3, "node_type": "array",
+            "storage_transformers": []}
+    out = {f"{name}/zarr.json": _dumps(meta)}
+    raw = little.tobytes()
+    if data.size and np.frombuffer(raw, dtype=np.uint8).any():
+        out[f"{name}/c" + "/0" * len(shape)] = bytes(_ZSTD.encode(raw))
+    return out
+
+
+def encode_with_zarr(attrs: Mapping[str, Any],
+                     arrays: Mapping[str, NDArray[Any]]) -> dict[str, bytes]:
+    """:func:`encode` through zarr's own writer (the reference its direct files match).
+
+    Raises:
+        CacheError: a bad array name, a non-numeric array or non-JSON metadata.
+    """
+    native = _json_native(dict(attrs), "attrs")
+    files: dict[str, Buffer] = {}
+    group = zarr.open_group(store=MemoryStore(files), mode="w", attributes=native)
+    for name, (data, extra) in _prepared(arrays).items():
         chunks = tuple(max(1, n) for n in data.shape) if data.ndim else ()
         arr = group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks,
                                  compressors=ZstdCodec(level=ZSTD_LEVEL), fill_value=0,

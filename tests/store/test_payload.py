@@ -120,3 +120,30 @@ def test_garbage_is_an_unreadable_payload() -> None:
         payload.decode(files)
     with pytest.raises(CacheError, match="unreadable payload"):
         payload.decode({"zarr.json": b"{"})
+
+
+def _same_files(attrs: dict[str, Any], arrays: dict[str, Any]) -> None:
+    direct, ref = payload.encode(attrs, arrays), payload.encode_with_zarr(attrs, arrays)
+    assert sorted(direct) == sorted(ref)
+    for k in ref:
+        assert direct[k] == ref[k], k
+
+
+def test_the_direct_writer_writes_zarrs_exact_bytes_for_part_and_robot_payloads() -> None:
+    # The payload digest (and so every manifest) stays what zarr's writer gave.
+    for name in ("xl320", "arm_u", "body"):
+        for s in compile_component(REGISTRY[name]).solids:
+            _same_files(*part_payload(s)[:2])  # type: ignore[arg-type]
+    _same_files({"meta": {"x": [1.5, -0.0, 1e300], "s": "é", "n": None}},
+                {"array.poses": RNG.random((7, 16)), "urdf": np.frombuffer(b"<robot/>", np.uint8)})
+
+
+def test_the_direct_writer_matches_zarr_on_edge_layouts() -> None:
+    # All-zero chunks are omitted (bit patterns compared: -0.0 is written), one-byte
+    # types carry no endianness, empty arrays have no chunk, 0-d arrays go through zarr.
+    _same_files({}, {"zeros": np.zeros((4, 4)), "negzero": np.array([[-0.0]]),
+                     "ints": np.arange(5, dtype=np.int64), "nogrid": np.zeros((2, 3, 9), bool),
+                     "f32": np.ones(3, np.float32), "i16": np.array([-1, 2], np.int16),
+                     "flag": np.array(True), "zi": np.zeros(3, np.int32),
+                     "empty": np.zeros((0, 3)), "grid": RNG.random((5, 6, 7)) > 0.5})
+    _same_files({"x": 1}, {"scalar": np.array(3.0)})
