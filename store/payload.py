@@ -7,7 +7,8 @@ count, docs/ecosystem.md §5). Boolean arrays are bit-packed with :func:`numpy.p
 along their last axis before compression (1 bit per voxel), their shape kept
 in the array's attributes.
 
-The group is built in a zarr ``MemoryStore`` so that its exact bytes are known
+The group's files are built in memory (directly, byte for byte as zarr's own
+writer gives them: :func:`encode_with_zarr`) so that their exact bytes are known
 before anything is written: the payload digest is the sha256 over every file,
 in sorted path order, of ``path NUL size NUL bytes``. Any root (a local
 directory, S3) then stores those files verbatim, and the directory on disk is
