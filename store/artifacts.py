@@ -253,6 +253,11 @@ class Store:
         Raises:
             CacheError: bad address, kind, references or payload.
         """
+        return self._put(address, kind, key, attrs, arrays, refs) is not None
+
+    def _put(self, address: str, kind: str, key: Mapping[str, Any], attrs: Mapping[str, Any],
+             arrays: Mapping[str, NDArray[Any]], refs: Sequence[str]) -> Artifact | None:
+        """:meth:`put`; the artifact as a read would give it when this call published it."""
         prefix = object_prefix(address)
         if kind not in addr.KINDS:
             raise CacheError(f"unknown artifact kind {kind!r} (known: {', '.join(addr.KINDS)})")
@@ -270,10 +275,13 @@ class Store:
         raw = json.dumps(m, sort_keys=True, indent=1).encode()
         out = {f"{pname}/{k}": v for k, v in files.items()}
         out[MANIFEST] = raw
-        published = self.root.publish(prefix, out, MANIFEST)
-        if published:
-            self.count(bytes_written=m["size"] + len(raw))
-        return published
+        if not self.root.publish(prefix, out, MANIFEST):
+            return None
+        self.count(bytes_written=m["size"] + len(raw))
+        # What _load would return, decoded from the bytes just written (no read back).
+        decoded_attrs, decoded = payload.decode(files)
+        return Artifact(address, kind, json.loads(raw)["key"], decoded_attrs, decoded,
+                        tuple(m["refs"]), int(m["size"]))
 
     def get_or_build(self, address: str, kind: str, key: Mapping[str, Any],
                      build: Callable[[], Payload]) -> Artifact:
@@ -288,13 +296,18 @@ class Store:
                       build: Callable[[], Payload]) -> Artifact:
         """A miss: ``build()``, put (a no-op if the artifact exists), return the stored one.
 
+        The artifact this call publishes is decoded from the bytes it wrote, not
+        read back; one a concurrent builder published first is read (verified).
+
         Raises:
             CacheError: the published artifact cannot be read back.
         """
         t0 = time.perf_counter()
         attrs, arrays, refs = build()
         self.count(misses=1, build_s=time.perf_counter() - t0)
-        self.put(address, kind, key, attrs, arrays, refs)
+        ours = self._put(address, kind, key, attrs, arrays, refs)
+        if ours is not None:
+            return ours
         again = self.get(address)
         if again is not None:  # the published copy (ours or a concurrent builder's)
             return again

@@ -158,3 +158,25 @@ def test_local_debris_without_a_manifest_is_moved_aside_on_publish(local_store: 
     again = get_or_build_part(local_store, ARM, None, "u", S)
     assert again.name == "u" and local_store.verify(a) is None
     assert [n for n in local_store.root.children("quarantine") if ".debris." in n]
+
+
+def test_a_build_returns_exactly_what_reading_it_back_gives(store: Store) -> None:
+    # build_and_put decodes the bytes it wrote instead of reading them back.
+    rng = np.random.default_rng(3)
+    arrays = {"v": rng.random((9, 3)), "f": np.arange(12, dtype=np.int64).reshape(4, 3),
+              "occ": rng.random((3, 5, 11)) > 0.4, "z": np.zeros((2, 2))}
+    attrs = {"mass": {"kg": 0.1, "com": (1.0, -0.0, 1e-300)}, "name": "x", "n": 3}
+    key = {"component": "k", "params": {"L": 40.0}}
+    a = addr.digest(key)
+    built = store.build_and_put(a, "part", key, lambda: (attrs, arrays, ()))
+    read = store.get(a)
+    assert read is not None
+    assert (built.address, built.kind, built.key, built.attrs, built.refs, built.size) == (
+        read.address, read.kind, read.key, read.attrs, read.refs, read.size)
+    assert sorted(built.arrays) == sorted(read.arrays) == sorted(arrays)
+    for k, v in read.arrays.items():
+        b = built.arrays[k]
+        assert b.dtype == v.dtype and b.shape == v.shape and b.tobytes() == v.tobytes(), k
+    # A second builder of the same address publishes nothing and reads the stored one.
+    again = store.build_and_put(a, "part", key, lambda: (attrs, {"v": np.ones(2)}, ()))
+    assert sorted(again.arrays) == sorted(arrays)

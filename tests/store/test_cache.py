@@ -62,7 +62,7 @@ def test_counters_add_up(local_store: Store) -> None:
     assert st.hit_rate == pytest.approx(0.75)
     size = next(iter(local_store.entries())).size
     assert st.bytes_written > size  # payload + manifest
-    assert st.bytes_read >= 4 * size  # every hit, and the read-back after the build
+    assert 3 * size <= st.bytes_read < 4 * size  # every hit; a build is not read back
     d = st.as_dict()
     assert d["hits"] == 3 and d["hit_rate"] == pytest.approx(0.75)
 
