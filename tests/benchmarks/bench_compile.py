@@ -8,10 +8,22 @@ motors disabled, no control). The ratio says how many simulated 6 s episodes
 one compile costs.
 
 Run: ``.venv/bin/python -m tests.benchmarks.bench_compile``.
+
+``--against REV`` adds the warm-store case, measured side by side with the
+git revision ``REV`` (exported to a temporary directory) in one run: the CPU
+time of compiling new r01 candidates in a warm store (where the servos and
+unchanged parts hit), alternating the two trees in child processes
+(:mod:`tests.benchmarks._compile_probe`), and a bit-identity check of every
+corpus robot at its defaults and at a shifted parameter set (every byte of the
+robot record and of each part it references, plus their addresses).
 """
 
 from __future__ import annotations
 
+import json
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -75,5 +87,68 @@ def main(out_dir: Path) -> dict[str, Any]:
     return figures
 
 
+_REPO = Path(__file__).resolve().parents[2]
+_PROBE = Path(__file__).with_name("_compile_probe.py")
+
+
+def _probe(tree: Path, out: Path, *args: str) -> None:
+    subprocess.run([sys.executable, str(_PROBE), args[0], str(out), *args[1:]], check=True,
+                   env={"PYTHONPATH": str(tree), "PATH": "/usr/bin:/bin",
+                        "HOME": str(out.parent)}, cwd=out.parent)
+
+
+def against(rev: str, out_dir: Path, candidates: int = 8, rounds: int = 3) -> dict[str, Any]:
+    """New r01 candidates in a warm store: ``rev`` against this tree, side by side."""
+    with tempfile.TemporaryDirectory(prefix="legbots-bench-ab-") as tmp:
+        base = Path(tmp) / "base"
+        base.mkdir()
+        archive = subprocess.run(["git", "-C", str(_REPO), "archive", rev], check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
+        trees = {"base": base, "this": _REPO}
+        cpu: dict[str, list[float]] = {k: [] for k in trees}
+        wall: dict[str, list[float]] = {k: [] for k in trees}
+        for r in range(rounds):  # alternate, so load on the machine hits both alike
+            for name in (("base", "this") if r % 2 == 0 else ("this", "base")):
+                out = Path(tmp) / f"time-{name}-{r}.json"
+                _probe(trees[name], out, "time", str(candidates))
+                rows = json.loads(out.read_text())
+                cpu[name] += [row["cpu_ms"] for row in rows]
+                wall[name] += [row["wall_ms"] for row in rows]
+        ident = {}
+        for name, tree in trees.items():
+            out = Path(tmp) / f"identity-{name}.json"
+            _probe(tree, out, "identity")
+            ident[name] = json.loads(out.read_text())
+    same_bytes = {k: (v["record"] == ident["this"][k]["record"]
+                      and [p["digest"] for p in v["parts"].values()]
+                      == [p["digest"] for p in ident["this"][k]["parts"].values()])
+                  for k, v in ident["base"].items()}
+    same_addr = {k: (v["address"] == ident["this"][k]["address"]
+                     and [p["address"] for p in v["parts"].values()]
+                     == [p["address"] for p in ident["this"][k]["parts"].values()])
+                 for k, v in ident["base"].items()}
+    med = {k: statistics.median(v) for k, v in cpu.items()}
+    wmed = {k: statistics.median(v) for k, v in wall.items()}
+    figures = {"against": rev, "candidates_per_round": candidates, "rounds": rounds,
+               "cpu_ms_median": med, "wall_ms_median": wmed,
+               "cpu_ms": cpu, "speedup_cpu": med["base"] / med["this"],
+               "robots_compiled": len(same_bytes),
+               "bit_identical": all(same_bytes.values()),
+               "not_identical": sorted(k for k, ok in same_bytes.items() if not ok),
+               "same_addresses": sorted(k for k, ok in same_addr.items() if ok)}
+    print(f"warm store, new r01 candidate ({len(cpu['this'])} each, CPU ms median): "
+          f"{rev} {med['base']:.0f}, this tree {med['this']:.0f} "
+          f"(x{med['base'] / med['this']:.2f}); wall {wmed['base']:.0f} vs {wmed['this']:.0f}")
+    print(f"bit-identical robot records and parts: {sum(same_bytes.values())}/{len(same_bytes)}"
+          f" (corpus robots at defaults and shifted); same addresses: "
+          f"{sum(same_addr.values())}/{len(same_addr)}")
+    write(out_dir, "compile_warm", figures)
+    return figures
+
+
 if __name__ == "__main__":
-    main(Path("bench-results"))
+    if len(sys.argv) > 2 and sys.argv[1] == "--against":
+        against(sys.argv[2], Path("bench-results"))
+    else:
+        main(Path("bench-results"))

@@ -1,0 +1,100 @@
+"""Child of ``bench_compile --against REV``: run with ``PYTHONPATH`` at one tree.
+
+It imports only the packages (no ``tests``), so the same file measures the
+tree under test and an exported older revision. ``time OUT N``: warm a fresh
+store with r01 at its defaults and at a few candidates, then compile ``N`` new
+candidates (each moves 1 to 4 of BODY, L1, L2, L3 to fresh whole-mm values, so
+some parts are new and the servos hit) and write the CPU and wall time of each.
+``identity OUT``: compile every corpus robot at its defaults and at a shifted
+parameter set in a fresh store and write a digest of every byte of each robot
+record and of every part it references (their addresses apart).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import tempfile
+import time
+from typing import Any
+
+from components import REGISTRY, corpus
+from legbots_core.robot import compile_cached
+from services.evaluation import single_blas_thread
+from store.artifacts import Store, open_store
+from store.cache import StoreCache
+
+
+def candidates(n: int, start: int) -> list[dict[str, float]]:
+    """``n`` r01 parameter sets, the k-th moving 1 + k % 4 parameters to unused values."""
+    spec = corpus.load("r01")
+    out = []
+    for k in range(start, start + n):
+        v = {p.name: float(p.default) for p in spec.params}
+        for i, p in enumerate(spec.params[: 1 + k % 4]):
+            span = int(p.max - p.min)
+            v[p.name] = float(int(p.min) + (int(p.default) - int(p.min) + 1 + 7 * k + 3 * i) % span)
+        out.append(v)
+    return out
+
+
+def time_mode(out: str, n: int) -> None:
+    spec = corpus.load("r01")
+    with tempfile.TemporaryDirectory() as tmp:
+        st = open_store(tmp)
+        compile_cached(spec, REGISTRY, StoreCache(st), None)
+        for v in candidates(4, 1000):
+            compile_cached(spec, REGISTRY, StoreCache(st), v)
+        rows = []
+        for v in candidates(n, 0):
+            c, w = time.process_time(), time.perf_counter()
+            compile_cached(spec, REGISTRY, StoreCache(st), v)
+            rows.append({"cpu_ms": (time.process_time() - c) * 1e3,
+                         "wall_ms": (time.perf_counter() - w) * 1e3, "values": v})
+    with open(out, "w") as f:
+        json.dump(rows, f)
+
+
+def _artifact_digest(st: Store, address: str) -> str:
+    """Every byte of the artifact's attributes and arrays, except the part addresses a
+    robot record names (they carry the compiler's source digest; compared apart)."""
+    art = st.get(address)
+    assert art is not None, address
+    attrs = dict(art.attrs)
+    if "meta" in attrs:
+        attrs["meta"] = {**attrs["meta"], "meshes": sorted(attrs["meta"]["meshes"])}
+    h = hashlib.sha256(json.dumps(attrs, sort_keys=True).encode())
+    for name in sorted(art.arrays):
+        a = art.arrays[name]
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def identity_mode(out: str) -> None:
+    robots: dict[str, Any] = {}
+    for rid in corpus.ids():
+        spec = corpus.load(rid)
+        shifted = {p.name: float(p.default + 0.37 * (p.max - p.default)) for p in spec.params}
+        for label, values in (("defaults", None), ("shifted", shifted)):
+            with tempfile.TemporaryDirectory() as tmp:
+                st = open_store(tmp)
+                address, _ = compile_cached(spec, REGISTRY, StoreCache(st), values)
+                art = st.get(address)
+                assert art is not None
+                meshes = art.attrs["meta"]["meshes"]
+                robots[f"{rid}/{label}"] = {
+                    "address": address, "record": _artifact_digest(st, address),
+                    "parts": {k: {"address": a, "digest": _artifact_digest(st, a)}
+                              for k, a in sorted(meshes.items())}}
+    with open(out, "w") as f:
+        json.dump(robots, f)
+
+
+if __name__ == "__main__":
+    single_blas_thread()  # as in the workers: the same sums, the same bits
+    if sys.argv[1] == "time":
+        time_mode(sys.argv[2], int(sys.argv[3]))
+    else:
+        identity_mode(sys.argv[2])
