@@ -26,6 +26,8 @@ from legbots_core.geometry.mesh import Mesh
 # ray passes exactly through a triangle edge or vertex of an axis-aligned mesh
 # (without it a box whose edges fall on column centres counts them twice).
 _JITTER = np.array([np.sqrt(2.0) - 1.0, np.sqrt(3.0) - 1.0]) * 1e-7
+_DENSE = 4
+"""Rows of at most this many candidate columns are tested as one dense block."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -153,8 +155,9 @@ def _cast(tri: NDArray[np.float64], origin_xy: NDArray[np.float64], pitch: float
     y = shift[1] + (cj_row + offs[kr, 1]) * p
     xlo = np.full(n_rows, np.inf)
     xhi = np.full(n_rows, -np.inf)
-    for u, v in ((a, b), (b, c), (c, a)):
-        uy, vy, ux, vx = u[tr, 1], v[tr, 1], u[tr, 0], v[tr, 0]
+    ax, ay, bx, by, cx, cy = (np.ascontiguousarray(q[:, i]) for q in (a, b, c) for i in (0, 1))
+    for ux_t, uy_t, vx_t, vy_t in ((ax, ay, bx, by), (bx, by, cx, cy), (cx, cy, ax, ay)):
+        uy, vy, ux, vx = uy_t[tr], vy_t[tr], ux_t[tr], vx_t[tr]
         dy = vy - uy
         crosses = (np.minimum(uy, vy) <= y) & (y <= np.maximum(uy, vy)) & (dy != 0.0)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -166,22 +169,48 @@ def _cast(tri: NDArray[np.float64], origin_xy: NDArray[np.float64], pitch: float
     ci0 = np.ceil((np.where(ok, xlo, 0.0) - shift[0]) / p - u).astype(np.int64) - 1
     ci1 = np.floor((np.where(ok, xhi, 0.0) - shift[0]) / p - u).astype(np.int64) + 1
     cols = np.where(ok, np.maximum(ci1 - ci0 + 1, 0), 0)
-    total = int(cols.sum())
-    if total == 0:
+    if int(cols.sum()) == 0:
         return empty
-    r = np.repeat(np.arange(n_rows), cols)
-    t = tr[r]
-    ci = np.clip(ci0[r] + np.arange(total) - np.repeat(np.cumsum(cols) - cols, cols), 0, nx - 1)
-    cj = cj_row[r]
+    # Each row's candidates are columns ci0 .. ci0 + cols - 1 (clipped to the grid). The
+    # barycentric weights w = k·(px, py, 1) are summed as (k0·px + k1·py) + k2, with the
+    # row's k1·py formed once per row: the same products and sums for every pair.
+    k0, k3 = coef[tr, 0], coef[tr, 3]
+    k1y, k4y = coef[tr, 1] * y, coef[tr, 4] * y
+    k2, k5 = coef[tr, 2], coef[tr, 5]
+    # Most rows hold a few candidates (the one or two columns in the cross-section and the
+    # padding): those are tested as one dense (rows, _DENSE) block, the rest pair by pair.
+    dense = np.flatnonzero((cols > 0) & (cols <= _DENSE))
+    wide = np.flatnonzero(cols > _DENSE)
+    pos = np.arange(_DENSE)
+    dci = np.clip(ci0[dense, None] + pos, 0, nx - 1)
+    dpx = shift[0] + (dci + u[dense, None]) * p
+    w1 = k0[dense, None] * dpx + k1y[dense, None] + k2[dense, None]
+    w2 = k3[dense, None] * dpx + k4y[dense, None] + k5[dense, None]
+    dhit = (w1 >= 0.0) & (w2 >= 0.0) & (w1 + w2 <= 1.0) & (pos < cols[dense, None])
+    hr, hc = np.nonzero(dhit)  # row-major: rows in order, columns ascending
+    row_d, ci_d, px_d = dense[hr], dci[hr, hc], dpx[hr, hc]
+    wc = cols[wide]
+    n_wide = int(wc.sum())
+    r = np.repeat(wide, wc)
+    ci = np.clip(ci0[r] + np.arange(n_wide) - np.repeat(np.cumsum(wc) - wc, wc), 0, nx - 1)
     px = shift[0] + (ci + u[r]) * p
-    py = y[r]
-
-    k = coef[t]
-    w1 = k[:, 0] * px + k[:, 1] * py + k[:, 2]
-    w2 = k[:, 3] * px + k[:, 4] * py + k[:, 5]
+    w1 = k0[r] * px + k1y[r] + k2[r]
+    w2 = k3[r] * px + k4y[r] + k5[r]
     hit = (w1 >= 0.0) & (w2 >= 0.0) & (w1 + w2 <= 1.0)
-    z = k[hit, 6] * px[hit] + k[hit, 7] * py[hit] + k[hit, 8]
-    return _Hits(ci[hit], cj[hit], px[hit], py[hit], z, np.sign(det[t[hit]]))
+    row_w, ci_w, px_w = r[hit], ci[hit], px[hit]
+    # Merge the two (disjoint, row-sorted) hit lists back into row order.
+    n_d, n_h = len(row_d), len(row_d) + len(row_w)
+    at = np.empty(n_h, dtype=np.int64)
+    at[:n_d] = np.arange(n_d) + np.searchsorted(row_w, row_d)
+    at[n_d:] = np.arange(len(row_w)) + np.searchsorted(row_d, row_w)
+    row, ci_h, px_h = (np.empty(n_h, dtype=q.dtype) for q in (row_d, ci_d, px_d))
+    for out, dq, wq in ((row, row_d, row_w), (ci_h, ci_d, ci_w), (px_h, px_d, px_w)):
+        out[at[:n_d]] = dq
+        out[at[n_d:]] = wq
+    t = tr[row]
+    py = y[row]
+    z = coef[t, 6] * px_h + coef[t, 7] * py + coef[t, 8]
+    return _Hits(ci_h, cj_row[row], px_h, py, z, np.sign(det[t]))
 
 
 def _prepare(mesh: Mesh, pitch_mm: float) -> tuple[NDArray[np.float64], NDArray[np.float64],

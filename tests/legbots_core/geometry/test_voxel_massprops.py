@@ -290,3 +290,39 @@ def test_is_physical_rejects_a_tensor_breaking_the_triangle_inequality() -> None
     bad = MassProperties.make(1.0, (0, 0, 0), np.diag([1.0, 1.0, 3.0]), 1.0)
     assert not bad.is_physical()
     assert massprops.combine([BASE]).is_physical()
+
+
+def _same_hits(a: voxel._Hits, b: voxel._Hits) -> None:
+    for f in ("i", "j", "x", "y", "z", "sign"):
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes(), f
+
+
+@pytest.mark.parametrize("name", ["body", "arm_leg", "double_u", "xl320"])
+def test_the_caster_gives_the_reference_crossings_bit_for_bit(name: str) -> None:
+    from components import REGISTRY
+    from legbots_core.solid import DEFAULT_SETTINGS, split_placement
+    from tests.legbots_core.geometry.voxel_reference import cast_reference
+
+    for s in REGISTRY[name].build().solids:
+        m = mesh.evaluate(split_placement(s)[0].shape, DEFAULT_SETTINGS.mesh)
+        tri, origin, shape = voxel._prepare(m, 1.0)
+        about = 0.5 * (m.vertices.min(axis=0) + m.vertices.max(axis=0))
+        n = (int(shape[0]), int(shape[1]))
+        for args in ((tri, origin[:2], 1.0, n, None),
+                     (tri - about, origin[:2] - about[:2], 1.0, n, voxel.sample_offsets(8))):
+            _same_hits(voxel._cast(*args), cast_reference(*args))
+
+
+def test_the_caster_matches_the_reference_on_triangle_soups() -> None:
+    # Wide, thin and degenerate triangles, some off the grid (clipped columns).
+    from tests.legbots_core.geometry.voxel_reference import cast_reference
+
+    rng = np.random.default_rng(7)
+    for scale in (0.3, 2.0, 40.0):
+        tri = rng.uniform(-scale, scale, (300, 3, 3)) + 10.0
+        tri[::7, 1] = tri[::7, 0]  # degenerate
+        tri[::5, :, 0] = np.round(tri[::5, :, 0])  # on column boundaries
+        for offs in (None, voxel.sample_offsets(8)):
+            args = (tri, np.array([9.0, 8.0]), 0.5, (12, 30), offs)
+            _same_hits(voxel._cast(*args), cast_reference(*args))
