@@ -64,7 +64,10 @@ def as_matrix(m: Sequence[Sequence[float]] | NDArray[np.float64]) -> Matrix:
     a = np.array(m, dtype=np.float64)
     if a.shape != (4, 4):
         raise ValueError(f"expected a 4x4 matrix, got shape {a.shape}")
-    if not np.allclose(a[3], (0.0, 0.0, 0.0, 1.0)):
+    # np.allclose's test (|x - y| <= 1e-8 + 1e-5·|y|, NaN fails), in plain floats:
+    # it runs for every transform of every CSG tree, where allclose costs 70 µs.
+    if not all(abs(x - y) <= 1e-8 + 1e-5 * abs(y)
+               for x, y in zip(a[3].tolist(), (0.0, 0.0, 0.0, 1.0), strict=True)):
         raise ValueError("the last row of an affine 4x4 must be (0, 0, 0, 1)")
     if not np.all(np.isfinite(a)):
         raise ValueError("matrix entries must be finite")
