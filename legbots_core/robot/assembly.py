@@ -159,6 +159,29 @@ def _owner(spec: RobotSpec, node_id: str, anchor: str) -> str:
     return node_id
 
 
+_CHECKED: dict[tuple[int, ...], tuple[RobotSpec, tuple[object, ...]]] = {}
+"""Specs that passed :func:`check_robot`, with the components they were checked against."""
+
+
+def _check_once(spec: RobotSpec, registry: Registry) -> None:
+    """:func:`check_robot`, once per (spec, components) pair.
+
+    The check builds every component at the file's defaults, whatever the values
+    compiled; an optimizer compiles one spec hundreds of times. Frozen specs and
+    the component objects are held, so an id is never reused while remembered.
+    """
+    comps = tuple(registry.get(n.component) for n in spec.nodes)
+    key = (id(spec), *(id(c) for c in comps))
+    got = _CHECKED.get(key)
+    if got is not None and got[0] is spec and all(
+            a is b for a, b in zip(got[1], comps, strict=True)):
+        return
+    check_robot(spec, registry)
+    if len(_CHECKED) > 256:
+        _CHECKED.clear()
+    _CHECKED[key] = (spec, comps)
+
+
 def compile_robot(spec: RobotSpec, registry: Registry,
                   values: Mapping[str, float] | None = None,
                   settings: CompileSettings = DEFAULT_SETTINGS,
@@ -176,7 +199,7 @@ def compile_robot(spec: RobotSpec, registry: Registry,
     Raises:
         RobotFileError: invalid file, parameter values or geometry.
     """
-    check_robot(spec, registry)
+    _check_once(spec, registry)
     resolved = spec.resolve(values)
     pl = place(spec, registry, resolved)
     compiled: dict[str, CompiledSolid] = {}

@@ -144,3 +144,19 @@ def test_a_compiled_robot_is_plain_picklable_data(toy_robot):
     assert back.joints == toy_robot.joints and back.tips == toy_robot.tips
     assert back.legs == toy_robot.legs
     np.testing.assert_array_equal(back.tip_positions(), toy_robot.tip_positions())
+
+
+def test_a_spec_is_checked_again_against_other_components() -> None:
+    # compile_robot checks a spec once per set of component objects: a registry that
+    # swaps a component for another one gets the file checked (and refused) again.
+    from components import REGISTRY as LIBRARY
+    from components import corpus
+    from legbots_core.robot.spec import RobotFileError
+
+    spec = corpus.load("r01")
+    compile_robot(spec, LIBRARY)
+    swapped = dict(LIBRARY)
+    swapped["arm_leg"] = LIBRARY["u_bar"]
+    with pytest.raises(RobotFileError, match="unknown parameter"):
+        compile_robot(spec, swapped)
+    compile_robot(spec, LIBRARY)
