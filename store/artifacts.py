@@ -256,8 +256,9 @@ class Store:
         return self._put(address, kind, key, attrs, arrays, refs) is not None
 
     def _put(self, address: str, kind: str, key: Mapping[str, Any], attrs: Mapping[str, Any],
-             arrays: Mapping[str, NDArray[Any]], refs: Sequence[str]) -> Artifact | None:
-        """:meth:`put`; the artifact as a read would give it when this call published it."""
+             arrays: Mapping[str, NDArray[Any]], refs: Sequence[str]
+             ) -> tuple[bytes, dict[str, bytes]] | None:
+        """:meth:`put`; (the manifest, the payload files) when this call published them."""
         prefix = object_prefix(address)
         if kind not in addr.KINDS:
             raise CacheError(f"unknown artifact kind {kind!r} (known: {', '.join(addr.KINDS)})")
@@ -278,10 +279,7 @@ class Store:
         if not self.root.publish(prefix, out, MANIFEST):
             return None
         self.count(bytes_written=m["size"] + len(raw))
-        # What _load would return, decoded from the bytes just written (no read back).
-        decoded_attrs, decoded = payload.decode(files)
-        return Artifact(address, kind, json.loads(raw)["key"], decoded_attrs, decoded,
-                        tuple(m["refs"]), int(m["size"]))
+        return raw, files
 
     def get_or_build(self, address: str, kind: str, key: Mapping[str, Any],
                      build: Callable[[], Payload]) -> Artifact:
@@ -306,8 +304,12 @@ class Store:
         attrs, arrays, refs = build()
         self.count(misses=1, build_s=time.perf_counter() - t0)
         ours = self._put(address, kind, key, attrs, arrays, refs)
-        if ours is not None:
-            return ours
+        if ours is not None:  # what _load would return, from the bytes just written
+            raw, files = ours
+            m = json.loads(raw)
+            decoded_attrs, decoded = payload.decode(files)
+            return Artifact(address, kind, m["key"], decoded_attrs, decoded, tuple(m["refs"]),
+                            int(m["size"]))
         again = self.get(address)
         if again is not None:  # the published copy (ours or a concurrent builder's)
             return again
