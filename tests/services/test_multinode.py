@@ -198,8 +198,10 @@ def test_a_worker_node_lost_mid_run_loses_no_evaluation_and_tells_none_twice(
     lost = died[0]["candidate_id"]
     if lost is None:
         # The process title still said ``evaluate`` while its record was already on its
-        # way (the call had just ended): the node died idle, and nothing was to retry.
-        assert not any(r["type"] == "worker" and r["event"] == "retry" for r in records)
+        # way (the call had just ended): the node died idle, and a call sent to it since
+        # is sent again without counting a death against its candidate.
+        assert all(r["deaths"] == 0 for r in records
+                   if r["type"] == "worker" and r["event"] == "retry")
         return
     assert lost in {e["candidate_id"] for e in evals}, "lost mid-evaluation, evaluated again"
     assert any(r["type"] == "worker" and r["event"] == "retry" and r["candidate_id"] == lost
