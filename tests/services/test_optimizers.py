@@ -77,8 +77,11 @@ Coordinator(rid, problem, settings, pool, Path(sys.argv[2])).run()
 """
 
 
+# On Ray for one single-objective Optuna strategy and the multi-objective one (the suite's
+# time budget): every strategy's exact resume from a checkpoint after any generation is
+# tested without Ray in tests/legbots_core/test_optimizers.py.
 @pytest.mark.slow
-@pytest.mark.parametrize("case", list(CASES))
+@pytest.mark.parametrize("case", ["tpe", "nsga2-two"])
 def test_a_killed_and_resumed_coordinator_ends_like_an_uninterrupted_one(
         ray_cluster: Any, tmp_path: Path, case: str) -> None:
     rid, _, _ = setup(case)
