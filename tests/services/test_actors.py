@@ -43,7 +43,11 @@ def test_a_candidate_whose_worker_dies_every_time_is_recorded_failed(ray_cluster
     # first kill can)
     pids = [e["pid"] for e in died]
     assert pids == [p for p in burst.killed if p in pids] and len(set(pids)) == 3
-    assert [e["attempt"] for e in events if e["event"] == "retry"] == [2, 3]
+    # a retry after each death but the last; a kill that landed before the candidate reached
+    # its new process sends it once more, with no death counted (the same ``deaths``)
+    retries = [e for e in events if e["event"] == "retry"]
+    assert [e["attempt"] for e in retries] == list(range(2, len(retries) + 2))
+    assert {1, 2} <= {e["deaths"] for e in retries} <= {0, 1, 2}
 
 
 @pytest.mark.slow

@@ -100,21 +100,8 @@ def test_a_campaign_job_outlives_its_client_and_a_resubmission_resumes_it(
     and how to stop it; the job completes both runs; the same file submitted again gets
     a new job (the first one's id has ended) that resumes the finished ledgers."""
     from store import ledger as ledgers
-    from tests.services.test_cli_submit import TINY_CAMPAIGN
 
-    camp = tmp_path / "job" / "camp.toml"
-    camp.parent.mkdir()
-    camp.write_text(TINY_CAMPAIGN.replace("max_evaluations = 15", "max_evaluations = 40"))
-    store = tmp_path / "store"
-    args = [str(BIN / "legbots"), "submit", str(camp), "--address", head.address,
-            "--store", str(store)]
-    client = subprocess.Popen(args, env=head.env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 240
-    while not any('"type":"evaluation"' in f.read_text()
-                  for f in store.glob("runs/*/ledger.jsonl")):
-        assert client.poll() is None and time.monotonic() < deadline, client.communicate()
-        time.sleep(0.5)
+    camp, store, client = _campaign_job(head, tmp_path, "camp")
     client.send_signal(signal.SIGINT)
     out, err = client.communicate(timeout=60)
     assert client.returncode == 130, out + err
@@ -123,7 +110,8 @@ def test_a_campaign_job_outlives_its_client_and_a_resubmission_resumes_it(
     assert f"Ray job {sid[1]} goes on running" in err and f"ray job stop {sid[1]}" in err, err
 
     listed: list[dict[str, Any]] = []
-    while time.monotonic() < deadline + 240:  # the job, its client gone, ends the campaign
+    until = time.monotonic() + 300
+    while time.monotonic() < until:  # the job, its client gone, ends the campaign
         listed = _runs(head, store)
         if len(listed) == 2 and all(r["status"] == "finished" for r in listed):
             break
@@ -154,22 +142,8 @@ def test_a_stopped_campaign_job_stops_its_runs_resumably_and_a_resubmission_ends
     the same file submitted again (--detach) resumes both runs to their budgets, each
     candidate evaluated once."""
     from store import ledger as ledgers
-    from tests.services.test_cli_submit import TINY_CAMPAIGN
 
-    camp = tmp_path / "job" / "camp.toml"
-    camp.parent.mkdir()
-    camp.write_text(TINY_CAMPAIGN.replace("max_evaluations = 15", "max_evaluations = 40")
-                    .replace('name = "camp"', 'name = "stopped"'))
-    store = tmp_path / "store"
-    args = [str(BIN / "legbots"), "submit", str(camp), "--address", head.address,
-            "--store", str(store)]
-    client = subprocess.Popen(args, env=head.env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 240
-    while not any('"type":"evaluation"' in f.read_text()
-                  for f in store.glob("runs/*/ledger.jsonl")):
-        assert client.poll() is None and time.monotonic() < deadline, client.communicate()
-        time.sleep(0.5)
+    camp, store, client = _campaign_job(head, tmp_path, "stopped")
     ray_env = {**head.env, "RAY_ADDRESS": head.address}
     ids = subprocess.run([str(BIN / "ray"), "job", "list"], env=ray_env, capture_output=True,
                          text=True, timeout=120).stdout
@@ -193,7 +167,8 @@ def test_a_stopped_campaign_job_stops_its_runs_resumably_and_a_resubmission_ends
     assert again.returncode == 0, again.stdout + again.stderr
     assert f"(job {sid[1]} had ended, STOPPED" in again.stdout, again.stdout
     listed: list[dict[str, Any]] = []
-    while time.monotonic() < deadline + 240:
+    until = time.monotonic() + 300
+    while time.monotonic() < until:
         listed = _runs(head, store)
         if len(listed) == 2 and all(r["status"] == "finished" for r in listed):
             break
@@ -203,3 +178,26 @@ def test_a_stopped_campaign_job_stops_its_runs_resumably_and_a_resubmission_ends
         evals = [e["candidate_id"] for e in ledgers.verify(store, rid).records
                  if e["type"] == "evaluation"]
         assert len(evals) == len(set(evals)) == 40, rid
+
+
+def _campaign_job(head: Any, tmp_path: Path, name: str
+                  ) -> tuple[Path, Path, subprocess.Popen[str]]:
+    """Submit the tiny two-run campaign (40 evaluations each) named ``name`` to ``head`` as
+    a job and return once a run has logged an evaluation: (file, store, client)."""
+    from tests.services.test_cli_submit import TINY_CAMPAIGN
+
+    camp = tmp_path / "job" / "camp.toml"
+    camp.parent.mkdir()
+    camp.write_text(TINY_CAMPAIGN.replace("max_evaluations = 15", "max_evaluations = 40")
+                    .replace('name = "camp"', f'name = "{name}"'))
+    store = tmp_path / "store"
+    args = [str(BIN / "legbots"), "submit", str(camp), "--address", head.address,
+            "--store", str(store)]
+    client = subprocess.Popen(args, env=head.env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not any('"type":"evaluation"' in f.read_text()
+                  for f in store.glob("runs/*/ledger.jsonl")):
+        assert client.poll() is None and time.monotonic() < deadline, client.communicate()
+        time.sleep(0.5)
+    return camp, store, client
