@@ -277,7 +277,10 @@ def test_validate_and_submit_reject_every_bad_experiment_with_one_line(
     validate, submit = Report("validate"), Report("submit")
     for k, case in enumerate(experiment_cases()):
         path = _write(tmp_path, case)
-        code, err = validate.check(case, ["validate", str(path)])
+        # every 8th with validate's self-check (a compile at the defaults, the slow part,
+        # tested in test_cli_validate.py): the fuzz is for the reader
+        fast = [] if k % 8 == 0 else ["--no-self-check"]
+        code, err = validate.check(case, ["validate", str(path), *fast])
         if code == 2 and (case.invalid or k % 2):  # submit refuses it the same way, before Ray
             _, submit_err = submit.check(case, ["submit", str(path), "--store", str(store),
                                                 "--quiet"], must_fail=True)
