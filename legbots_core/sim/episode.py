@@ -342,7 +342,7 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
                     rec["poses"].append(poses)
                     rec["q"].append(world.joint_angles())
                     rec["target"].append(q_target.copy())
-                    feet_now = world.contacts()[2]  # still the last step's contacts
+                    feet_now = world.feet_on_ground()  # still the last step's contacts
                     rec["feet"].append(np.array([world._layout.link_of[f] in feet_now
                                                  for f in foot_of_leg]))
             del tick

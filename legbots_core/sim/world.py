@@ -409,29 +409,17 @@ class World:
             out.append((*st[4], *st[5]))
         return np.asarray(out, dtype=np.float64)
 
-    def contacts(self) -> tuple[float, float, frozenset[int]]:
-        """Contacts of the last step.
-
-        Returns:
-            (sum of normal forces of self-collisions (N), sum of normal forces of
-            ground contacts by non-foot links (N), the foot links touching the ground).
-        """
-        self_n = ground_n = 0.0
-        feet: set[int] = set()
-        for cp in pb.getContactPoints(bodyA=self.body, physicsClientId=self._c):
-            if cp[2] == self.body:
-                self_n += cp[9]
-            elif cp[3] in self.foot_links:
-                feet.add(cp[3])
-            else:
-                ground_n += cp[9]
-        return self_n, ground_n, frozenset(feet)
+    def feet_on_ground(self) -> frozenset[int]:
+        """The foot links touching the ground in the last step."""
+        feet = self.foot_links
+        return frozenset(cp[3] for cp in pb.getContactPoints(bodyA=self.body, bodyB=self.plane,
+                                                              physicsClientId=self._c)
+                         if cp[3] in feet)
 
     def contact_normals(self) -> tuple[float, float]:
-        """:meth:`contacts` without the feet: (self-collision, non-foot ground) normal sums, N.
-
-        The per-step read of an episode: the same sums in the same order, and no set
-        built for every step."""
+        """Contacts of the last step: (sum of normal forces of self-collisions, sum of
+        normal forces of ground contacts by non-foot links), N (the per-step read of an
+        episode: no tuple or set built per contact)."""
         self_n = ground_n = 0.0
         body, feet = self.body, self.foot_links
         for cp in pb.getContactPoints(bodyA=body, physicsClientId=self._c):

@@ -75,6 +75,9 @@ def test_frames_and_recording_follow_the_control_rate(robot: CompiledRobot) -> N
     assert frames[0][1].shape == (len(robot.links), 7)
     assert np.allclose(res.recording.link_poses[-1], frames[-1][1])
     assert np.allclose(np.linalg.norm(frames[-1][1][:, 3:], axis=1), 1.0)
+    feet = res.recording.feet  # a walk: every foot is down at times, and up at others
+    assert feet.shape == (25, len(robot.tips)) and feet.any(axis=0).all()
+    assert not feet.all(axis=0).any()
 
 
 def test_checkpoint_runs_stop_at_the_duration_without_reaching_all(robot: CompiledRobot) -> None:

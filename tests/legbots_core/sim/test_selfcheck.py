@@ -40,7 +40,7 @@ def test_the_reported_pairs_are_the_ones_the_simulation_pushes_apart(
     settings = PhysicsSettings()
     with World(robot, settings, bent(robot)) as world:
         world.step()
-        self_n, _, _ = world.contacts()
+        self_n, _ = world.contact_normals()
     assert self_n > 0.0
     assert overlaps_at(robot, bent(robot), SimSettings(physics=replace(
         settings, self_collision=False))) == ()
@@ -64,7 +64,7 @@ def test_parent_child_contacts_follow_the_setting(robot: CompiledRobot) -> None:
     for on in (False, True):
         with World(robot, PhysicsSettings(parent_child_collision=on), q) as w:
             w.step()
-            forces.append(w.contacts()[0])
+            forces.append(w.contact_normals()[0])
     assert forces[0] == 0.0 < forces[1]
 
 

@@ -135,8 +135,10 @@ def test_contact_normals_sum_what_the_per_link_queries_find(robot: CompiledRobot
             if k % 50:
                 continue
             self_n, ground_n = w.contact_normals()
-            assert (self_n, ground_n) == w.contacts()[:2]
             c = w._c
+            assert w.feet_on_ground() == {
+                link for link in w.foot_links
+                if pb.getContactPoints(w.body, w.plane, link, physicsClientId=c)}
             self_ref = sum(cp[9] for cp in pb.getContactPoints(w.body, w.body, physicsClientId=c))
             ground_ref = sum(cp[9] for link in range(pb.getNumJoints(w.body, physicsClientId=c))
                              if link not in w.foot_links
