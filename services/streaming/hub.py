@@ -16,7 +16,7 @@ import zenoh
 from legbots_core.scores import OK_SCORE_BOUND
 from services.live_codecs import StreamError, chunk, progress_key, run_token
 from services.quantities import headline
-from services.streaming.sessions import endpoint, open_hub
+from services.streaming.sessions import SessionOwner, endpoint, open_hub
 
 log = logging.getLogger("legbots.streaming")
 
@@ -29,7 +29,7 @@ def progress_dict(p: Any) -> dict[str, Any]:
     return d
 
 
-class RunStream:
+class RunStream(SessionOwner):
     """The coordinator's side: the hub session, the run's liveliness token, progress.
 
     Args:
@@ -65,16 +65,6 @@ class RunStream:
         except Exception as e:  # the run goes on
             log.warning("progress not published: %s", e)
 
-    def close(self) -> None:
-        """Withdraw the token and close the session (idempotent)."""
-        if not self.session.is_closed():
-            self.session.close()
-
-    def __enter__(self) -> RunStream:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def open_run_stream(enabled: bool, run: str, configured: str | None,

@@ -32,7 +32,7 @@ from services.live_codecs import (
     geometry_key,
     worker_token,
 )
-from services.streaming.sessions import open_client
+from services.streaming.sessions import SessionOwner, open_client
 
 log = logging.getLogger("legbots.streaming")
 
@@ -185,7 +185,7 @@ class GeometryServer:
         self._q.undeclare()
 
 
-class WorkerStream:
+class WorkerStream(SessionOwner):
     """An evaluator's side: client session, worker token, geometry server, frames.
 
     Attributes:
@@ -251,13 +251,3 @@ class WorkerStream:
         finally:
             self.frames.end()
 
-    def close(self) -> None:
-        """Close the session (idempotent)."""
-        if not self.session.is_closed():
-            self.session.close()
-
-    def __enter__(self) -> WorkerStream:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+from typing import Self
 
 import zenoh
 
@@ -77,3 +78,20 @@ def open_hub(ep: str) -> tuple[zenoh.Session, str]:
         if "in use" not in str(e):
             raise StreamError(f"cannot listen on {ep}: {e}") from None
     return open_client(ep), "client"
+
+
+class SessionOwner:
+    """Owns ``self.session``: closes it once, and as a context manager on exit."""
+
+    session: zenoh.Session
+
+    def close(self) -> None:
+        """Close the session (idempotent)."""
+        if not self.session.is_closed():
+            self.session.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
