@@ -12,6 +12,7 @@ from legbots_core.errors import LegbotsError
 from legbots_core.objectives import Family, Objective, minimized, objectives_of, pareto_front
 from store import ledger as ledgers
 from store.ledger import LedgerRoot
+from store.ledger_chain import Verified
 
 
 @dataclass(frozen=True)
@@ -91,18 +92,14 @@ def resolve_run(root: LedgerRoot, text: str) -> str:
                        f"{len(known)} run(s)")
 
 
-def run_status(root: LedgerRoot, run_id: str) -> str:
-    """``running`` while a writer holds the run's ledger (lock or lease), else ``idle``."""
-    return "running" if ledgers.writer_active(root, run_id) else "idle"
-
-
-def summarize(root: LedgerRoot, run_id: str) -> RunSummary:
-    """Read one run's ledger.
+def summarize(root: LedgerRoot, run_id: str,
+              got: Verified | None = None) -> RunSummary:
+    """Read one run's ledger (``got``: its verified read, when the caller has it).
 
     Raises:
         LedgerError: no such run.
     """
-    got = ledgers.verify(root, run_id)
+    got = ledgers.verify(root, run_id) if got is None else got
     recs = got.records if got.fault is None else ledgers.read(root, run_id).records
     evals = [r for r in recs if r.get("type") == "evaluation"]
     gens = [r for r in recs if r.get("type") == "generation"]

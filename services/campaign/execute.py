@@ -112,14 +112,13 @@ def execute(todo: Sequence[Prepared], rt: actors.Runtime, options: Options,
         stack.callback(pool.close)
         watch = stack.enter_context(reporter.watch(
             [(p.run_id, p.experiment.budget.max_evaluations) for p in todo]))
-        coords = [_coordinator(pr, pool, lives.get(pr.run_id), watch, len(todo) == 1)
-                  for pr in todo]
+        coords = [_coordinator(pr, pool, lives.get(pr.run_id), watch) for pr in todo]
         return _drive(todo, coords, pool, lives, reporter)
     raise AssertionError("unreachable")  # ExitStack does not swallow exceptions
 
 
 def _coordinator(pr: Prepared, pool: actors.EvaluatorPool, live: streaming.RunStream | None,
-                 watch: WatchFn, alone: bool) -> Coordinator:
+                 watch: WatchFn) -> Coordinator:
     rid = pr.run_id
 
     def on_progress(p: Progress) -> None:
@@ -127,8 +126,7 @@ def _coordinator(pr: Prepared, pool: actors.EvaluatorPool, live: streaming.RunSt
         if live is not None:
             live.progress(p)
 
-    share = pool if alone else PoolShare(pool.set_best, rid)
-    return Coordinator(rid, pr.problem, pr.settings, share, pr.root,
+    return Coordinator(rid, pr.problem, pr.settings, PoolShare(pool.set_best, rid), pr.root,
                        pr.experiment.budget.max_wall_s, on_progress=on_progress,
                        meta=pr.meta())
 
@@ -146,12 +144,11 @@ def _drive(todo: Sequence[Prepared], coords: list[Coordinator], pool: actors.Eva
         interrupted = True
     finally:
         scheduler.close(not interrupted)
-    return [_ended(pr, c, c.finished, interrupted, reporter)
+    return [_ended(pr, c, interrupted, reporter)
             for pr, c in zip(todo, coords, strict=True)]
 
 
-def _ended(pr: Prepared, coord: Coordinator, finished: bool, interrupted: bool,
-           reporter: Reporter) -> Outcome:
+def _ended(pr: Prepared, coord: Coordinator, interrupted: bool, reporter: Reporter) -> Outcome:
     """The outcome of a coordinator that stopped, with the notes it calls for."""
     if coord.rebuilt is not None:
         reporter.note(f"note: {coord.rebuilt}: the strategy was rebuilt from the ledger")
@@ -161,5 +158,5 @@ def _ended(pr: Prepared, coord: Coordinator, finished: bool, interrupted: bool,
                       f"{pr.experiment.source}{flag}` again to resume")
     st = coord.progress
     return Outcome(pr.run_id, str(pr.run_path), flag, st.best_score, st.best_terms,
-                   st.best_candidate, st.evaluations, finished and not interrupted,
+                   st.best_candidate, st.evaluations, coord.finished and not interrupted,
                    interrupted)

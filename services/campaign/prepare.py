@@ -29,8 +29,9 @@ from legbots_core.strategy.settings import StrategySettings
 from services.campaign.checks import check_run
 from services.campaign.extend import budget_of, continue_run, predecessor
 from services.coordinator import Problem, Progress
-from services.runs import RunSummary, run_status, summarize
+from services.runs import RunSummary, summarize
 from store import ledger as ledgers
+from store.ledger_chain import Verified
 from store.roots import FsspecRoot, LocalRoot, open_root
 
 Root = LocalRoot | FsspecRoot
@@ -171,19 +172,24 @@ def workers_of(exp: Experiment, override: int | None) -> int:
     return int(exp.workers)
 
 
-def check_ledger(root: Root, rid: str, repair: bool, reporter: Reporter) -> None:
+def check_ledger(root: Root, rid: str, repair: bool,
+                 reporter: Reporter) -> Verified | None:
     """Resume only from a ledger whose chain holds: refuse, or (``repair``) cut it back.
 
     Repairing copies the whole ledger aside and keeps the records before the first one
     that does not verify; the run goes on from there (what was cut is evaluated again).
 
+    Returns:
+        the verified ledger when its chain holds (None after a repair: read it again).
+
     Raises:
         LegbotsError: the chain does not hold and ``repair`` is false (one line: the
             ledger file and line, what is wrong, how to go on).
     """
-    fault = ledgers.verify(root, rid).fault
+    got = ledgers.verify(root, rid)
+    fault = got.fault
     if fault is None:
-        return
+        return got
     if not repair:
         raise LegbotsError(f"run {rid}: ledger {fault}; resubmit with --repair-ledger to "
                            f"resume from the {fault.seq} records before it (the ledger is "
@@ -192,6 +198,7 @@ def check_ledger(root: Root, rid: str, repair: bool, reporter: Reporter) -> None
         fault, aside = w.repaired or (fault, "")
     reporter.note(f"warning: run {rid}: ledger {fault}; resuming from the {fault.seq} "
                   f"records before it (the whole ledger was kept as {aside})")
+    return None
 
 
 def check_robot(s: RunSummary, robot: str, digest: str) -> None:
@@ -297,15 +304,16 @@ def prepare(run: Run, options: Options, reporter: Reporter,
     rid = run_id(exp)
     root = store_root(options.store, exp)
     run_path = ledgers.describe(root, rid)
-    if options.restart and ledgers.exists(root, rid):
-        if run_status(root, rid) == "running":
+    resumed = ledgers.exists(root, rid)
+    if resumed and options.restart:
+        if ledgers.writer_active(root, rid):
             raise LegbotsError(f"run {rid} is running (its ledger is locked): stop it "
                                "before --restart")
         ledgers.remove(root, rid)
-    resumed = ledgers.exists(root, rid)
+        resumed = False
     if resumed:
-        check_ledger(root, rid, options.repair_ledger, reporter)
-        summary = summarize(root, rid)  # the ledger, read once for both checks
+        got = check_ledger(root, rid, options.repair_ledger, reporter)
+        summary = summarize(root, rid, got)  # the chain's read serves both checks
         check_robot(summary, exp.robot.ref, robot_digest)
         done = finished_outcome(summary, root, run_path)
         if done is not None:  # no Ray to start: the ledger has the result

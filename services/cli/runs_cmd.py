@@ -230,12 +230,13 @@ def replay_command(s: RunSummary) -> list[str]:
     return args
 
 
-def robot_size_mm(s: RunSummary, rec: dict[str, Any]) -> float | None:
-    """Σ of the robot's morphology parameters, mm (the paper's robot size, as ``legbots
-    analyze`` draws it along the front)."""
+def front_sizes(s: RunSummary, f: Front) -> list[float | None]:
+    """Each front point's Σ of the robot's morphology parameters, mm (the paper's robot
+    size, as ``legbots analyze`` draws it along the front); the robot file read once."""
     from services.analysis.tables import robot_size, run_info  # the corpus: only here
 
-    return robot_size(run_info(s), rec)
+    info = run_info(s)
+    return [robot_size(info, r) for r, _ in f.points]
 
 
 def front_json(s: RunSummary, f: Front) -> dict[str, Any]:
@@ -243,9 +244,9 @@ def front_json(s: RunSummary, f: Front) -> dict[str, Any]:
     return {"objectives": [{"name": o.name, "label": o.label, "sense": o.sense}
                            for o in f.objectives],
             "points": [{"candidate_id": r.get("candidate_id"), "status": r.get("status"),
-                        "score": r.get("score"), "robot_size_mm": robot_size_mm(s, r),
+                        "score": r.get("score"), "robot_size_mm": size,
                         **{o.name: v for o, v in zip(f.objectives, vals, strict=True)}}
-                       for r, vals in f.points]}
+                       for (r, vals), size in zip(f.points, front_sizes(s, f), strict=True)]}
 
 
 def print_front(s: RunSummary, f: Front) -> None:
@@ -255,8 +256,7 @@ def print_front(s: RunSummary, f: Front) -> None:
                   "no other is as good in every objective and better in one)", highlight=False)
     t = Table("candidate", *(f"{o.label} {'↑' if o.sense == 'max' else '↓'}"
                              for o in f.objectives), "robot size (mm)", "score")
-    for r, vals in f.points:
-        size = robot_size_mm(s, r)
+    for (r, vals), size in zip(f.points, front_sizes(s, f), strict=True):
         t.add_row(str(r.get("candidate_id")), *(_fmt(v) for v in vals),
                   "—" if size is None else f"{size:.0f}", fmt_score(r.get("score")))
     console.print(t)

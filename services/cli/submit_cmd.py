@@ -11,7 +11,7 @@ import shlex
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Group
@@ -162,8 +162,9 @@ def submit(
     runs = load_runs(file)
     campaign = prepare.campaign_of(file, runs)
     if address is not None:
+        robots: dict[str, Any] = {}  # one load of each robot file for the whole campaign
         for run in runs:
-            check_run(run, {})
+            check_run(run, robots)
         rid = run_id(runs[0].experiment) if campaign is None else str(campaign["id"])
         args = ["legbots", "submit", file.name]  # the job's log: one line per generation
         if restart:
