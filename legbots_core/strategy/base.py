@@ -19,7 +19,7 @@ import math
 import re
 import struct
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
+from dataclasses import asdict, replace
 from typing import Any, ClassVar, Final, Protocol, TypeVar
 
 import numpy as np
@@ -74,11 +74,7 @@ def candidate_id(generation: int, index: int) -> str:
 
 def settings_dict(s: StrategySettings) -> dict[str, Any]:
     """The settings, JSON-native (x0 as a list)."""
-    return {"dimension": s.dimension, "x0": None if s.x0 is None else list(s.x0),
-            "sigma0": s.sigma0, "seed": s.seed, "restarts": s.restarts, "bipop": s.bipop,
-            "popsize": s.popsize, "tolfun": s.tolfun, "tolx": s.tolx,
-            "max_evaluations": s.max_evaluations, "elitism": s.elitism, "name": s.name,
-            "objectives": s.objectives}
+    return {**asdict(s), "x0": None if s.x0 is None else list(s.x0)}
 
 
 def settings_from(d: Mapping[str, Any]) -> StrategySettings:
@@ -115,7 +111,6 @@ class Batched:
             raise StrategyError(f"settings of {settings.name}, not of {self.name}")
         assert settings.max_evaluations is not None  # StrategySettings requires it
         self._settings = settings
-        self._budget = settings.max_evaluations
         self._generation = 0
         self._evaluations = 0
         self._pending: tuple[Candidate, ...] | None = None
@@ -133,12 +128,13 @@ class Batched:
         """Take the values (one tuple per point, minimized) of the points last sampled."""
         raise NotImplementedError
 
-    @property
-    def _sigma(self) -> float:
-        """A step size for progress displays (0 when the optimizer has none)."""
-        return 0.0
-
     # ------------------------------------------------------------ properties
+    @property
+    def _budget(self) -> int:
+        """The evaluation budget (the settings', which every strategy but BIPOP requires)."""
+        assert self._settings.max_evaluations is not None
+        return self._settings.max_evaluations
+
     @property
     def settings(self) -> StrategySettings:
         """The frozen settings this strategy was built with."""
@@ -155,7 +151,7 @@ class Batched:
         best_x, best_f = self._best if self._best is not None else (None, math.inf)
         return StrategyStatus(run=0, regime="default", large_restart=0,
                               popsize=self._settings.resolved_popsize,
-                              generation=self._generation, sigma=self._sigma, best_x=best_x,
+                              generation=self._generation, sigma=0.0, best_x=best_x,
                               best_f=best_f, evaluations=self._evaluations,
                               finished=self.finished, pending=self._pending is not None)
 
@@ -256,7 +252,6 @@ class Batched:
         if self._pending is not None:
             raise StrategyError("a generation is pending: tell it before extending the budget")
         self._settings = replace(self._settings, max_evaluations=max_evaluations)
-        self._budget = max_evaluations
         self._budgets.append((self._generation, max_evaluations))
 
     # ----------------------------------------------------------- checkpoints

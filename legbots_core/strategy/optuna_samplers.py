@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from typing import Any
 
 import optuna
 
@@ -79,11 +78,6 @@ class OptunaStrategy(Batched):
             for trial, v in zip(self._trials, values, strict=True):
                 self._study.tell(trial, list(v) if len(v) > 1 else v[0])
         self._trials = []
-
-    @property
-    def study(self) -> Any:
-        """The Optuna study (read it, do not tell it)."""
-        return self._study
 
 
 class TPE(OptunaStrategy):

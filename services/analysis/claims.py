@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from services.analysis.tables import DataTable, RunInfo
+from services.analysis.tables import robot_size as tables_robot_size
 from services.quantities import WALK_MAX_IMPULSE_NS, WALK_MIN_MM, reaches_all, walks
 
 REPRODUCED, NOT_REPRODUCED, TOO_FEW = "reproduced", "not reproduced", "too few runs"
@@ -197,13 +198,10 @@ def robot_size(runs: Sequence[RunInfo], min_pairs: int = 3) -> Claim:
                    lambda r: r.task == "walk-energy" and not r.low_frequency,
                    lambda r: r.robot)
 
-    def size(r: RunInfo, b: Any) -> float | None:
-        vals = [r.value(b, n) for n in r.robot_params]
-        return None if not vals or any(v is None for v in vals) else float(sum(vals))  # type: ignore[arg-type]
-
     return _paired("claim5_robot_size", "robot size, distance against distance-energy",
                    "energy in the score gives smaller robots (sum of the morphology "
-                   "parameters)", "distance", "energy", "mm", pairs, size, -1, min_pairs)
+                   "parameters)", "distance", "energy", "mm", pairs, tables_robot_size, -1,
+                   min_pairs)
 
 
 def corpus_table(runs: Sequence[RunInfo]) -> Claim:

@@ -164,9 +164,10 @@ def _section(root: LedgerRoot, store: str | None, info: RunInfo, data: Path,
         ("parallel coordinates", "normalized parameters of the top evaluations",
          figures.parallel(top) if top.rows else None, top)]
     if len(info.summary.objectives) > 1:  # a multi-objective run: its front
-        pf = pareto_table(info)
+        on_front = front(info.summary)
+        pf = pareto_table(info, on_front)
         pf.write_csv(d / f"{pf.name}.csv")
-        labels = [o.label for o in front(info.summary).objectives]
+        labels = [o.label for o in on_front.objectives]
         sec.figures.append((
             "Pareto front", f"{labels[0]} against {labels[1]} of every ok evaluation; the "
             "front (no evaluation as good in every objective and better in one) coloured by "

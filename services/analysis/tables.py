@@ -22,7 +22,7 @@ from components import corpus
 from legbots_core.errors import LegbotsError
 from legbots_core.gait import gait_space
 from services.quantities import COLUMNS, headline
-from services.runs import RunSummary, front
+from services.runs import Front, RunSummary
 
 STATUSES = ("ok", "unstable", "infeasible", "timeout", "failed")
 
@@ -229,18 +229,16 @@ def robot_size(info: RunInfo, rec: Mapping[str, Any]) -> float | None:
     """Σ of the robot's morphology parameters, mm (recorded, else the run's value): the
     robot size of claim 5."""
     vals = [info.value(rec, n) for n in info.robot_params]
-    return None if not vals or any(v is None for v in vals) else float(sum(v for v in vals
-                                                                        if v is not None))
+    return None if not vals or None in vals else float(sum(vals))  # type: ignore[arg-type]
 
 
-def pareto_table(info: RunInfo) -> DataTable:
+def pareto_table(info: RunInfo, f: Front) -> DataTable:
     """Every ok evaluation of a multi-objective run with its objectives (each in its unit
     and sense), whether it is on the Pareto front, and its robot size (mm).
 
     Columns: candidate_id, one per objective (its name), on_front (1 or 0), robot_size_mm,
-    score; rows in ledger order.
+    score; rows in ledger order. ``f``: the run's :func:`~services.runs.front`.
     """
-    f = front(info.summary)
     on = {id(r) for r, _ in f.points}
     rows = tuple((r.get("candidate_id"), *vals, int(id(r) in on), robot_size(info, r),
                   r.get("score")) for r, vals in f.evaluated)

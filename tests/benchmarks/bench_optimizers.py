@@ -33,10 +33,9 @@ from typing import Any
 from legbots_core.experiment.binding import strategy_settings
 from legbots_core.experiment.campaign import parse_runs
 from legbots_core.experiment.model import simulation_dict
-from legbots_core.objectives import hypervolume_2d, minimized, objectives_of, pareto_front
-from legbots_core.scores import Status
+from legbots_core.objectives import hypervolume_2d, pareto_front
 from legbots_core.strategy.registry import new_strategy
-from services.cli.validate_cmd import check_run
+from services.campaign.checks import check_run
 from services.coordinator import Problem
 from services.evaluation import WorkerContext, evaluate_request
 from tests.benchmarks.common import write
@@ -98,6 +97,7 @@ def one_run(task: str, optimizer: str, seed: int, two: bool) -> dict[str, Any]:
                 rec = evaluate_request(problem.request(c), ctx)
                 told[c.id] = problem.told(rec)
                 evals.append({"id": c.id, "score": rec.told, "status": rec.status.value,
+                              "told": told[c.id],
                               "x_mm": rec.terms.get("x_mm"),
                               "energy_nms": rec.terms.get("energy_nms")})
             strategy.tell(told)
@@ -109,10 +109,7 @@ def one_run(task: str, optimizer: str, seed: int, two: bool) -> dict[str, Any]:
                                                    if e["status"] == "ok"), default=None),
                            "evals": evals}
     if two:
-        objs = objectives_of("walk", ["distance", "energy"])
-        pts = [minimized(objs, Status(e["status"]), e["score"],
-                         {"x_mm": e["x_mm"], "energy_nms": e["energy_nms"]}
-                         if e["x_mm"] is not None else {}) for e in evals]
+        pts = [tuple(e["told"]) for e in evals]  # (−distance, energy), as the strategy was told
         out["front"] = [pts[i] for i in pareto_front(pts)]
         out["hypervolume"] = hypervolume_2d(pts, (0.0, REFERENCE_ENERGY_NMS))
     return out

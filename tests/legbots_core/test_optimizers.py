@@ -185,13 +185,17 @@ def test_a_multi_objective_checkpoint_resumes_exactly_in_another_process_and_has
 
 
 def test_nsga2_approaches_the_pareto_set_better_than_its_first_generation() -> None:
-    """On two(x) the Pareto set is the segment [0.2, 0.8]^d's diagonal: the front found by
-    NSGA-II after 200 evaluations dominates more area than its first generation's."""
+    """On two(x) the Pareto set is the diagonal x = (t, t, t), t in [0.2, 0.8], whose front
+    (3(t − 0.2)², 3(0.8 − t)²) is known in closed form: after 200 evaluations NSGA-II's
+    points dominate at least 98.5 % of its area (its first generation: 95.6 %)."""
     s = new_strategy(settings("nsga2", objectives=2, max_evaluations=200, popsize=10))
     first = [two(x) for _, x in step(s, 2)]
     rest = [two(x) for _, x in run(s, 2)]
     ref = (3.0, 3.0)
+    t = np.linspace(0.2, 0.8, 20001)
+    exact = hypervolume_2d(list(zip(3 * (t - 0.2) ** 2, 3 * (0.8 - t) ** 2, strict=True)), ref)
     assert hypervolume_2d(first + rest, ref) > hypervolume_2d(first, ref)
+    assert hypervolume_2d(first + rest, ref) >= 0.985 * exact
 
 
 # ---- objectives ------------------------------------------------------------------------

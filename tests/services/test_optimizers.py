@@ -115,6 +115,13 @@ def test_a_two_objective_run_tells_and_keeps_both_objectives(ray_cluster: Any,
                       for r, v in zip(evals, vectors, strict=True) if r["status"] == "ok")
     # the strategy's best is the first objective's best: the longest walk
     assert status.best_f == min(v[0] for v in vectors)
+    # and what it was told is these vectors (its data checkpoint keeps each generation's)
+    rid = next(r for r in records if r["type"] == "run")["run_id"]
+    blob = ledgers.load_checkpoint(tmp_path, rid, "strategy")
+    assert blob is not None
+    told = [tuple(v) for g in json.loads(blob.split(b"\n", 1)[1])["generations"]
+            for v in g["values"]]
+    assert sorted(told) == sorted(vectors)
 
 
 FRONT = experiment("nsga2-two").replace("[robot.fixed]\nBODY = 20\n", "[robot.fixed]\n") \
