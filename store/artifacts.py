@@ -150,7 +150,7 @@ class Store:
         except FileNotFoundError:
             return None
         try:
-            m = json.loads(raw)
+            m = json.loads(raw)  # the key as a read gives it (JSON types, sorted)
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise CorruptArtifact(f"{address}: unreadable manifest ({e})") from e
         if not isinstance(m, dict) or m.get("check") != _check(m):
@@ -306,12 +306,12 @@ class Store:
         ours = self._put(address, kind, key, attrs, arrays, refs)
         if ours is not None:  # what _load would return, from the bytes just written
             raw, files = ours
-            m = json.loads(raw)
+            m = json.loads(raw)  # the key as a read gives it (JSON types, sorted)
             decoded_attrs, decoded = payload.decode(files)
             return Artifact(address, kind, m["key"], decoded_attrs, decoded, tuple(m["refs"]),
                             int(m["size"]))
         again = self.get(address)
-        if again is not None:  # the published copy (ours or a concurrent builder's)
+        if again is not None:  # a concurrent builder's copy, published first
             return again
         raise CacheError(f"{address}: published artifact cannot be read back")
 

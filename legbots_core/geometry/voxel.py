@@ -198,15 +198,11 @@ def _cast(tri: NDArray[np.float64], origin_xy: NDArray[np.float64], pitch: float
     w2 = k3[r] * px + k4y[r] + k5[r]
     hit = (w1 >= 0.0) & (w2 >= 0.0) & (w1 + w2 <= 1.0)
     row_w, ci_w, px_w = r[hit], ci[hit], px[hit]
-    # Merge the two (disjoint, row-sorted) hit lists back into row order.
-    n_d, n_h = len(row_d), len(row_d) + len(row_w)
-    at = np.empty(n_h, dtype=np.int64)
-    at[:n_d] = np.arange(n_d) + np.searchsorted(row_w, row_d)
-    at[n_d:] = np.arange(len(row_w)) + np.searchsorted(row_d, row_w)
-    row, ci_h, px_h = (np.empty(n_h, dtype=q.dtype) for q in (row_d, ci_d, px_d))
-    for out, dq, wq in ((row, row_d, row_w), (ci_h, ci_d, ci_w), (px_h, px_d, px_w)):
-        out[at[:n_d]] = dq
-        out[at[n_d:]] = wq
+    # The two hit lists back into row order: they share no row and each is in row order,
+    # so a stable sort by row keeps every row's hits as they were.
+    o = np.argsort(np.concatenate((row_d, row_w)), kind="stable")
+    row, ci_h, px_h = (np.concatenate(pair)[o] for pair in ((row_d, row_w), (ci_d, ci_w),
+                                                            (px_d, px_w)))
     t = tr[row]
     py = y[row]
     z = coef[t, 6] * px_h + coef[t, 7] * py + coef[t, 8]

@@ -172,9 +172,7 @@ def _check_once(spec: RobotSpec, registry: Registry) -> None:
     """
     comps = tuple(registry.get(n.component) for n in spec.nodes)
     key = (id(spec), *(id(c) for c in comps))
-    got = _CHECKED.get(key)
-    if got is not None and got[0] is spec and all(
-            a is b for a, b in zip(got[1], comps, strict=True)):
+    if key in _CHECKED:  # the entry holds these very objects: their ids are not reused
         return
     check_robot(spec, registry)
     if len(_CHECKED) > 256:
