@@ -1,0 +1,17 @@
+"""Build of the compiled kernels (everything else is in pyproject.toml).
+
+The simulation's hot loops are C extensions (docs/sim-speed.md); setuptools builds
+them when the package is installed, so the quick start's ``make`` needs a C compiler
+and the Python headers. Floating point is kept strict: no fused multiply-add
+contraction and no fast-math, so the kernels compute the same numbers as their
+Python references.
+"""
+
+from setuptools import Extension, setup  # type: ignore[import-untyped]
+
+STRICT_FP = ["-O2", "-std=c11", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra"]
+
+KERNELS: list[Extension] = [
+]
+
+setup(ext_modules=KERNELS)
