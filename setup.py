@@ -12,6 +12,10 @@ from setuptools import Extension, setup  # type: ignore[import-untyped]
 STRICT_FP = ["-O2", "-std=c11", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra"]
 
 KERNELS: list[Extension] = [
+    # The 1 ms step loop through Bullet's C client API, found at run time in pybullet's
+    # own extension (dlopen/dlsym: no link against pybullet).
+    Extension("legbots_core.sim._steploop", ["legbots_core/sim/_steploop.c"],
+              extra_compile_args=STRICT_FP, libraries=["dl"]),
 ]
 
 setup(ext_modules=KERNELS)

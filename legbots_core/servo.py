@@ -207,6 +207,27 @@ class ServoBank:
         """A frozen snapshot of the current state."""
         return ServoState(self._omega.copy(), self._prev.copy(), self._abs_sum.copy())
 
+    def state_arrays(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The live state arrays (ω, θ_prev, Σ|τ|), not copies.
+
+        For the C step loop (legbots_core.sim.steploop), which updates them in place
+        exactly as :meth:`step` does, so that :attr:`energy_nms` and :meth:`state` read
+        the same state whichever loop ran.
+        """
+        return self._omega, self._prev, self._abs_sum
+
+    def constants(self) -> dict[str, float]:
+        """The constants :meth:`step` multiplies by, as the floats it uses.
+
+        Keys: ``keep`` a, ``fresh`` (1 − a)/Δt, ``gain`` K, ``wmax`` ω_max, ``wmin``
+        −ω_max, ``slope`` τ_max/ω_max, ``tmax`` τ_max, ``kd`` k_d (the C step loop takes
+        these very values, not its own derivation of them).
+        """
+        return {"keep": float(self._keep), "fresh": float(self._new),
+                "gain": float(self._gain), "wmax": float(self._wmax),
+                "wmin": float(self._wmin), "slope": float(self._slope),
+                "tmax": float(self._tmax), "kd": float(self._kd)}
+
     def reset(self, theta_rad: ArrayLike) -> None:
         """Back to rest at the given angles, energy zero."""
         self._omega[:] = 0.0

@@ -54,6 +54,7 @@ from legbots_core.scores import (
 )
 from legbots_core.servo import ServoBank, ServoParams
 from legbots_core.sim.legs import group_legs, ik_batch
+from legbots_core.sim.steploop import c_loop
 from legbots_core.sim.world import PhysicsSettings, World, collision_pairs
 
 Array = NDArray[np.float64]
@@ -302,16 +303,21 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
         c_impulse = 0.0
         t_sim0 = time.perf_counter()
         step = 0
-        # The 1 ms loop, with its calls bound once (a method lookup per call is a few
-        # per cent of a step).
+        # The 1 ms loop: in C when it can be (legbots_core.sim.steploop, bit-identical:
+        # the same servo state, torques, contact sums and impulse), else in Python with
+        # its calls bound once (a method lookup per call is a few per cent of a step).
+        fast = c_loop(world.loop_ids(), servo, dt) if n_ctrl > 0 else None
         read, torques, apply = world.joint_angles, servo.step, world.apply_torques
         advance, normals = world.step, world.contact_normals
         for tick in range(n_ctrl):
-            for _ in range(per):
-                apply(torques(read(), q_target))
-                advance()
-                self_n, ground_n = normals()
-                c_impulse += (self_n + ground_n) * dt
+            if fast is not None:
+                c_impulse, self_n, ground_n = fast.run(per, q_target, c_impulse)
+            else:
+                for _ in range(per):
+                    apply(torques(read(), q_target))
+                    advance()
+                    self_n, ground_n = normals()
+                    c_impulse += (self_n + ground_n) * dt
             step += per
             t = step * dt
             pos, orn = world.base_pose()

@@ -32,6 +32,7 @@ from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MM
 from legbots_core.ranges import check_ranges, ranged
 from legbots_core.robot.model import CompiledRobot, Link, matrix
+from legbots_core.sim.steploop import WorldIds
 
 
 @contextlib.contextmanager
@@ -369,6 +370,17 @@ class World:
         self.foot_links = frozenset(layout.link_of[t.link] for t in robot.tips)
 
     # ---- stepping --------------------------------------------------------------------
+    def loop_ids(self) -> WorldIds:
+        """The ids the C step loop needs (legbots_core.sim.steploop), with pybullet's own
+        counts of bodies and joints for its verification."""
+        c, b = self._c, self.body
+        return WorldIds(
+            pybullet_path=str(pb.__file__), client=c, body=b, joints=tuple(self._actuated),
+            u_indices=tuple(int(pb.getJointInfo(b, j, physicsClientId=c)[4])
+                            for j in self._actuated),
+            feet=tuple(sorted(self.foot_links)), n_bodies=int(pb.getNumBodies(physicsClientId=c)),
+            n_body_joints=int(pb.getNumJoints(b, physicsClientId=c)))
+
     def joint_angles(self) -> Array:
         """(n_joints,) actuated joint angles, rad (rotor angles with backlash)."""
         states = pb.getJointStates(self.body, self._actuated, physicsClientId=self._c)
