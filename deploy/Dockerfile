@@ -11,9 +11,12 @@ FROM python:3.11-slim-bookworm
 
 # wget: KubeRay's readiness and liveness probes call it; rsync and openssh-client: the
 # Ray cluster launcher syncs files into the container with them; prometheus: the
-# launcher's head runs it beside Ray (deploy/README.md, step 6; not started here).
+# launcher's head runs it beside Ray (deploy/README.md, step 6; not started here);
+# gcc and libc6-dev: pip builds the simulation's C step loop (setup.py; the image's
+# Python already has its headers).
 RUN apt-get update \
     && apt-get install -y --no-install-recommends wget rsync openssh-client prometheus \
+       gcc libc6-dev \
     && rm -rf /var/lib/apt/lists/*
 
 # Ray's images run as "ray" (uid 1000) in /home/ray; KubeRay and the launcher expect it.
@@ -22,7 +25,7 @@ RUN useradd --create-home --uid 1000 --shell /bin/bash ray \
 USER ray
 WORKDIR /opt/legbots
 
-COPY --chown=ray:ray pyproject.toml constraints.txt README.md ./
+COPY --chown=ray:ray pyproject.toml setup.py constraints.txt README.md ./
 COPY --chown=ray:ray legbots_core legbots_core
 COPY --chown=ray:ray components components
 COPY --chown=ray:ray store store

@@ -175,6 +175,8 @@ def test_the_dockerfile_installs_as_the_readme_says() -> None:
     packages = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"][
         "packages"]["find"]["include"]
     assert {p.rstrip("*") for p in packages} | {"experiments", "deploy", "."} <= copied
+    # setup.py builds the C step loop; without it the image would run the Python loop.
+    assert any("setup.py" in shlex.split(arg) for i, arg in steps if i == "COPY")
     extras = tomllib.loads((REPO / "pyproject.toml").read_text())["project"][
         "optional-dependencies"]
     assert "s3fs" in " ".join(extras["s3"]), "the image reads S3 stores"
