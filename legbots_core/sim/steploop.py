@@ -183,6 +183,13 @@ def verify(ids: WorldIds) -> str:
     return ""
 
 
+def python_reason(ids: WorldIds) -> str:
+    """Why a world's episode would run the Python loop ("" if it can run the C loop)."""
+    if os.environ.get(PURE_PYTHON_ENV, "") == "1":
+        return f"{PURE_PYTHON_ENV}=1"
+    return bind(ids.pybullet_path) or verify(ids)
+
+
 def c_loop(ids: WorldIds, servo: ServoBank, dt_s: float) -> StepLoop | None:
     """The C loop for a world, or None for the Python loop (see the module docstring).
 
@@ -191,9 +198,7 @@ def c_loop(ids: WorldIds, servo: ServoBank, dt_s: float) -> StepLoop | None:
         servo: the episode's servo bank (its state is updated in place).
         dt_s: the physics step, s (the impulse's Δt).
     """
-    if os.environ.get(PURE_PYTHON_ENV, "") == "1" or _steploop is None:
-        return None
-    if bind(ids.pybullet_path) or verify(ids):
+    if python_reason(ids):
         return None
     c = servo.constants()
     try:

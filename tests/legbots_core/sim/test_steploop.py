@@ -62,8 +62,7 @@ def test_the_c_loop_is_available(robot: CompiledRobot) -> None:
     below would compare the Python loop with itself)."""
     with World(robot, PhysicsSettings()) as w:
         ids = w.loop_ids()
-        assert steploop.bind(ids.pybullet_path) == ""
-        assert steploop.verify(ids) == ""
+        assert steploop.python_reason(ids) == ""
         assert steploop.c_loop(ids, ServoBank(ServoParams(), np.zeros(w.n_joints)),
                                1e-3) is not None
 
@@ -102,6 +101,7 @@ def test_the_python_loop_is_used_when_forced(robot: CompiledRobot, pure_python: 
     with World(robot, PhysicsSettings()) as w:
         bank = ServoBank(ServoParams(), np.zeros(w.n_joints))
         assert steploop.c_loop(w.loop_ids(), bank, 1e-3) is None
+        assert steploop.python_reason(w.loop_ids()) == "LEGBOTS_PURE_PYTHON=1"
     assert simulate(robot, TOY_GAIT, task("walk", 0.1)).status is Status.OK
 
 
