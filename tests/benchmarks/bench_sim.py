@@ -11,14 +11,26 @@ reads, contact queries or controller. Both run in this process, side by side,
 (targets: ≤ 1.10 with backlash off, ≤ 1.05 with it on). The machine is shared,
 so the ratio is given on wall time and on this process's CPU time.
 
-The profile of each figure: the walk's loop again with every part timed,
-µs per 1 ms step (``read`` the joint states, ``servo`` the servo model,
-``apply`` the torques, ``step`` Bullet, ``contacts`` the contact accounting,
-``control`` the 50 Hz controller (gait + IK) and the base-pose checks, amortized).
+The ``loop`` column says which 1 ms loop the evaluation ran: ``c`` (the C step loop,
+legbots_core.sim.steploop; docs/sim-speed.md) or ``python`` (its fallback, forced with
+``LEGBOTS_PURE_PYTHON=1``). With the C loop, each repetition also runs, side by side,
+the same evaluation on the Python loop (column ``py``: its ratio to bare, the before
+figure; its score and terms must be the C loop's, ==) and the C loop alone, without the
+controller's ticks (column ``c only``: its ratio to bare, what the step loop itself
+costs against the bare replay).
+
+The profile of each figure, µs per 1 ms step. The Python loop with every part timed
+(``read`` the joint states, ``servo`` the servo model, ``apply`` the torques, ``step``
+Bullet, ``contacts`` the contact accounting, ``control`` the 50 Hz controller (gait +
+IK) and the base-pose checks, amortized); and, when the C loop is there, ``c_loop`` its
+whole 1 ms step (read, servo, apply, step, contacts) and ``c_bare`` the same torques
+applied and stepped through the same C API and nothing else: the engine's limit, so
+``c_loop − c_bare`` is all the loop adds to Bullet.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -30,6 +42,7 @@ from components import corpus
 from legbots_core.gait import gait_from_values
 from legbots_core.robot.model import CompiledRobot
 from legbots_core.servo import ServoBank
+from legbots_core.sim import steploop
 from legbots_core.sim.episode import Controller, SimSettings, simulate, task
 from legbots_core.sim.world import PhysicsSettings, World
 from tests.benchmarks.common import write
@@ -41,6 +54,7 @@ TARGET = {False: 1.10, True: 1.05}
 REPEAT = 5
 STEPS = 6000
 PARTS = ("read", "servo", "apply", "step", "contacts", "control")
+C_PARTS = ("c_loop", "c_bare")
 
 
 def _start(robot: CompiledRobot, s: SimSettings, ctrl: Controller) -> tuple[np.ndarray, np.ndarray]:
@@ -87,6 +101,43 @@ def walk_torques(robot: CompiledRobot, gait: Mapping[str, float], s: SimSettings
     return log, {k: v / steps * 1e6 for k, v in acc.items()}
 
 
+def c_profile(robot: CompiledRobot, gait: Mapping[str, float], s: SimSettings,
+              torques: list[np.ndarray], steps: int = STEPS) -> tuple[float, float] | None:
+    """(wall s of the C loop walking, the controller's ticks not counted; wall s of the
+    walk's torques replayed through the same C API); None without the C loop."""
+    clock = time.perf_counter
+    ctrl = Controller(robot, gait_from_values(len(robot.legs), gait))
+    q_start, q_target = _start(robot, s, ctrl)
+    bank = ServoBank(s.servo, q_start)
+    per, dt = s.steps_per_control, s.physics.dt_s
+    with World(robot, s.physics, q_start) as w:
+        fast = steploop.c_loop(w.loop_ids(), bank, dt)
+        if fast is None:
+            return None
+        spent, c_impulse = 0.0, 0.0
+        for tick in range(steps // per):
+            t0 = clock()
+            c_impulse, _, _ = fast.run(per, q_target, c_impulse)
+            spent += clock() - t0
+            q_target = ctrl.targets((tick + 1) * per * dt)
+    with World(robot, s.physics, q_start) as w:
+        replay = steploop.c_loop(w.loop_ids(), ServoBank(s.servo, q_start), dt)
+        assert replay is not None
+        rows = np.ascontiguousarray(np.array(torques[:steps // per * per]))
+        t0 = clock()
+        replay.replay(rows)
+        bare = clock() - t0
+    return spent, bare
+
+
+def loop_used(robot: CompiledRobot, s: SimSettings) -> str:
+    """``c`` if :func:`simulate` runs the C loop for this robot here, else ``python``."""
+    with World(robot, s.physics) as w:
+        fast = steploop.c_loop(w.loop_ids(), ServoBank(s.servo, np.zeros(w.n_joints)),
+                               s.physics.dt_s)
+    return "python" if fast is None else "c"
+
+
 def bare_stepping(robot: CompiledRobot, gait: Mapping[str, float], s: SimSettings,
                   torques: list[np.ndarray]) -> tuple[float, float, float]:
     """(wall s, CPU s, final x mm) of stepping the same model through the same motion.
@@ -119,7 +170,9 @@ def main(out_dir: Path) -> dict[str, Any]:
         for backlash in (False, True):
             s = SimSettings(physics=PhysicsSettings(backlash=backlash))
             torques, profile = walk_torques(robot, gait, s)
+            loop = loop_used(robot, s)
             walls, cpus, bare_walls, bare_cpus = [], [], [], []
+            py_walls, c_loops, c_bares = [], [], []
             for _ in range(REPEAT):
                 t, c = time.perf_counter(), time.process_time()
                 res = simulate(robot, gait, task("walk"), s)
@@ -128,27 +181,50 @@ def main(out_dir: Path) -> dict[str, Any]:
                 bw, bc, bare_x = bare_stepping(robot, gait, s, torques)
                 bare_walls.append(bw)
                 bare_cpus.append(bc)
+                if loop == "c":  # the Python loop and the C loop alone, side by side
+                    os.environ[steploop.PURE_PYTHON_ENV] = "1"
+                    try:
+                        t = time.perf_counter()
+                        res_py = simulate(robot, gait, task("walk"), s)
+                        py_walls.append(time.perf_counter() - t)
+                    finally:
+                        del os.environ[steploop.PURE_PYTHON_ENV]
+                    assert res_py.score == res.score and res_py.terms == res.terms
+                    c_times = c_profile(robot, gait, s, torques)
+                    assert c_times is not None
+                    c_loops.append(c_times[0])
+                    c_bares.append(c_times[1])
             ratio, ratio_cpu = min(walls) / min(bare_walls), min(cpus) / min(bare_cpus)
+            nan = float("nan")
+            best_c = min(c_loops) if c_loops else nan
+            profile.update({"c_loop": best_c / STEPS * 1e6,
+                            "c_bare": (min(c_bares) if c_bares else nan) / STEPS * 1e6})
             rows.append({"robot": rid, "gait": label, "legs": len(robot.legs),
-                         "joints": len(robot.joints), "backlash": backlash,
+                         "joints": len(robot.joints), "backlash": backlash, "loop": loop,
                          "eval_s": min(walls), "bare_s": min(bare_walls),
                          "eval_cpu_s": min(cpus), "bare_cpu_s": min(bare_cpus),
                          "ratio": ratio, "ratio_cpu": ratio_cpu,
                          "ratios": [w / b for w, b in zip(walls, bare_walls, strict=True)],
+                         "python_loop_s": min(py_walls) if py_walls else nan,
+                         "ratio_python_loop": (min(py_walls) if py_walls else nan)
+                         / min(bare_walls),
+                         "ratio_c_loop_alone": best_c / min(bare_walls),
                          "target": TARGET[backlash], "meets": ratio <= TARGET[backlash],
                          "meets_cpu": ratio_cpu <= TARGET[backlash],
                          "status": str(res.status), "x_mm": res.terms.get("x_mm", float("nan")),
                          "same_motion": res.terms.get("x_mm") == bare_x,
                          "profile_us_per_step": profile})
-    print(f"{'robot':6} {'gait':8} {'legs':>4} {'joints':>6} {'backlash':>8} {'eval s':>7} "
-          f"{'bare s':>7} {'ratio':>6} {'cpu':>6} {'target':>6} {'same':>5} | µs per step: "
-          + " ".join(f"{p:>8}" for p in PARTS))
+    print(f"{'robot':6} {'gait':8} {'legs':>4} {'joints':>6} {'backlash':>8} {'loop':>6} "
+          f"{'eval s':>7} {'bare s':>7} {'ratio':>6} {'cpu':>6} {'py':>6} {'c only':>6} "
+          f"{'target':>6} {'same':>5} | "
+          "µs per step: " + " ".join(f"{p:>8}" for p in PARTS + C_PARTS))
     for r in rows:
         prof = r["profile_us_per_step"]
         print(f"{r['robot']:6} {r['gait']:8} {r['legs']:4d} {r['joints']:6d} {r['backlash']!s:>8} "
-              f"{r['eval_s']:7.3f} {r['bare_s']:7.3f} {r['ratio']:6.2f} {r['ratio_cpu']:6.2f} "
-              f"{r['target']:6.2f} {r['same_motion']!s:>5} | "
-              + " ".join(f"{prof[p]:8.1f}" for p in PARTS))
+              f"{r['loop']:>6} {r['eval_s']:7.3f} {r['bare_s']:7.3f} {r['ratio']:6.2f} "
+              f"{r['ratio_cpu']:6.2f} {r['ratio_python_loop']:6.2f} "
+              f"{r['ratio_c_loop_alone']:6.2f} {r['target']:6.2f} {r['same_motion']!s:>5} | "
+              + " ".join(f"{prof[p]:8.1f}" for p in PARTS + C_PARTS))
     figures = {"rows": rows, "gait": GAIT, "repeat": REPEAT, "median_ratio_no_backlash": float(
         np.median([r["ratio"] for r in rows if not r["backlash"]])) if rows else None}
     write(out_dir, "sim", figures)
