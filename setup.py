@@ -12,6 +12,8 @@ from setuptools import Extension, setup  # type: ignore[import-untyped]
 STRICT_FP = ["-O2", "-std=c11", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra"]
 
 KERNELS: list[Extension] = [
+    Extension("legbots_core.sim._ikkernel", ["legbots_core/sim/_ikkernel.c"],
+              extra_compile_args=STRICT_FP),
 ]
 
 setup(ext_modules=KERNELS)

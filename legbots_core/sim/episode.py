@@ -53,7 +53,7 @@ from legbots_core.scores import (
     penalized,
 )
 from legbots_core.servo import ServoBank, ServoParams
-from legbots_core.sim.legs import group_legs, ik_batch
+from legbots_core.sim.legs import dls_kernel, group_legs
 from legbots_core.sim.world import PhysicsSettings, World, collision_pairs
 
 Array = NDArray[np.float64]
@@ -231,6 +231,7 @@ class Controller:
         self.robot, self.gait, self.ik = robot, gait, ik
         self.chains: list[LegChain] = [leg_chain(robot, i) for i in range(len(robot.legs))]
         self.groups = group_legs(self.chains)
+        self.kernel = dls_kernel(self.groups)
         self.rest_mm = np.array([fk(c, np.zeros(c.dof)) for c in self.chains])
         self.q = np.zeros(len(robot.joints))
         self.rng = np.random.default_rng(seed)
@@ -238,9 +239,8 @@ class Controller:
     def targets(self, t_s: float, steering: Steering | None = None) -> Array:
         """(n_joints,) joint targets at time t (warm-started from the last call)."""
         feet = foot_targets(self.gait, self.rest_mm, t_s, steering)
-        if self.ik == "dls":
-            for g in self.groups:
-                self.q[g.joints] = ik_batch(g, feet[list(g.legs)], self.q[g.joints])
+        if self.ik == "dls":  # legs.ik_batch on every group, compiled (docs/ik.md)
+            self.kernel.solve(self.q, feet)
         else:
             for chain, target in zip(self.chains, feet, strict=True):
                 idx = list(chain.joints)

@@ -5,6 +5,10 @@ this module runs the same damped-least-squares IK on every leg at once (legs
 grouped by their number of joints), so one iteration costs a fixed number of
 numpy calls whatever the number of legs. Warm-started from the previous tick's
 angles, a few iterations reach sub-micrometre error on a smooth gait.
+
+The controller runs the same algorithm compiled (:func:`dls_kernel`, the C
+extension ``legbots_core.sim._ikkernel``; docs/ik.md); :func:`ik_batch` stays as
+its oracle in the tests and the benchmarks.
 """
 
 from __future__ import annotations
@@ -17,8 +21,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from legbots_core.robot.kinematics import LegChain
+from legbots_core.sim._ikkernel import Kernel
 
 Array = NDArray[np.float64]
+
+DAMPING_MM = 1.0
+"""λ of the controller's IK, mm."""
+TOL_MM = 1e-3
+"""The controller's IK stops when every leg's tip is this close to its target, mm."""
+MAX_ITER = 10
+"""Iterations per controller tick at most."""
+STALL = 0.01
+"""The IK stops when no leg reduces its squared error by this fraction."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,8 +126,8 @@ def _sq(e: Array) -> Array:
     return out
 
 
-def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
-             tol_mm: float = 1e-3, max_iter: int = 10, stall: float = 0.01) -> Array:
+def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = DAMPING_MM,
+             tol_mm: float = TOL_MM, max_iter: int = MAX_ITER, stall: float = STALL) -> Array:
     """Damped least squares on every leg of a group at once, with joint clamping.
 
     Args:
@@ -196,6 +210,38 @@ def ik_batch(g: LegGroup, targets_mm: Array, q0: Array, damping_mm: float = 1.0,
             q[better], axes[better], orig[better] = cand[better], a2[better], o2[better]
             tips[better], e[better], err[better] = t2[better], e2[better], err2[better]
     return q
+
+
+def dls_kernel(groups: Sequence[LegGroup], damping_mm: float = DAMPING_MM,
+               tol_mm: float = TOL_MM, max_iter: int = MAX_ITER, stall: float = STALL) -> Kernel:
+    """:func:`ik_batch` on every group in one compiled call (docs/ik.md, The IK kernel).
+
+    ``kernel.solve(q, targets_mm)`` reads the warm start from ``q`` ((n_joints,)
+    float64, the robot's joint vector), writes the angles back into it in place and
+    returns the number of iterations run (summed over the groups); ``targets_mm``
+    is (n_legs, 3), the robot's legs in order. Each group runs :func:`ik_batch`'s
+    algorithm with its own stopping rule, the groups one after the other, as
+    ``q[g.joints] = ik_batch(g, targets_mm[list(g.legs)], q[g.joints])`` for each.
+
+    It is not bit-identical to :func:`ik_batch`: numpy's stacked products and its
+    LAPACK solve sum in another order, and which one depends on the BLAS build and
+    on the CPU it dispatches to at run time. The kernel's arithmetic is fixed by its
+    source: plain loops in one summation order under strict floating point (setup.py
+    ``STRICT_FP``: no fused multiply-adds, no fast-math), so every machine of a
+    cluster computes the same angles, hence the same scores; only libm's sin and cos
+    may round differently on another libm. It is the one definition the evaluations
+    use (``SimSettings.ik = "dls"``); the tests hold the two within 1e-9 rad.
+    """
+    return Kernel(np.concatenate([g.origins.reshape(-1, 4, 4) for g in groups]),
+                  np.concatenate([g.tip for g in groups]),
+                  np.concatenate([g.lower.ravel() for g in groups]),
+                  np.concatenate([g.upper.ravel() for g in groups]),
+                  np.concatenate([g.joints.ravel() for g in groups]).astype(np.int64),
+                  np.concatenate([np.full(len(g.legs), g.joints.shape[1]) for g in groups])
+                  .astype(np.int64),
+                  np.array([i for g in groups for i in g.legs], dtype=np.int64),
+                  np.cumsum([0] + [len(g.legs) for g in groups]).astype(np.int64),
+                  damping_mm, tol_mm, max_iter, stall)
 
 
 def _max(x: Array) -> float:
