@@ -248,6 +248,13 @@ def _plan(gait: Gait) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     return out
 
 
+def foot_plan(gait: Gait) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The per-gait constants :func:`foot_targets` evaluates (see ``_plan``), for the
+    compiled controller (``legbots_core.sim.legs.feet_kernel``), which evaluates the same
+    polynomials in the same order."""
+    return _plan(gait)
+
+
 def _step_rise(gait: Gait, t_s: float) -> tuple[FloatArray, FloatArray]:
     """(n,) step (units of the step vector) and rise (mm) of every leg at time t."""
     knot_phase, inv_h, coef, offsets = _plan(gait)

@@ -452,18 +452,169 @@ static PyTypeObject KernelType = {
     .tp_methods = Kernel_methods,
 };
 
+/* ---- the gait's foot targets ----------------------------------------------- */
+
+/* legbots_core.gait.foot_targets on fixed per-gait constants (gait._plan) and rest tips,
+ * the same IEEE operations in the same order, so the same numbers bit for bit: the
+ * Controller runs it at every tick before the IK. */
+typedef struct {
+    PyObject_HEAD
+    int n_legs;
+    double knot[4], inv_h[3], coef[3][4][2];  /* knot phases, 1/segment, [step, rise] */
+    double freq_hz, z_mm;
+    double *offsets, *rx, *ry;                /* (n_legs) leg phases, x·tip_x, y·tip_y */
+} Feet;
+
+/* np.mod(x, 1.0): fmod, then the sign of the divisor; a zero is +0. */
+static inline double mod1(double x) {
+    double m = fmod(x, 1.0);
+    if (m != 0.0) {
+        if (m < 0.0) m += 1.0;
+    } else {
+        m = copysign(0.0, 1.0);
+    }
+    return m;
+}
+
+static void Feet_dealloc(Feet *self) {
+    PyMem_Free(self->offsets);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int Feet_init(Feet *self, PyObject *args, PyObject *kwds) {
+    static char *kwlist[] = {"knot_phase", "inv_h", "coef", "offsets", "rx", "ry", "freq_hz",
+                             "z_mm", NULL};
+    PyObject *objs[6];
+    double freq, z;
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOdd", kwlist, &objs[0], &objs[1],
+                                     &objs[2], &objs[3], &objs[4], &objs[5], &freq, &z))
+        return -1;
+    if (self->offsets) {
+        PyErr_SetString(PyExc_RuntimeError, "Feet is initialized once");
+        return -1;
+    }
+    static const char *names[] = {"knot_phase", "inv_h", "coef", "offsets", "rx", "ry"};
+    static const int ndims[] = {1, 1, 3, 1, 1, 1};
+    Py_buffer v[6];
+    int got = 0, rc = -1;
+    for (; got < 6; got++)
+        if (get_buffer(objs[got], &v[got], names[got], 'd', ndims[got], 0) < 0) goto end;
+    Py_ssize_t n = v[3].shape[0];
+    if (v[0].shape[0] != 4 || v[1].shape[0] != 3 || v[2].shape[0] != 3 || v[2].shape[1] != 4
+        || v[2].shape[2] != 2 || v[4].shape[0] != n || v[5].shape[0] != n || n < 1
+        || n > INT32_MAX / 4) {
+        PyErr_SetString(PyExc_ValueError, "inconsistent shapes: knot_phase (4,), inv_h (3,), "
+                        "coef (3, 4, 2), offsets, rx, ry (n,)");
+        goto end;
+    }
+    const double *knot = v[0].buf;
+    for (int k = 0; k < 3; k++)
+        if (!(knot[k] <= knot[k + 1])) {
+            PyErr_SetString(PyExc_ValueError, "knot_phase must be sorted");
+            goto end;
+        }
+    self->offsets = PyMem_Calloc(3 * (size_t)n, sizeof(double));
+    if (!self->offsets) { PyErr_NoMemory(); goto end; }
+    self->rx = self->offsets + n;
+    self->ry = self->rx + n;
+    memcpy(self->knot, v[0].buf, sizeof self->knot);
+    memcpy(self->inv_h, v[1].buf, sizeof self->inv_h);
+    memcpy(self->coef, v[2].buf, sizeof self->coef);
+    memcpy(self->offsets, v[3].buf, sizeof(double) * (size_t)n);
+    memcpy(self->rx, v[4].buf, sizeof(double) * (size_t)n);
+    memcpy(self->ry, v[5].buf, sizeof(double) * (size_t)n);
+    self->n_legs = (int)n;
+    self->freq_hz = freq;
+    self->z_mm = z;
+    rc = 0;
+end:
+    for (int i = 0; i < got; i++) PyBuffer_Release(&v[i]);
+    return rc;
+}
+
+static PyObject *Feet_at(Feet *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "at(out, t_s, dx_mm, dy_mm, dtheta_rad)");
+        return NULL;
+    }
+    if (!self->offsets) {
+        PyErr_SetString(PyExc_RuntimeError, "Feet not initialized");
+        return NULL;
+    }
+    double a[4];
+    for (int k = 0; k < 4; k++) {
+        a[k] = PyFloat_AsDouble(args[k + 1]);
+        if (a[k] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    double t = a[0], dx = a[1], dy = a[2], dth = a[3];
+    Py_buffer ov;
+    if (get_buffer(args[0], &ov, "out", 'd', 2, 1) < 0) return NULL;
+    if (ov.shape[0] != self->n_legs || ov.shape[1] != 3) {
+        PyErr_Format(PyExc_ValueError, "out must be (%d, 3)", self->n_legs);
+        PyBuffer_Release(&ov);
+        return NULL;
+    }
+    double *out = ov.buf, ft = self->freq_hz * t;
+    for (int l = 0; l < self->n_legs; l++) {
+        double ph = mod1(self->offsets[l] + ft);
+        /* np.searchsorted(knot, ph, side="right") - 1, capped at 2 (NaN sorts last);
+         * a phase below the first knot indexes from the end, as numpy's -1 does */
+        int i = -1;
+        if (isnan(ph)) i = 3;
+        else
+            while (i < 3 && self->knot[i + 1] <= ph) i++;
+        if (i > 2) i = 2;
+        int ik = i < 0 ? i + 4 : i, is = i < 0 ? i + 3 : i;
+        double u = (ph - self->knot[ik]) * self->inv_h[is];
+        const double (*c)[2] = self->coef[is];
+        double step = ((c[3][0] * u + c[2][0]) * u + c[1][0]) * u + c[0][0];
+        double rise = ((c[3][1] * u + c[2][1]) * u + c[1][1]) * u + c[0][1];
+        double ang = step * dth, co = cos(ang), si = sin(ang);
+        double rx = self->rx[l], ry = self->ry[l];
+        out[3 * l] = co * rx - si * ry + step * dx;
+        out[3 * l + 1] = si * rx + co * ry + step * dy;
+        out[3 * l + 2] = rise - self->z_mm;
+    }
+    PyBuffer_Release(&ov);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef Feet_methods[] = {
+    {"at", (PyCFunction)(void (*)(void))Feet_at, METH_FASTCALL,
+     "at(out, t_s, dx_mm, dy_mm, dtheta_rad) -> None\n\n"
+     "gait.foot_targets at t_s with the steering (dx, dy, dtheta) into out (legs, 3), mm."},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject FeetType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "legbots_core.sim._ikkernel.Feet",
+    .tp_basicsize = sizeof(Feet),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "legbots_core.gait.foot_targets of one gait and robot, compiled (docs/ik.md).",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Feet_init,
+    .tp_dealloc = (destructor)Feet_dealloc,
+    .tp_methods = Feet_methods,
+};
+
 static struct PyModuleDef moduledef = {
     PyModuleDef_HEAD_INIT, "_ikkernel",
     "The controller's damped least-squares leg IK in C (docs/ik.md).", -1, NULL,
     NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__ikkernel(void) {
-    if (PyType_Ready(&KernelType) < 0) return NULL;
+    if (PyType_Ready(&KernelType) < 0 || PyType_Ready(&FeetType) < 0) return NULL;
     PyObject *m = PyModule_Create(&moduledef);
     if (!m) return NULL;
     Py_INCREF(&KernelType);
     if (PyModule_AddObject(m, "Kernel", (PyObject *)&KernelType) < 0) {
         Py_DECREF(&KernelType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    Py_INCREF(&FeetType);
+    if (PyModule_AddObject(m, "Feet", (PyObject *)&FeetType) < 0) {
+        Py_DECREF(&FeetType);
         Py_DECREF(m);
         return NULL;
     }

@@ -22,3 +22,17 @@ class Kernel:
               max_iter: int = ..., /) -> int:
         """Warm start from and angles into q (robot joints) in place; targets (legs, 3)
         mm; returns the iterations run, summed over the groups."""
+
+class Feet:
+    """legbots_core.gait.foot_targets of one gait and robot: knot phases (4,), 1/segment
+    (3,), [step, rise] coefficients (3, 4, 2), leg phases (n,), x·rest x and y·rest y
+    (n,) mm, stride frequency Hz, body height mm."""
+
+    def __init__(self, knot_phase: NDArray[np.float64], inv_h: NDArray[np.float64],
+                 coef: NDArray[np.float64], offsets: NDArray[np.float64],
+                 rx: NDArray[np.float64], ry: NDArray[np.float64], freq_hz: float,
+                 z_mm: float) -> None: ...
+
+    def at(self, out: NDArray[np.float64], t_s: float, dx_mm: float, dy_mm: float,
+           dtheta_rad: float, /) -> None:
+        """The foot targets at t_s with the steering (dx, dy, dθ) into out (n, 3), mm."""

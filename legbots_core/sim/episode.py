@@ -34,7 +34,6 @@ from legbots_core.errors import LegbotsError
 from legbots_core.gait import (
     Gait,
     Steering,
-    foot_targets,
     gait_from_values,
     heading_error,
     steer,
@@ -53,7 +52,7 @@ from legbots_core.scores import (
     penalized,
 )
 from legbots_core.servo import ServoBank, ServoParams
-from legbots_core.sim.legs import dls_kernel, group_legs
+from legbots_core.sim.legs import dls_kernel, feet_kernel, group_legs
 from legbots_core.sim.world import PhysicsSettings, World, collision_pairs
 
 Array = NDArray[np.float64]
@@ -233,13 +232,21 @@ class Controller:
         self.groups = group_legs(self.chains)
         self.kernel = dls_kernel(self.groups)
         self.rest_mm = np.array([fk(c, np.zeros(c.dof)) for c in self.chains])
+        self.feet = feet_kernel(gait, self.rest_mm)
+        self.feet_mm = np.empty((len(robot.legs), 3))
         self.q = np.zeros(len(robot.joints))
         self.rng = np.random.default_rng(seed)
 
     def targets(self, t_s: float, steering: Steering | None = None) -> Array:
-        """(n_joints,) joint targets at time t (warm-started from the last call)."""
-        feet = foot_targets(self.gait, self.rest_mm, t_s, steering)
-        if self.ik == "dls":  # legs.ik_batch on every group, compiled (docs/ik.md)
+        """(n_joints,) joint targets at time t (warm-started from the last call).
+
+        The feet are ``foot_targets(gait, rest_mm, t_s, steering)`` and the ``dls`` IK
+        is ``legs.ik_batch`` on every group, both compiled (docs/ik.md).
+        """
+        s = steering if steering is not None else Steering(self.gait.dx_mm)
+        feet = self.feet_mm
+        self.feet.at(feet, t_s, s.dx_mm, s.dy_mm, s.dtheta_rad)
+        if self.ik == "dls":
             self.kernel.solve(self.q, feet)
         else:
             for chain, target in zip(self.chains, feet, strict=True):

@@ -20,8 +20,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from legbots_core.gait import Gait, foot_plan
 from legbots_core.robot.kinematics import LegChain
-from legbots_core.sim._ikkernel import Kernel
+from legbots_core.sim._ikkernel import Feet, Kernel
 
 Array = NDArray[np.float64]
 
@@ -242,6 +243,25 @@ def dls_kernel(groups: Sequence[LegGroup], damping_mm: float = DAMPING_MM,
                   np.array([i for g in groups for i in g.legs], dtype=np.int64),
                   np.cumsum([0] + [len(g.legs) for g in groups]).astype(np.int64),
                   damping_mm, tol_mm, max_iter, stall)
+
+
+def feet_kernel(gait: Gait, rest_tips_mm: Array) -> Feet:
+    """:func:`legbots_core.gait.foot_targets` of one gait and robot, compiled.
+
+    ``feet.at(out, t_s, dx_mm, dy_mm, dtheta_rad)`` writes
+    ``foot_targets(gait, rest_tips_mm, t_s, Steering(dx_mm, dy_mm, dtheta_rad))`` into
+    ``out`` ((n_legs, 3) float64), bit for bit: the same IEEE operations in the same
+    order on the same per-gait constants (:func:`legbots_core.gait.foot_plan`), sin and
+    cos by libm as numpy's are on the machines the tests run on. numpy's ~30 calls
+    cost more than the IK kernel itself at every tick (docs/ik.md, Speed).
+    """
+    if rest_tips_mm.ndim != 2 or rest_tips_mm.shape[0] != gait.n_legs:
+        raise ValueError(f"rest_tips_mm must be ({gait.n_legs}, 2|3), got {rest_tips_mm.shape}")
+    knot_phase, inv_h, coef, offsets = foot_plan(gait)
+    tips = np.asarray(rest_tips_mm, dtype=np.float64)
+    c = np.ascontiguousarray
+    return Feet(c(knot_phase), c(inv_h), c(coef), c(offsets), gait.x * tips[:, 0],
+                gait.y * tips[:, 1], gait.freq_hz, gait.z_mm)
 
 
 def _max(x: Array) -> float:

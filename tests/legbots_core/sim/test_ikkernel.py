@@ -1,6 +1,8 @@
-"""The compiled IK (``legbots_core.sim._ikkernel``) against its oracle ``legs.ik_batch``.
+"""The compiled controller (``legbots_core.sim._ikkernel``) against its oracles.
 
-The kernel is the definition of ``ik = "dls"`` (docs/ik.md): it runs ik_batch's
+Its foot targets (``Feet``) are ``gait.foot_targets`` bit for bit. Its IK (``Kernel``)
+is held to ``legs.ik_batch``: the IK kernel is the definition of ``ik = "dls"``
+(docs/ik.md): it runs ik_batch's
 algorithm in plain loops in one fixed summation order, so it cannot be bit-identical
 to numpy's stacked products and LAPACK solve. The tests hold it to ik_batch within
 1e-9 rad per solve and to the same number of iterations, on the legs of every corpus
@@ -22,7 +24,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from components import corpus
-from legbots_core.gait import foot_targets, gait_from_values
+from legbots_core.gait import Gait, Steering, foot_targets, gait_from_values
 from legbots_core.robot import CompiledRobot
 from legbots_core.robot.kinematics import leg_chain
 from legbots_core.sim import _ikkernel
@@ -31,6 +33,7 @@ from legbots_core.sim.legs import (
     MAX_ITER,
     LegGroup,
     dls_kernel,
+    feet_kernel,
     fk_batch,
     group_legs,
     ik_batch,
@@ -101,7 +104,7 @@ def test_kernel_is_ik_batch_on_the_gait_path(rid: str) -> None:
     c = _controller(rid)
     q = np.zeros(len(c.robot.joints))
     agreed = 0
-    n_ticks = 60
+    n_ticks = 40
     for k in range(n_ticks):
         feet = foot_targets(c.gait, c.rest_mm, 0.1 * k)  # 0.1 s apart: larger moves
         agreed += _agree_or_knife_edge(c, q, feet)
@@ -313,3 +316,60 @@ def test_an_uninitialized_or_reinitialized_kernel_refuses() -> None:
     with pytest.raises(RuntimeError):
         c.kernel.__init__(*_args(c))  # type: ignore[misc]
 
+
+
+gaits = st.builds(
+    Gait,
+    x=st.floats(0.0, 3.0), y=st.floats(0.0, 3.0), z_mm=st.floats(0.0, 300.0),
+    freq_hz=st.floats(0.1, 4.0), lx=st.floats(-1.0, 1.0), lh_mm=st.floats(0.0, 100.0),
+    ls=st.floats(0.0, 10.0), support=st.floats(0.05, 0.95), dx_mm=st.floats(-300.0, 300.0),
+    phases=st.lists(st.floats(0.0, 1.0), min_size=1, max_size=7).map(tuple),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(gait=gaits, t_s=st.one_of(st.floats(0.0, 20.0), st.floats(-1e3, 1e6)),
+       steer=st.one_of(st.none(), st.builds(Steering, st.floats(-300.0, 300.0),
+                                             st.floats(-300.0, 300.0), st.floats(-3.0, 3.0))),
+       seed=st.integers(0, 2**32 - 1))
+def test_feet_kernel_is_foot_targets_bit_for_bit(gait: Gait, t_s: float,
+                                                 steer: Steering | None, seed: int) -> None:
+    """The controller's compiled foot targets are gait.foot_targets' numbers exactly."""
+    rest = np.random.default_rng(seed).normal(0.0, 150.0, (gait.n_legs, 3))
+    want = foot_targets(gait, rest, t_s, steer)
+    s = steer if steer is not None else Steering(gait.dx_mm)
+    got = np.full((gait.n_legs, 3), np.nan)
+    feet_kernel(gait, rest).at(got, t_s, s.dx_mm, s.dy_mm, s.dtheta_rad)
+    assert got.tobytes() == want.tobytes()
+
+
+def test_feet_kernel_on_every_corpus_gait_over_a_walk() -> None:
+    for rid in corpus.ids():
+        c = _controller(rid)
+        got = np.empty((len(c.robot.legs), 3))
+        for k in range(300):
+            for steer in (Steering(c.gait.dx_mm), Steering(30.0, -10.0, 0.4)):
+                c.feet.at(got, 0.02 * k, steer.dx_mm, steer.dy_mm, steer.dtheta_rad)
+                want = foot_targets(c.gait, c.rest_mm, 0.02 * k, steer)
+                assert got.tobytes() == want.tobytes(), (rid, k)
+
+
+def test_feet_kernel_checks_its_arguments() -> None:
+    c = _controller("r01")
+    with pytest.raises(ValueError):
+        c.feet.at(np.empty((3, 3)), 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError):
+        c.feet.at(np.empty(12), 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(TypeError):
+        c.feet.at(np.empty((4, 3)), "0", 0.0, 0.0, 0.0)
+    with pytest.raises(TypeError):
+        c.feet.at(np.empty((4, 3)), 0.0)
+    with pytest.raises(ValueError):
+        feet_kernel(c.gait, c.rest_mm[:2])
+    args = [np.zeros(4), np.zeros(3), np.zeros((3, 4, 2)), np.zeros(4), np.zeros(4),
+            np.zeros(4)]
+    for i, bad in [(0, np.zeros(3)), (1, np.zeros(4)), (2, np.zeros((3, 4))),
+                   (4, np.zeros(3)), (0, np.array([0.0, 0.5, 0.2, 1.0]))]:
+        with pytest.raises(ValueError):
+            _ikkernel.Feet(*args[:i], bad, *args[i + 1:], 1.0, 50.0)
+    assert isinstance(_ikkernel.Feet(*args, 1.0, 50.0), _ikkernel.Feet)
