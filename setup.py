@@ -16,6 +16,8 @@ KERNELS: list[Extension] = [
     # own extension (dlopen/dlsym: no link against pybullet).
     Extension("legbots_core.sim._steploop", ["legbots_core/sim/_steploop.c"],
               extra_compile_args=STRICT_FP, libraries=["dl"]),
+    Extension("legbots_core.sim._ikkernel", ["legbots_core/sim/_ikkernel.c"],
+              extra_compile_args=STRICT_FP),
 ]
 
 setup(ext_modules=KERNELS)

@@ -34,7 +34,6 @@ from legbots_core.errors import LegbotsError
 from legbots_core.gait import (
     Gait,
     Steering,
-    foot_targets,
     gait_from_values,
     heading_error,
     steer,
@@ -53,7 +52,7 @@ from legbots_core.scores import (
     penalized,
 )
 from legbots_core.servo import ServoBank, ServoParams
-from legbots_core.sim.legs import group_legs, ik_batch
+from legbots_core.sim.legs import dls_kernel, feet_kernel, group_legs
 from legbots_core.sim.steploop import c_loop
 from legbots_core.sim.world import PhysicsSettings, World, collision_pairs
 
@@ -232,16 +231,24 @@ class Controller:
         self.robot, self.gait, self.ik = robot, gait, ik
         self.chains: list[LegChain] = [leg_chain(robot, i) for i in range(len(robot.legs))]
         self.groups = group_legs(self.chains)
+        self.kernel = dls_kernel(self.groups)
         self.rest_mm = np.array([fk(c, np.zeros(c.dof)) for c in self.chains])
+        self.feet = feet_kernel(gait, self.rest_mm)
+        self.feet_mm = np.empty((len(robot.legs), 3))
         self.q = np.zeros(len(robot.joints))
         self.rng = np.random.default_rng(seed)
 
     def targets(self, t_s: float, steering: Steering | None = None) -> Array:
-        """(n_joints,) joint targets at time t (warm-started from the last call)."""
-        feet = foot_targets(self.gait, self.rest_mm, t_s, steering)
+        """(n_joints,) joint targets at time t (warm-started from the last call).
+
+        The feet are ``foot_targets(gait, rest_mm, t_s, steering)`` and the ``dls`` IK
+        is ``legs.ik_batch`` on every group, both compiled (docs/ik.md).
+        """
+        s = steering if steering is not None else Steering(self.gait.dx_mm)
+        feet = self.feet_mm
+        self.feet.at(feet, t_s, s.dx_mm, s.dy_mm, s.dtheta_rad)
         if self.ik == "dls":
-            for g in self.groups:
-                self.q[g.joints] = ik_batch(g, feet[list(g.legs)], self.q[g.joints])
+            self.kernel.solve(self.q, feet)
         else:
             for chain, target in zip(self.chains, feet, strict=True):
                 idx = list(chain.joints)
