@@ -235,18 +235,35 @@ class Evaluator:
     def evaluate(self, request: EvalRequest, run: str | None = None,
                  stream: bool = True) -> EvalRecord:
         """Run one request of ``run`` (default: the pool's; see services.evaluation),
-        publishing its live frames if ``stream`` and the pool streams."""
+        publishing its live frames if ``stream`` and the pool streams.
+
+        The record's ``timings_s`` gain the actor's side of the call, for the accounting
+        of where a run's wall time goes (tests/benchmarks/timeline.py): ``worker_s`` and
+        ``worker_cpu_s`` (wall and process CPU of the whole call: the evaluation, the
+        stream's begin and end, metrics, store counters), ``start_unix`` and ``end_unix``
+        (its span on the wall clock, comparable across processes) and, when it streamed,
+        ``stream_s`` (the frame callback's share of ``sim_s``)."""
+        start_unix, t0, cpu0 = time.time(), time.perf_counter(), time.process_time()
         if os.environ.get(HANG_ENV) and request.candidate_id == os.environ[HANG_ENV]:
             time.sleep(3600.0)  # a hung step, for the pool's timeout (tests only)
         run = run or self.run_id
         live = self._stream(run) if stream and self.endpoint is not None else None
         ctx = self.ctx if live is None else live.context
         hits, misses = ctx.hits, ctx.misses
+        stream_s = 0.0
         if live is None:
             rec = evaluate_request(request, ctx)
         else:  # the wire format is JSON: the request as a dict, the outcome's summary
             with live.evaluation(request.as_dict()) as frames:
-                rec = evaluate_request(request, ctx, frames.on_frame)
+                on_frame = frames.on_frame
+
+                def timed_frame(t_s: float, poses: Any) -> None:
+                    nonlocal stream_s
+                    t = time.perf_counter()
+                    on_frame(t_s, poses)
+                    stream_s += time.perf_counter() - t
+
+                rec = evaluate_request(request, ctx, timed_frame)
                 # terms and error too: a watcher says what the robot did, or why it failed
                 frames.end({"score": rec.score, "status": rec.status.value,
                             "robot_address": rec.robot_address, "terms": dict(rec.terms),
@@ -259,7 +276,11 @@ class Evaluator:
         if ctx.misses > misses:
             self.m_misses.inc(ctx.misses - misses, tags=tags)
         self._flush_stats(ctx)
-        return replace(rec, worker=self.index)
+        timings = {**rec.timings_s, **({"stream_s": stream_s} if live is not None else {}),
+                   "worker_s": time.perf_counter() - t0,
+                   "worker_cpu_s": time.process_time() - cpu0,
+                   "start_unix": start_unix, "end_unix": time.time()}
+        return replace(rec, worker=self.index, timings_s=timings)
 
     def _flush_stats(self, ctx: WorkerContext, force: bool = False) -> None:
         """Write the store counters of ``ctx`` (every STATS_EVERY_S at most, unless

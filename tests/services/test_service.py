@@ -63,6 +63,10 @@ def test_a_tiny_experiment_runs_end_to_end_and_is_recorded(ray_cluster: Any,
     assert status.finished and status.evaluations == len(evals) == 15
     assert all(e["status"] == "ok" for e in evals)
     assert len(by_id(evals)) == len(evals), "every candidate recorded once"
+    # the worker's span of every call is in the ledger; nothing streamed, no stream_s
+    assert all(e["timings_s"]["total_s"] <= e["timings_s"]["worker_s"]
+               and e["timings_s"]["start_unix"] < e["timings_s"]["end_unix"]
+               and "stream_s" not in e["timings_s"] for e in evals)
     # every evaluation names the robot record it ran, a valid artifact in the run's store
     store = open_store(tmp_path / "store")
     robots = {e["robot_address"] for e in evals}

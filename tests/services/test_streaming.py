@@ -352,6 +352,11 @@ def test_evaluator_actors_stream_and_close_their_sessions(
     assert sum(e.kind == "frame" for e in events) >= 25 and geo is not None and gone
     done = [e.data for e in events if e.kind == "meta" and e.data.get("state") == "done"]
     assert done[-1]["terms"]["x_mm"] == recs[REQ["candidate_id"]].terms["x_mm"]  # watch's
+    # the actor's own accounting (tests/benchmarks/timeline.py): the frame callback is
+    # part of the simulation, the evaluation part of the call, the call inside its span
+    tm = recs[REQ["candidate_id"]].timings_s
+    assert 0.0 < tm["stream_s"] < tm["sim_s"] < tm["total_s"] <= tm["worker_s"]
+    assert 0.0 < tm["worker_cpu_s"] and tm["start_unix"] < tm["end_unix"]
 
 
 def test_watch_prints_progress_and_live_evaluations_in_physical_units_and_why_they_failed(
