@@ -36,6 +36,7 @@ from services.campaign.execute import submit_local
 from services.campaign.prepare import Options, SilentReporter
 from services.coordinator import Coordinator, Problem
 from services.evaluation import EvalRecord, EvalRequest, WorkerContext, evaluate_request
+from tests.benchmarks import timeline
 from tests.benchmarks.common import write
 from tests.support import free_endpoint
 
@@ -102,23 +103,33 @@ class InstantPool:
         pass
 
 
-def end_to_end(store: Path) -> dict[str, Any]:
-    """The quick start through the service; wall, throughput and the time it spent off the
-    simulation (see the module docstring)."""
+def end_to_end(store: Path, dashboard: bool = False) -> dict[str, Any]:
+    """The quick start through the service: wall, throughput, the time it spent off the
+    simulation, the timeline split of the worker capacity (:func:`timeline.timeline`) and
+    the CPU of every process of the run by role (:class:`timeline.CpuSampler`)."""
     (run,) = parse_runs(QUICKSTART.read_text(), str(QUICKSTART))
-    t = time.perf_counter()
+    sampler = timeline.CpuSampler()
+    sampler.start()
+    t0u, t = time.time(), time.perf_counter()
     (outcome,) = submit_local([run], Options(store=str(store), workers=E2E_WORKERS,
-                                             dashboard=False, stream=free_endpoint()),
+                                             dashboard=dashboard,
+                                             dashboard_port=actors.free_port() if dashboard
+                                             else None,
+                                             stream=free_endpoint()),
                               SilentReporter())
     wall = time.perf_counter() - t
+    t1u = time.time()
+    sampler.stop()
     recs = [json.loads(line) for line in
             (Path(outcome.run_dir) / "ledger.jsonl").read_text().splitlines()]
     evals = [r for r in recs if r.get("type") == "evaluation"]
     sums = {k: sum(float((r.get("timings_s") or {}).get(k, 0.0)) for r in evals)
-            for k in ("compile_s", "setup_s", "sim_s", "total_s")}
+            for k in ("compile_s", "setup_s", "sim_s", "stream_s", "total_s", "worker_s",
+                      "worker_cpu_s")}
     core_s = wall * E2E_WORKERS
     n = len(evals)
-    return {"evaluations": n, "workers": E2E_WORKERS, "wall_s": wall,
+    cpu = sampler.by_role()
+    return {"evaluations": n, "workers": E2E_WORKERS, "wall_s": wall, "dashboard": dashboard,
             "evals_per_s": n / wall, "evals_per_s_per_core": n / core_s,
             "sim_only_evals_per_s_per_core": n / sums["sim_s"] if sums["sim_s"] else None,
             "sums_s": sums, "overhead": 1.0 - sums["sim_s"] / core_s,
@@ -126,8 +137,42 @@ def end_to_end(store: Path) -> dict[str, Any]:
                       "worker_rest": (sums["total_s"] - sums["compile_s"] - sums["setup_s"]
                                       - sums["sim_s"]) / core_s,
                       "outside_workers": 1.0 - sums["total_s"] / core_s},
+            "timeline": timeline.timeline(evals, t0u, t1u, E2E_WORKERS),
+            "cpu_s_by_role": cpu, "cpu_s_total": sum(cpu.values()),
+            "machine_busy_cpu_s": sampler.machine_busy_s(),
             "statuses": {s: sum(r["status"] == s for r in evals)
-                         for s in sorted({r["status"] for r in evals})}}
+                         for s in sorted({r["status"] for r in evals})},
+            "by_status": timeline.by_status(evals)}
+
+
+def print_end_to_end(e2e: dict[str, Any]) -> None:
+    """The end-to-end figures, a few lines."""
+    sp = e2e["split"]
+    print(f"quick start end to end: {e2e['evaluations']} evaluations in {e2e['wall_s']:.1f} s on "
+          f"{e2e['workers']} workers = {e2e['evals_per_s']:.3f}/s, "
+          f"{e2e['evals_per_s_per_core']:.3f}/s per core; simulation alone "
+          f"{e2e['sim_only_evals_per_s_per_core']:.3f}/s per core; off the simulation "
+          f"{e2e['overhead']:.1%} of the total (target ≤ 5 %): compile {sp['compile']:.1%}, "
+          f"setup {sp['setup']:.1%}, rest of the worker {sp['worker_rest']:.1%}, outside the "
+          f"workers (Ray start, schedule, coordinator, ledger, display) "
+          f"{sp['outside_workers']:.1%}; statuses {e2e['statuses']}")
+    tl = e2e["timeline"]
+    if tl:
+        print(f"timeline: start-up {tl['startup_s']:.1f} s (Ray, actors, first ask), steady "
+              f"{tl['steady_s']:.1f} s ({tl['steady_evals_per_s_per_core']:.3f} evaluations/s "
+              f"per core), teardown {tl['teardown_s']:.1f} s; worker CPU "
+              f"{tl['worker_cpu_s']:.1f} s of {tl['worker_wall_s']:.1f} s in calls")
+        print("  of workers x wall: " + timeline.fmt_fractions(tl["fractions"]))
+        print("  of workers x steady window: " + timeline.fmt_fractions(tl["steady"]))
+        print("  barrier idle s / evaluations, per generation: " + " ".join(
+            f"{g['barrier_idle_s']:.2f}/{g['evaluations']}" for g in tl["generations"]))
+    cap = e2e["wall_s"] * e2e["workers"]
+    print(f"CPU s by process (of {cap:.0f} core s; machine busy "
+          f"{e2e['machine_busy_cpu_s'] or 0:.0f} s, all users): " + ", ".join(
+              f"{k} {v:.1f}" for k, v in e2e["cpu_s_by_role"].items()))
+    print("wall per evaluation by status: " + "; ".join(
+        f"{s} n={v['count']} median {v['median_s']:.2f} s p90 {v['p90_s']:.2f} s "
+        f"share {v['share']:.1%}" for s, v in e2e["by_status"].items()))
 
 
 def main(out_dir: Path) -> dict[str, Any]:
@@ -191,15 +236,7 @@ def main(out_dir: Path) -> dict[str, Any]:
     print(f"one evaluation (r01, 6 s, backlash): {eval_s:.3f} s; coordinator overhead "
           f"{per_eval * 1e3:.2f} ms per evaluation = {per_eval / eval_s:.2%} of an evaluation "
           f"({st.status.evaluations} evaluations)")
-    sp = e2e["split"]
-    print(f"quick start end to end: {e2e['evaluations']} evaluations in {e2e['wall_s']:.1f} s on "
-          f"{e2e['workers']} workers = {e2e['evals_per_s']:.3f}/s, "
-          f"{e2e['evals_per_s_per_core']:.3f}/s per core; simulation alone "
-          f"{e2e['sim_only_evals_per_s_per_core']:.3f}/s per core; off the simulation "
-          f"{e2e['overhead']:.1%} of the total (target ≤ 5 %): compile {sp['compile']:.1%}, "
-          f"setup {sp['setup']:.1%}, rest of the worker {sp['worker_rest']:.1%}, outside the "
-          f"workers (Ray start, schedule, coordinator, ledger, display) "
-          f"{sp['outside_workers']:.1%}; statuses {e2e['statuses']}")
+    print_end_to_end(e2e)
     figures = {"rows": rows, "durations_s": durations, "evaluation_s": eval_s,
                "end_to_end": e2e,
                "coordinator_ms_per_eval": per_eval * 1e3,
