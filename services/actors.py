@@ -207,11 +207,19 @@ def _stop_watchdog(dog: subprocess.Popen[bytes], timeout_s: float = 15.0) -> Non
 
 @ray.remote(max_restarts=-1, max_task_retries=0, num_cpus=1)
 class Evaluator:
-    """One worker process: one PyBullet client at a time, compiled robots kept by key."""
+    """One worker process: one PyBullet client at a time, compiled robots kept by key.
+
+    ``env`` is set in the process's environment before anything reads it (the store's
+    root and options, the tests' hang hook): an argument rather than a Ray
+    ``runtime_env``, which would make Ray start a dedicated process for the actor and
+    leave the workers it prestarted idle (a pool ready 25-35 % sooner, the idle workers'
+    start not wasted: see tests/benchmarks/bench_service.py).
+    """
 
     def __init__(self, run_id: str, index: int, stream_endpoint: str | None = None,
-                 stream_rates: Mapping[str, float] | None = None, announce: bool = True
-                 ) -> None:
+                 stream_rates: Mapping[str, float] | None = None, announce: bool = True,
+                 env: Mapping[str, str] | None = None) -> None:
+        os.environ.update(env or {})
         self.endpoint, self.rates = stream_endpoint, dict(stream_rates or {})
         self.streams: dict[str, WorkerStream | None] = {}  # run -> its live stream
         self.ctx = WorkerContext()
@@ -524,13 +532,15 @@ class EvaluatorPool:
         self.timeout_s = timeout_s
         self.stream_endpoint = stream_endpoint
         self.stream_rates = dict(stream_rates or {})
-        env = {"OPENBLAS_NUM_THREADS": "1"}  # small BLAS calls: threads only contend
+        # small BLAS calls: threads only contend (numpy's pool is already one thread by
+        # then, services.evaluation.single_blas_thread; this is for the processes it starts)
+        env = {"OPENBLAS_NUM_THREADS": "1"}
         if store_root is not None:
             env["LEGBOTS_STORE"] = str(store_root)
         for var in ("LEGBOTS_STORE_OPTIONS", HANG_ENV):  # an object store's credentials, a test
             if os.environ.get(var):
                 env[var] = os.environ[var]
-        self.runtime_env: dict[str, Any] = {"env_vars": env}
+        self.worker_env = env  # each actor's environment (see Evaluator)
         self.actors = [self._spawn(k) for k in range(workers)]
         self.slots = [_Slot() for _ in range(workers)]
         self.done_by = [0] * workers
@@ -550,9 +560,9 @@ class EvaluatorPool:
         except ValueError:
             pass
         remote: Any = Evaluator  # an actor class: ray.remote's typing does not say so
-        return remote.options(name=name, namespace=NAMESPACE,
-                                 runtime_env=self.runtime_env).remote(
-            self.run_id, k, self.stream_endpoint, self.stream_rates, not self.shared)
+        return remote.options(name=name, namespace=NAMESPACE).remote(
+            self.run_id, k, self.stream_endpoint, self.stream_rates, not self.shared,
+            self.worker_env)
 
     def pids(self) -> list[int]:
         """Process ids of the actors."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -145,3 +146,21 @@ def test_the_workers_store_counters_reach_store_info(ray_cluster: Any, tmp_path:
     assert {r.status.value for r in out.values()} == {"ok"}
     stats = maintenance.summary(open_store(tmp_path)).stats
     assert stats.misses > 0 and stats.bytes_written > 0 and stats.build_s > 0
+
+
+@pytest.mark.slow
+def test_a_restarted_worker_keeps_the_pools_environment(ray_cluster: Any, tmp_path: Path) -> None:
+    """The pool's store reaches its actors as an argument (no runtime_env: Ray's
+    prestarted workers take them), and a process Ray restarts gets it again."""
+    store = tmp_path / "pool-store"
+    pool = actors.EvaluatorPool("env-kept", 1, store_root=str(store))
+    try:
+        first = pool.run([request("c0", 0.2)])["c0"]
+        assert first.pid is not None
+        os.kill(first.pid, signal.SIGKILL)
+        second = pool.run([replace(request("c1", 0.2), robot_values={"L1": 47.0})])["c1"]
+    finally:
+        pool.close()
+    assert first.status.value == second.status.value == "ok" and second.pid != first.pid
+    compiled = {e.address for e in open_store(store).entries("robot")}
+    assert {first.robot_address, second.robot_address} <= compiled
