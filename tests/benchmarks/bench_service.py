@@ -162,6 +162,12 @@ def print_end_to_end(e2e: dict[str, Any]) -> None:
               f"{tl['steady_s']:.1f} s ({tl['steady_evals_per_s_per_core']:.3f} evaluations/s "
               f"per core), teardown {tl['teardown_s']:.1f} s; worker CPU "
               f"{tl['worker_cpu_s']:.1f} s of {tl['worker_wall_s']:.1f} s in calls")
+        fr, st = tl["fractions"], tl["steady"]
+        print(f"  off the simulation (simulation = the steps, the frame callback excluded): "
+              f"{1 - fr['simulation']:.1%} with start-up and teardown, "
+              f"{1 - fr['simulation'] - fr['compile']:.1%} of it not compile; in the "
+              f"steady window {1 - st['simulation']:.1%}, "
+              f"{1 - st['simulation'] - st['compile']:.1%} not compile")
         print("  of workers x wall: " + timeline.fmt_fractions(tl["fractions"]))
         print("  of workers x steady window: " + timeline.fmt_fractions(tl["steady"]))
         print("  barrier idle s / evaluations, per generation: " + " ".join(
