@@ -110,13 +110,26 @@ def end_to_end(store: Path, dashboard: bool = False) -> dict[str, Any]:
     (run,) = parse_runs(QUICKSTART.read_text(), str(QUICKSTART))
     sampler = timeline.CpuSampler()
     sampler.start()
+    connect, marks = actors.connect, {}
+
+    def timed_connect(*args: Any, **kwargs: Any) -> actors.Runtime:
+        """actors.connect, noting when Ray is up (the start-up's first part)."""
+        marks["ray_up_unix"] = time.time()  # the run checked and prepared by now
+        rt = connect(*args, **kwargs)
+        marks["ray_up_s"] = time.time() - marks["ray_up_unix"]
+        return rt
+
+    actors.connect = timed_connect  # the one name submit_local calls it by
     t0u, t = time.time(), time.perf_counter()
-    (outcome,) = submit_local([run], Options(store=str(store), workers=E2E_WORKERS,
-                                             dashboard=dashboard,
-                                             dashboard_port=actors.free_port() if dashboard
-                                             else None,
-                                             stream=free_endpoint()),
-                              SilentReporter())
+    try:
+        (outcome,) = submit_local([run], Options(store=str(store), workers=E2E_WORKERS,
+                                                 dashboard=dashboard,
+                                                 dashboard_port=actors.free_port()
+                                                 if dashboard else None,
+                                                 stream=free_endpoint()),
+                                  SilentReporter())
+    finally:
+        actors.connect = connect
     wall = time.perf_counter() - t
     t1u = time.time()
     sampler.stop()
@@ -138,11 +151,27 @@ def end_to_end(store: Path, dashboard: bool = False) -> dict[str, Any]:
                                       - sums["sim_s"]) / core_s,
                       "outside_workers": 1.0 - sums["total_s"] / core_s},
             "timeline": timeline.timeline(evals, t0u, t1u, E2E_WORKERS),
+            "startup_split_s": startup_split(evals, t0u, marks),
             "cpu_s_by_role": cpu, "cpu_s_total": sum(cpu.values()),
             "machine_busy_cpu_s": sampler.machine_busy_s(),
             "statuses": {s: sum(r["status"] == s for r in evals)
                          for s in sorted({r["status"] for r in evals})},
             "by_status": timeline.by_status(evals)}
+
+
+def startup_split(evals: list[dict[str, Any]], t0_unix: float, marks: dict[str, float]
+                  ) -> dict[str, float]:
+    """The start-up in three: checking and preparing the run (until ``actors.connect`` is
+    called), Ray's start (``connect``), and the rest until the first evaluation begins
+    (the live stream, the actors' start, the ledger opened, the first ask, the dispatch)."""
+    starts = [float(e["timings_s"]["start_unix"]) for e in evals
+              if "start_unix" in (e.get("timings_s") or {})]
+    if not starts or "ray_up_unix" not in marks:
+        return {}
+    prepare = marks["ray_up_unix"] - t0_unix
+    return {"prepare_s": prepare, "ray_s": marks["ray_up_s"],
+            "actors_to_first_evaluation_s": min(starts) - t0_unix - prepare
+            - marks["ray_up_s"]}
 
 
 def print_end_to_end(e2e: dict[str, Any]) -> None:
@@ -162,6 +191,10 @@ def print_end_to_end(e2e: dict[str, Any]) -> None:
               f"{tl['steady_s']:.1f} s ({tl['steady_evals_per_s_per_core']:.3f} evaluations/s "
               f"per core), teardown {tl['teardown_s']:.1f} s; worker CPU "
               f"{tl['worker_cpu_s']:.1f} s of {tl['worker_wall_s']:.1f} s in calls")
+        su = e2e.get("startup_split_s") or {}
+        if su:
+            print(f"  start-up: prepare {su['prepare_s']:.1f} s, Ray {su['ray_s']:.1f} s, "
+                  f"actors to the first evaluation {su['actors_to_first_evaluation_s']:.1f} s")
         fr, st = tl["fractions"], tl["steady"]
         print(f"  off the simulation (simulation = the steps, the frame callback excluded): "
               f"{1 - fr['simulation']:.1%} with start-up and teardown, "

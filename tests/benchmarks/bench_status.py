@@ -8,6 +8,26 @@ ok, crawling (ok with C >= 1 N·s, :func:`tests.benchmarks.timeline.status_of`),
 infeasible. It prints, by status, the count, the median and p90 of the worker's wall time
 per evaluation (``worker_s``) and the status's share of the total worker time; then the
 same by robot, and the dearest evaluations (robot, candidate, C, x, seconds).
+
+What makes them dear (cProfile of the dearest, an r01 crawler, C = 9.8 N·s, and of an
+r09 one, C = 92 N·s): Bullet's ``stepSimulation``, 89 % and 77 % of the evaluation;
+the per-step contact read 4 % and 3 %, the servo, joint reads and IK the rest. A
+crawling body's many contacts make each step dearer (8 contact points per step
+against 4 for r01's walking default, 0.87 ms against 0.64 ms per step).
+
+Why no evaluation is cut short (an exact early exit): the strategy is pycma's with
+``CMA_active`` (its default): the worst candidates of a generation get negative
+recombination weights, so the rank of every candidate, the hopeless ones included,
+moves the covariance; and the values themselves (not only their order) reach pycma's
+``tolfun``/``tolfunhist`` stops, the flat-generation test (best against the
+⌈0.7 λ⌉-th), the ledger and the analysis. An early stop must therefore give the very
+score the full episode gives. None of a walk score's terms is settled before the end:
+x goes either way, C and E only grow but enter as (1 + C⁴)·E/(T·x) with the final x,
+and :func:`legbots_core.scores.bounded` is strictly increasing (it never saturates
+for finite values). Unstable runs already stop when they blow up and infeasible ones
+before the first step. What is left is cheaper computation of the same numbers: the
+contact read and the step loop around Bullet (moved to C on the step-loop branch),
+and Bullet's step itself, which is the physics and stays as it is.
 """
 
 from __future__ import annotations
