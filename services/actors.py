@@ -207,11 +207,19 @@ def _stop_watchdog(dog: subprocess.Popen[bytes], timeout_s: float = 15.0) -> Non
 
 @ray.remote(max_restarts=-1, max_task_retries=0, num_cpus=1)
 class Evaluator:
-    """One worker process: one PyBullet client at a time, compiled robots kept by key."""
+    """One worker process: one PyBullet client at a time, compiled robots kept by key.
+
+    ``env`` is set in the process's environment before anything reads it (the store's
+    root and options, the tests' hang hook): an argument rather than a Ray
+    ``runtime_env``, which would make Ray start a dedicated process for the actor and
+    leave the workers it prestarted idle (a pool ready 25-35 % sooner, the idle workers'
+    start not wasted: see tests/benchmarks/bench_service.py).
+    """
 
     def __init__(self, run_id: str, index: int, stream_endpoint: str | None = None,
-                 stream_rates: Mapping[str, float] | None = None, announce: bool = True
-                 ) -> None:
+                 stream_rates: Mapping[str, float] | None = None, announce: bool = True,
+                 env: Mapping[str, str] | None = None) -> None:
+        os.environ.update(env or {})
         self.endpoint, self.rates = stream_endpoint, dict(stream_rates or {})
         self.streams: dict[str, WorkerStream | None] = {}  # run -> its live stream
         self.ctx = WorkerContext()
@@ -235,18 +243,35 @@ class Evaluator:
     def evaluate(self, request: EvalRequest, run: str | None = None,
                  stream: bool = True) -> EvalRecord:
         """Run one request of ``run`` (default: the pool's; see services.evaluation),
-        publishing its live frames if ``stream`` and the pool streams."""
+        publishing its live frames if ``stream`` and the pool streams.
+
+        The record's ``timings_s`` gain the actor's side of the call, for the accounting
+        of where a run's wall time goes (tests/benchmarks/timeline.py): ``worker_s`` and
+        ``worker_cpu_s`` (wall and process CPU of the whole call: the evaluation, the
+        stream's begin and end, metrics, store counters), ``start_unix`` and ``end_unix``
+        (its span on the wall clock, comparable across processes) and, when it streamed,
+        ``stream_s`` (the frame callback's share of ``sim_s``)."""
+        start_unix, t0, cpu0 = time.time(), time.perf_counter(), time.process_time()
         if os.environ.get(HANG_ENV) and request.candidate_id == os.environ[HANG_ENV]:
             time.sleep(3600.0)  # a hung step, for the pool's timeout (tests only)
         run = run or self.run_id
         live = self._stream(run) if stream and self.endpoint is not None else None
         ctx = self.ctx if live is None else live.context
         hits, misses = ctx.hits, ctx.misses
+        stream_s = 0.0
         if live is None:
             rec = evaluate_request(request, ctx)
         else:  # the wire format is JSON: the request as a dict, the outcome's summary
             with live.evaluation(request.as_dict()) as frames:
-                rec = evaluate_request(request, ctx, frames.on_frame)
+                on_frame = frames.on_frame
+
+                def timed_frame(t_s: float, poses: Any) -> None:
+                    nonlocal stream_s
+                    t = time.perf_counter()
+                    on_frame(t_s, poses)
+                    stream_s += time.perf_counter() - t
+
+                rec = evaluate_request(request, ctx, timed_frame)
                 # terms and error too: a watcher says what the robot did, or why it failed
                 frames.end({"score": rec.score, "status": rec.status.value,
                             "robot_address": rec.robot_address, "terms": dict(rec.terms),
@@ -259,7 +284,11 @@ class Evaluator:
         if ctx.misses > misses:
             self.m_misses.inc(ctx.misses - misses, tags=tags)
         self._flush_stats(ctx)
-        return replace(rec, worker=self.index)
+        timings = {**rec.timings_s, **({"stream_s": stream_s} if live is not None else {}),
+                   "worker_s": time.perf_counter() - t0,
+                   "worker_cpu_s": time.process_time() - cpu0,
+                   "start_unix": start_unix, "end_unix": time.time()}
+        return replace(rec, worker=self.index, timings_s=timings)
 
     def _flush_stats(self, ctx: WorkerContext, force: bool = False) -> None:
         """Write the store counters of ``ctx`` (every STATS_EVERY_S at most, unless
@@ -503,13 +532,15 @@ class EvaluatorPool:
         self.timeout_s = timeout_s
         self.stream_endpoint = stream_endpoint
         self.stream_rates = dict(stream_rates or {})
-        env = {"OPENBLAS_NUM_THREADS": "1"}  # small BLAS calls: threads only contend
+        # small BLAS calls: threads only contend (numpy's pool is already one thread by
+        # then, services.evaluation.single_blas_thread; this is for the processes it starts)
+        env = {"OPENBLAS_NUM_THREADS": "1"}
         if store_root is not None:
             env["LEGBOTS_STORE"] = str(store_root)
         for var in ("LEGBOTS_STORE_OPTIONS", HANG_ENV):  # an object store's credentials, a test
             if os.environ.get(var):
                 env[var] = os.environ[var]
-        self.runtime_env: dict[str, Any] = {"env_vars": env}
+        self.worker_env = env  # each actor's environment (see Evaluator)
         self.actors = [self._spawn(k) for k in range(workers)]
         self.slots = [_Slot() for _ in range(workers)]
         self.done_by = [0] * workers
@@ -529,9 +560,9 @@ class EvaluatorPool:
         except ValueError:
             pass
         remote: Any = Evaluator  # an actor class: ray.remote's typing does not say so
-        return remote.options(name=name, namespace=NAMESPACE,
-                                 runtime_env=self.runtime_env).remote(
-            self.run_id, k, self.stream_endpoint, self.stream_rates, not self.shared)
+        return remote.options(name=name, namespace=NAMESPACE).remote(
+            self.run_id, k, self.stream_endpoint, self.stream_rates, not self.shared,
+            self.worker_env)
 
     def pids(self) -> list[int]:
         """Process ids of the actors."""
