@@ -12,9 +12,9 @@ LOCK   := constraints.txt
 venv: $(STAMP)
 
 # Installs exactly the versions in $(LOCK), the set CI passed with.
-# setup.py builds the C kernels (legbots_core/sim/*.c) into the source tree; a changed
-# kernel reinstalls.
-$(STAMP): pyproject.toml setup.py $(LOCK) $(wildcard legbots_core/sim/*.c)
+# setup.py builds the C kernels (legbots_core/sim/*.c, legbots_core/geometry/*.c) into
+# the source tree; a changed kernel reinstalls.
+$(STAMP): pyproject.toml setup.py $(LOCK) $(wildcard legbots_core/sim/*.c legbots_core/geometry/*.c)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet -c $(LOCK) pip
 	$(BIN)/python -m pip install --quiet -c $(LOCK) -e '.[dev]'

@@ -12,6 +12,9 @@ from setuptools import Extension, setup  # type: ignore[import-untyped]
 STRICT_FP = ["-O2", "-std=c11", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra"]
 
 KERNELS: list[Extension] = [
+    # The voxel ray caster (legbots_core/geometry/voxel.py, whose numpy caster is its oracle).
+    Extension("legbots_core.geometry._voxcast", ["legbots_core/geometry/_voxcast.c"],
+              extra_compile_args=STRICT_FP),
 ]
 
 setup(ext_modules=KERNELS)

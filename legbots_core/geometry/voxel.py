@@ -22,6 +22,11 @@ from numpy.typing import NDArray
 from legbots_core.errors import GeometryError
 from legbots_core.geometry.mesh import Mesh
 
+try:  # the caster in C (setup.py); the numpy caster below is its oracle and fallback
+    from legbots_core.geometry import _voxcast
+except ImportError:  # pragma: no cover - a tree whose kernels are not built
+    _voxcast = None  # type: ignore[assignment]
+
 # Column centres are shifted by an irrational fraction of the pitch so that no
 # ray passes exactly through a triangle edge or vertex of an axis-aligned mesh
 # (without it a box whose edges fall on column centres counts them twice).
@@ -102,7 +107,29 @@ def _cast(tri: NDArray[np.float64], origin_xy: NDArray[np.float64], pitch: float
     """Every crossing of ``tri`` with the rays ``origin + (i + u_k, j + v_k)·pitch`` (jittered).
 
     ``offsets`` (K, 2) holds the (u_k, v_k) in pitch units, (½, ½) by default: the
-    voxel-column centres. The K lattices are cast together (one pass of numpy).
+    voxel-column centres. The C caster (``_voxcast.c``) when it is built, which gives
+    :func:`_cast_numpy`'s crossings bit for bit and in its order (the mass properties
+    sum them in that order) at a fraction of its cost; else :func:`_cast_numpy`.
+    """
+    if _voxcast is None:
+        return _cast_numpy(tri, origin_xy, pitch, n_cols, offsets)
+    offs = np.array([[0.5, 0.5]]) if offsets is None else np.asarray(offsets, dtype=np.float64)
+    shift = origin_xy + _JITTER * pitch
+    got = _voxcast.cast(np.ascontiguousarray(tri, dtype=np.float64).data, float(shift[0]),
+                        float(shift[1]), float(pitch), int(n_cols[0]),
+                        np.ascontiguousarray(offs, dtype=np.float64).data)
+    i, j, x, y, z, sign = got
+    f8 = np.float64
+    return _Hits(np.frombuffer(i, dtype=np.int64), np.frombuffer(j, dtype=np.int64),
+                 np.frombuffer(x, dtype=f8), np.frombuffer(y, dtype=f8),
+                 np.frombuffer(z, dtype=f8), np.frombuffer(sign, dtype=f8))
+
+
+def _cast_numpy(tri: NDArray[np.float64], origin_xy: NDArray[np.float64], pitch: float,
+                n_cols: tuple[int, int], offsets: NDArray[np.float64] | None = None) -> _Hits:
+    """:func:`_cast` in numpy: the C caster's oracle and fallback.
+
+    The K lattices are cast together (one pass of numpy).
     """
     p = pitch
     nx = n_cols[0]
@@ -323,6 +350,15 @@ def column_moments(mesh: Mesh, pitch_mm: float = 1.0, samples: int = 8) -> Colum
     sxz = area * float(h.x @ m1)
     syz = area * float(h.y @ m1)
     second = ((sxx, sxy, sxz), (sxy, syy, syz), (sxz, syz, szz))
-    cols = len(np.unique(h.i * int(shape[1]) + h.j)) if len(h.i) else 0
+    cols = 0
+    if len(h.i):  # distinct columns hit: a mark per column (the count np.unique gives)
+        flat = h.i * int(shape[1]) + h.j
+        n_flat = int(shape[0]) * int(shape[1])
+        if int(flat.min()) >= 0 and int(flat.max()) < n_flat:
+            marks = np.zeros(n_flat, dtype=np.bool_)
+            marks[flat] = True
+            cols = int(np.count_nonzero(marks))
+        else:  # not reached: the lattice is padded around the mesh
+            cols = len(np.unique(flat))
     return ColumnMoments(vol, (float(first[0]), float(first[1]), float(first[2])), second,
                          (float(about[0]), float(about[1]), float(about[2])), cols)

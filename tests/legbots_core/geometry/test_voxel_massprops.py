@@ -311,7 +311,9 @@ def test_the_caster_gives_the_reference_crossings_bit_for_bit(name: str) -> None
         n = (int(shape[0]), int(shape[1]))
         for args in ((tri, origin[:2], 1.0, n, None),
                      (tri - about, origin[:2] - about[:2], 1.0, n, voxel.sample_offsets(8))):
-            _same_hits(voxel._cast(*args), cast_reference(*args))
+            ref = cast_reference(*args)
+            _same_hits(voxel._cast(*args), ref)  # the C caster
+            _same_hits(voxel._cast_numpy(*args), ref)  # its fallback
 
 
 def test_the_caster_matches_the_reference_on_triangle_soups() -> None:
@@ -325,4 +327,41 @@ def test_the_caster_matches_the_reference_on_triangle_soups() -> None:
         tri[::5, :, 0] = np.round(tri[::5, :, 0])  # on column boundaries
         for offs in (None, voxel.sample_offsets(8)):
             args = (tri, np.array([9.0, 8.0]), 0.5, (12, 30), offs)
-            _same_hits(voxel._cast(*args), cast_reference(*args))
+            ref = cast_reference(*args)
+            _same_hits(voxel._cast(*args), ref)
+            _same_hits(voxel._cast_numpy(*args), ref)
+
+
+def test_the_c_caster_is_built_and_used() -> None:
+    # Without the kernel voxel._cast falls back to numpy silently: same bits, 10x the time.
+    assert voxel._voxcast is not None, "run `make venv` (setup.py builds _voxcast)"
+
+
+@pytest.mark.parametrize("name", ["body", "arm_leg", "double_u", "side_to_side", "xl320"])
+def test_the_c_caster_gives_every_part_the_numpy_crossings(name: str) -> None:
+    from components import REGISTRY
+    from legbots_core.solid import DEFAULT_SETTINGS, split_placement
+
+    comp = REGISTRY[name]
+    shifted = {p.name: p.default + 0.37 * (p.max - p.default) for p in comp.params}
+    for values in (None, shifted):
+        for s in comp.build(values).solids:
+            m = mesh.evaluate(split_placement(s)[0].shape, DEFAULT_SETTINGS.mesh)
+            for pitch in (1.0, 0.5):
+                tri, origin, shape = voxel._prepare(m, pitch)
+                about = 0.5 * (m.vertices.min(axis=0) + m.vertices.max(axis=0))
+                n = (int(shape[0]), int(shape[1]))
+                for args in ((tri, origin[:2], pitch, n, None),
+                             (tri - about, origin[:2] - about[:2], pitch, n,
+                              voxel.sample_offsets(8))):
+                    _same_hits(voxel._cast(*args), voxel._cast_numpy(*args))
+
+
+def test_column_moments_count_the_distinct_columns_hit() -> None:
+    m = mesh.evaluate(csg.Box((7, 9, 11)).rotate((10, 20, 30)) - csg.Cylinder(2, 30))
+    cm = voxel.column_moments(m, 1.0, 8)
+    tri, origin, shape = voxel._prepare(m, 1.0)
+    about = 0.5 * (m.vertices.min(axis=0) + m.vertices.max(axis=0))
+    h = voxel._cast_numpy(tri - about, origin[:2] - about[:2], 1.0,
+                          (int(shape[0]), int(shape[1])), voxel.sample_offsets(8))
+    assert cm.columns == len(np.unique(h.i * int(shape[1]) + h.j)) > 0
