@@ -58,10 +58,11 @@ COMPILE_SOURCES = ("geometry", "solid.py", "component.py")
 
 
 def core_digest(*names: str) -> str:
-    """sha256 of the core's modules or packages ``names`` (paths and contents)."""
+    """sha256 of the core's modules or packages ``names`` (paths and contents), their C
+    kernels included (the voxel caster: a change of its arithmetic moves every address)."""
     got = _DIGESTS.get(names)
     if got is None:
-        got = _DIGESTS[names] = tree_digest(_CORE, names)
+        got = _DIGESTS[names] = tree_digest(_CORE, names, (".py", ".c"))
     return got
 
 
@@ -98,6 +99,12 @@ class CompiledSolid:
     collisions: tuple[CollisionShape, ...]
 
 
+_SPLITS: dict[str, tuple[Solid, Matrix | None]] = {}
+"""``repr`` of a model -> :func:`split_placement` of it (see there)."""
+MEMO_ENTRIES = 512
+"""Entries a process-wide memo of this module keeps before it starts again."""
+
+
 def split_placement(solid: Solid) -> tuple[Solid, Matrix | None]:
     """A bought model as (the model in its own frame, its placement), else (solid, None).
 
@@ -106,9 +113,28 @@ def split_placement(solid: Solid) -> tuple[Solid, Matrix | None]:
     (in its own frame, under the neutral name :data:`PLACED_MODEL`, without its
     anchors, which differ by name only) and the result moved (:func:`place_compiled`).
     Printed parts are compiled where they are.
+
+    Models are memoized by their ``repr`` (every field, floats exact, types apart:
+    equal reprs are the same tree), as every candidate of an optimizer builds the same
+    servos again and a compile splits each several times; the returned model is
+    shared (frozen), the placement a fresh copy.
     """
     if not isinstance(solid, Model):
         return solid, None
+    memo = repr(solid)
+    got = _SPLITS.get(memo)
+    if got is None:
+        got = _split_model(solid)
+        if len(_SPLITS) >= MEMO_ENTRIES:
+            _SPLITS.clear()
+        _SPLITS[memo] = got
+    if got[1] is None:  # not placed: the solid itself
+        return solid, None
+    return got[0], got[1].copy()
+
+
+def _split_model(solid: Model) -> tuple[Solid, Matrix | None]:
+    """:func:`split_placement` of a model, computed."""
     placement = np.eye(4)
     shape = solid.shape
     while isinstance(shape, csg.Transform) and tf.is_rigid(shape.m):

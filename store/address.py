@@ -157,17 +157,44 @@ def solid_store_key(component: Component | None, values: Mapping[str, float] | N
     :func:`legbots_core.solid.split_placement`'s model), so that every placement of
     one XL-320, in any component, is one artifact.
     """
-    if isinstance(solid, Model):
-        return solid_key(split_placement(solid)[0], settings)
-    if component is None:
-        return solid_key(solid, settings)
+    if isinstance(solid, Model) or component is None:
+        return dict(_content_key(solid, settings)[0])
     return part_key(component, values, solid.name, settings)
 
 
 def solid_address(component: Component | None, values: Mapping[str, float] | None,
                   solid: Solid, settings: CompileSettings) -> str:
     """The address of :func:`solid_store_key`."""
-    return digest(solid_store_key(component, values, solid, settings))
+    if isinstance(solid, Model) or component is None:
+        return _content_key(solid, settings)[1]
+    return digest(part_key(component, values, solid.name, settings))
+
+
+_CONTENT_KEYS: dict[tuple[str, CompileSettings], tuple[dict[str, Any], str]] = {}
+"""(``repr`` of a solid, settings) -> its content key and address."""
+_CONTENT_ENTRIES = 512
+
+
+def _content_key(solid: Solid, settings: CompileSettings) -> tuple[dict[str, Any], str]:
+    """(:func:`solid_key` of the solid in its own frame, its address), memoized.
+
+    A model's key is its whole tree: serializing it costs about 0.5 ms, and every
+    candidate of an optimizer looks the same servos up several times. The memo is
+    keyed by the solid's ``repr``, which names every field with its exact value and
+    type (so equal reprs have equal keys) and by the (frozen) settings; the
+    compiler digest in the key is fixed for the process. Callers get a copy of the
+    key's top level; the tree inside is shared and never modified.
+    """
+    memo = (repr(solid), settings)
+    got = _CONTENT_KEYS.get(memo)
+    if got is None:
+        own = split_placement(solid)[0] if isinstance(solid, Model) else solid
+        key = solid_key(own, settings)
+        got = (key, digest(key))
+        if len(_CONTENT_KEYS) >= _CONTENT_ENTRIES:
+            _CONTENT_KEYS.clear()
+        _CONTENT_KEYS[memo] = got
+    return got
 
 
 def robot_key(key: Mapping[str, Any]) -> dict[str, Any]:

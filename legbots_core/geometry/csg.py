@@ -314,7 +314,25 @@ def as_data(value: Any) -> Any:
     return value
 
 
+_DIGESTS: dict[str, str] = {}
+"""``repr`` of a tree or solid -> its :func:`content_digest`."""
+_DIGEST_ENTRIES = 512
+
+
 def content_digest(value: Any) -> str:
-    """sha256 of :func:`as_data` as sorted, compact JSON."""
-    text = json.dumps(as_data(value), sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode()).hexdigest()
+    """sha256 of :func:`as_data` as sorted, compact JSON.
+
+    Memoized by ``repr``: nodes and solids are frozen dataclasses whose repr names
+    every field with its exact value and type (``1`` and ``1.0``, which compare
+    equal, apart), so equal reprs have equal data; an optimizer's every candidate
+    digests the same servo trees again.
+    """
+    memo = repr(value)
+    got = _DIGESTS.get(memo)
+    if got is None:
+        text = json.dumps(as_data(value), sort_keys=True, separators=(",", ":"))
+        got = hashlib.sha256(text.encode()).hexdigest()
+        if len(_DIGESTS) >= _DIGEST_ENTRIES:
+            _DIGESTS.clear()
+        _DIGESTS[memo] = got
+    return got
