@@ -88,41 +88,78 @@ class Placement:
         return self.link_world[node_id] @ self.component_in_link[node_id]
 
 
-def _anchor_frame(build: Build, name: str, cache: dict[int, dict[str, csg.MarkerFrame]]
-                  ) -> Matrix:
-    anchors = anchors_by_name(build, cache)
+def _anchor_frame(build: Build, name: str) -> Matrix:
+    anchors = _markers_of(build)[0]
     if name not in anchors:
         raise GeometryError(f"component {build.component!r} has no anchor {name!r}")
     return anchors[name].frame
 
 
+_BUILDS: dict[tuple[str, str], tuple[Component, Build]] = {}
+"""(component name, ``repr`` of its sorted resolved parameters) -> (the component, its
+build): :func:`built`'s memo."""
+_MARKERS: dict[int, tuple[Build, dict[str, csg.MarkerFrame], list[csg.MarkerFrame]]] = {}
+"""id of a build -> (the build, its anchors by name, its tips); the entry holds the build,
+so its id is not reused while remembered."""
+BUILD_ENTRIES = 256
+"""Builds :func:`built` keeps before it starts again."""
+
+
+def built(comp: Component, resolved: Mapping[str, float]) -> Build:
+    """``comp.build(resolved)`` for quantized ``resolved``, memoized in the process.
+
+    An optimizer's candidate moves a few parameters: the components whose own
+    parameters did not move are the same builds again (a build is a pure function
+    of its quantized parameters; its trees are frozen). Keyed by the ``repr`` of the
+    parameters (exact values) and checked against the very component object, so a
+    re-registered component of the same name builds afresh.
+    """
+    key = (comp.name, repr(sorted(resolved.items())))
+    got = _BUILDS.get(key)
+    if got is not None and got[0] is comp:
+        return got[1]
+    b = comp.build(resolved)
+    if len(_BUILDS) >= BUILD_ENTRIES:
+        _BUILDS.clear()
+        _MARKERS.clear()
+    _BUILDS[key] = (comp, b)
+    return b
+
+
+def _markers_of(build: Build) -> tuple[dict[str, csg.MarkerFrame], list[csg.MarkerFrame]]:
+    """``build``'s (anchors by name, tips), walked once per build while it is remembered."""
+    got = _MARKERS.get(id(build))
+    if got is None or got[0] is not build:
+        if len(_MARKERS) >= 2 * BUILD_ENTRIES:
+            _MARKERS.clear()
+        got = _MARKERS[id(build)] = (build, anchors_by_name(build, {}), build.tips())
+    return got[1], got[2]
+
+
 def place(spec: RobotSpec, registry: Registry, values: Mapping[str, float]) -> Placement:
     """Build every component at ``values`` (robot parameters, resolved) and place it.
+
+    Builds come from :func:`built` (the same parameters, the same build).
 
     Raises:
         RobotFileError: a component rejects its parameter values.
     """
     builds: dict[str, Build] = {}
-    memo: dict[tuple[str, tuple[tuple[str, float], ...]], Build] = {}
     cil: dict[str, Matrix] = {}
     world: dict[str, Matrix] = {}
     origin: dict[str, Matrix] = {}
-    anchors: dict[int, dict[str, csg.MarkerFrame]] = {}
     for node in spec.nodes:
         comp = registry[node.component]
         try:
             resolved = comp.resolve(node_values(node, values))
         except ComponentError as e:
             raise RobotFileError(spec.source, node.key, str(e)) from None
-        key = (comp.name, tuple(sorted(resolved.items())))
-        if key not in memo:
-            memo[key] = comp.build(resolved)
-        b = builds[node.id] = memo[key]
+        b = builds[node.id] = built(comp, resolved)
         if node.parent is None:
             cil[node.id], world[node.id] = np.eye(4), np.eye(4)
             continue
-        a_p = _anchor_frame(builds[node.parent], node.parent_anchor, anchors)
-        a_c = _anchor_frame(b, node.anchor, anchors)
+        a_p = _anchor_frame(builds[node.parent], node.parent_anchor)
+        a_c = _anchor_frame(b, node.anchor)
         turn = math.radians(node.zero_deg + node.offset_deg)
         origin[node.id] = cil[node.parent] @ a_p @ _rz(turn)
         cil[node.id] = tf.invert_rigid(a_c)
@@ -229,7 +266,6 @@ def compile_robot(spec: RobotSpec, registry: Registry,
             parts[owner].append((vis, cs))
     links: list[Link] = []
     tips: list[Tip] = []
-    tips_of: dict[int, list[csg.MarkerFrame]] = {}
     for i, node in enumerate(spec.nodes):
         b = pl.builds[node.id]
         items = parts[node.id]
@@ -241,9 +277,7 @@ def compile_robot(spec: RobotSpec, registry: Registry,
         cil = pl.component_in_link[node.id]
         links.append(Link(node.id, b.component, dict(b.params), pose16(cil), mass, shapes,
                           tuple(v for v, _ in items)))
-        if id(b) not in tips_of:
-            tips_of[id(b)] = b.tips()
-        for t in tips_of[id(b)]:
+        for t in _markers_of(b)[1]:
             p = cil[:3, :3] @ t.position_mm + cil[:3, 3]
             tips.append(Tip(i, (float(p[0]), float(p[1]), float(p[2]))))
     index = {n.id: i for i, n in enumerate(spec.nodes)}
