@@ -18,6 +18,9 @@ KERNELS: list[Extension] = [
               extra_compile_args=STRICT_FP, libraries=["dl"]),
     Extension("legbots_core.sim._ikkernel", ["legbots_core/sim/_ikkernel.c"],
               extra_compile_args=STRICT_FP),
+    # The voxel ray caster (legbots_core/geometry/voxel.py, whose numpy caster is its oracle).
+    Extension("legbots_core.geometry._voxcast", ["legbots_core/geometry/_voxcast.c"],
+              extra_compile_args=STRICT_FP),
 ]
 
 setup(ext_modules=KERNELS)
