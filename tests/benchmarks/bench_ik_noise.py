@@ -62,13 +62,8 @@ class NumpyController(episode.Controller):
 @contextmanager
 def numpy_ik(noise_seed: int | None) -> Iterator[None]:
     """``simulate`` builds a :class:`NumpyController` within the block."""
-    cls = type("Perturbed", (NumpyController,), {"noise_seed": noise_seed})
-    saved = episode.Controller
-    episode.Controller = cls  # type: ignore[misc]
-    try:
+    with controller(type("Perturbed", (NumpyController,), {"noise_seed": noise_seed})):
         yield
-    finally:
-        episode.Controller = saved  # type: ignore[misc]
 
 
 def walks(label: str) -> list[dict[str, Any]]:
@@ -112,5 +107,71 @@ def main(out_dir: Path) -> dict[str, Any]:
     return figures
 
 
+class PerturbedKernelController(episode.Controller):
+    """The controller as it is (the C kernel), its angles perturbed as above."""
+
+    noise_seed: int = 0
+
+    def __init__(self, robot: CompiledRobot, gait: Gait, ik: str = "dls", seed: int = 1) -> None:
+        super().__init__(robot, gait, ik, seed)
+        self.noise = np.random.default_rng(self.noise_seed)
+
+    def targets(self, t_s: float, steering: Steering | None = None) -> np.ndarray:
+        super().targets(t_s, steering)
+        self.q += DELTA_RAD * self.noise.standard_normal(self.q.shape)
+        return self.q.copy()
+
+
+@contextmanager
+def controller(cls: type[episode.Controller]) -> Iterator[None]:
+    """``simulate`` builds a ``cls`` within the block."""
+    saved = episode.Controller
+    episode.Controller = cls  # type: ignore[misc]
+    try:
+        yield
+    finally:
+        episode.Controller = saved  # type: ignore[misc]
+
+
+def _x_mm(robot: CompiledRobot, gait: Any, cls: type[episode.Controller]) -> float:
+    with controller(cls):
+        res = episode.simulate(robot, gait, episode.task("walk"))
+    return float(res.terms["x_mm"])
+
+
+def seeds(rids: list[str], n: int, out_dir: Path) -> dict[str, Any]:
+    """More samples for a few robots: n perturbed walks with each IK, and the two
+    unperturbed ones (``python -m tests.benchmarks.bench_ik_noise --seeds N r12 ...``)."""
+    out: dict[str, Any] = {}
+    for rid in rids:
+        spec = corpus.load(rid)
+        robot = corpus.compile(spec)
+        numpy_cls = [type("P", (NumpyController,), {"noise_seed": k}) for k in range(1, n + 1)]
+        kernel_cls = [type("K", (PerturbedKernelController,), {"noise_seed": k})
+                      for k in range(1, n + 1)]
+        plain = {"numpy": _x_mm(robot, spec.gait, NumpyController),
+                 "kernel": _x_mm(robot, spec.gait, episode.Controller)}
+        pert = {"numpy": [_x_mm(robot, spec.gait, c) for c in numpy_cls],
+                "kernel": [_x_mm(robot, spec.gait, c) for c in kernel_cls]}
+        out[rid] = {"plain": plain, "perturbed": pert}
+        for ik in ("numpy", "kernel"):
+            xs = np.array(pert[ik])
+            print(f"{rid} {ik:6} unperturbed {plain[ik]:8.1f}  perturbed ×{n}: min {xs.min():8.1f} "
+                  f"median {np.median(xs):8.1f} max {xs.max():8.1f} sd {xs.std(ddof=1):6.1f}",
+                  flush=True)
+    write(out_dir, "ik_noise_seeds", {"delta_rad": DELTA_RAD, "n": n, "robots": out})
+    return out
+
+
 if __name__ == "__main__":
-    main(Path("bench-results"))
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--out", type=Path, default=Path("bench-results"))
+    ap.add_argument("--seeds", type=int, default=0, help="perturbed walks per IK (with robots)")
+    ap.add_argument("robots", nargs="*")
+    args = ap.parse_args()
+    if args.robots:
+        seeds(args.robots, args.seeds or 8, args.out)
+    else:
+        main(args.out)
