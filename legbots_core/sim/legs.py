@@ -7,8 +7,9 @@ numpy calls whatever the number of legs. Warm-started from the previous tick's
 angles, a few iterations reach sub-micrometre error on a smooth gait.
 
 The controller runs the same algorithm compiled (:func:`dls_kernel`, the C
-extension ``legbots_core.sim._ikkernel``; docs/ik.md); :func:`ik_batch` stays as
-its oracle in the tests and the benchmarks.
+extension ``legbots_core.sim._ikkernel``; docs/ik.md), which defines ``ik = "dls"``;
+:func:`ik_batch` stays as its oracle in the tests and the benchmarks. The gait's foot
+targets are compiled there too (:func:`feet_kernel`, bit for bit).
 """
 
 from __future__ import annotations
@@ -231,7 +232,9 @@ def dls_kernel(groups: Sequence[LegGroup], damping_mm: float = DAMPING_MM,
     ``STRICT_FP``: no fused multiply-adds, no fast-math), so every machine of a
     cluster computes the same angles, hence the same scores; only libm's sin and cos
     may round differently on another libm. It is the one definition the evaluations
-    use (``SimSettings.ik = "dls"``); the tests hold the two within 1e-9 rad.
+    use (``SimSettings.ik = "dls"``); the tests hold the two within 1e-9 rad and the
+    same iteration count, but for the stopping rule's knife edge (a leg at
+    rounding-level error flipping the group's stall test; docs/ik.md).
     """
     return Kernel(np.concatenate([g.origins.reshape(-1, 4, 4) for g in groups]),
                   np.concatenate([g.tip for g in groups]),
