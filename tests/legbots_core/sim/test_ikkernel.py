@@ -87,7 +87,8 @@ def _sq_errors(c: Controller, q: Array, targets: Array) -> Array:
 
 def _agree_or_knife_edge(c: Controller, q0: Array, targets: Array) -> bool:
     """True when the kernel agrees with ik_batch (angles and iterations); False on a
-    knife edge. Fails the test on any other disagreement."""
+    knife edge (a leg at rounding level, and the iterations both ran agreeing). Fails
+    the test on any other disagreement."""
     got, want = kernel_solve(c, q0, targets), numpy_solve(c.groups, q0, targets)
     n_got = _count(lambda m: kernel_solve(c, q0, targets, m))
     n_want = _count(lambda m: numpy_solve(c.groups, q0, targets, max_iter=m))
@@ -95,6 +96,10 @@ def _agree_or_knife_edge(c: Controller, q0: Array, targets: Array) -> bool:
         return True
     rounding = min(_sq_errors(c, got, targets).min(), _sq_errors(c, want, targets).min())
     assert rounding < ROUNDING_MM2, (np.max(np.abs(got - want)), n_got, n_want, rounding)
+    # the edge only decides whether the group iterates on: the iterations both ran agree
+    m = min(n_got, n_want)
+    both = kernel_solve(c, q0, targets, m) - numpy_solve(c.groups, q0, targets, max_iter=m)
+    assert np.max(np.abs(both)) <= TOL_RAD, (m, n_got, n_want)
     return False
 
 
