@@ -8,9 +8,14 @@
  * in numpy are too. The numpy caster stays as the oracle (tests/legbots_core/geometry)
  * and as the fallback when this module is not built.
  *
- * cast(tri, shift0, shift1, pitch, nx, offsets) -> (i, j, x, y, z, sign) as bytearrays:
- * tri is (m, 3, 3) float64 C-ordered, offsets (K, 2) float64; i and j are int64, the rest
+ * cast(tri, shift0, shift1, pitch, nx, offsets) -> one bytearray holding the n crossings'
+ * i, j, x, y, z and sign one array after another (n values each, 48·n bytes): tri is
+ * (m, 3, 3) float64 C-ordered, offsets (K, 2) float64; i and j are int64, the rest
  * float64. The GIL is released while casting.
+ *
+ * The crossings are collected in a per-thread scratch that is kept between calls: fresh
+ * memory costs a page fault per page (expensive in a virtual machine), and six growing
+ * arrays per call cost more than the cast itself.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -18,6 +23,7 @@
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
+#include <string.h>
 
 typedef struct {
     int64_t *i, *j;
@@ -25,9 +31,9 @@ typedef struct {
     size_t n, cap;
 } Hits;
 
-static void hits_free(Hits *h) {
-    free(h->i); free(h->j); free(h->x); free(h->y); free(h->z); free(h->s);
-}
+static _Thread_local Hits scratch;
+/* Crossings the scratch may keep between calls (48 bytes each): a larger one is freed. */
+#define SCRATCH_KEPT ((size_t)1 << 20)
 
 static int hits_grow(Hits *h) {
     size_t cap = h->cap ? 2 * h->cap : 4096;
@@ -113,7 +119,8 @@ static PyObject *cast(PyObject *self, PyObject *args) {
     long long nx;
     if (!PyArg_ParseTuple(args, "y*dddLy*", &tb, &s0, &s1, &p, &nx, &ob)) return NULL;
     PyObject *out = NULL;
-    Hits h = {0};
+    Hits *hp = &scratch;
+    hp->n = 0;
     if (tb.len % (9 * (Py_ssize_t)sizeof(double)) || ob.len % (2 * (Py_ssize_t)sizeof(double))) {
         PyErr_SetString(PyExc_ValueError, "tri must be (m, 3, 3) and offsets (K, 2) float64");
         goto done;
@@ -121,22 +128,25 @@ static PyObject *cast(PyObject *self, PyObject *args) {
     int rc;
     Py_BEGIN_ALLOW_THREADS
     rc = run((const double *)tb.buf, tb.len / (9 * (Py_ssize_t)sizeof(double)), s0, s1, p,
-             (int64_t)nx, (const double *)ob.buf, ob.len / (2 * (Py_ssize_t)sizeof(double)), &h);
+             (int64_t)nx, (const double *)ob.buf, ob.len / (2 * (Py_ssize_t)sizeof(double)), hp);
     Py_END_ALLOW_THREADS
     if (rc < 0) {
         PyErr_NoMemory();
         goto done;
     }
-    Py_ssize_t n8 = (Py_ssize_t)(h.n * 8);
-    out = Py_BuildValue("(NNNNNN)",
-                        PyByteArray_FromStringAndSize((const char *)h.i, n8),
-                        PyByteArray_FromStringAndSize((const char *)h.j, n8),
-                        PyByteArray_FromStringAndSize((const char *)h.x, n8),
-                        PyByteArray_FromStringAndSize((const char *)h.y, n8),
-                        PyByteArray_FromStringAndSize((const char *)h.z, n8),
-                        PyByteArray_FromStringAndSize((const char *)h.s, n8));
+    Py_ssize_t n8 = (Py_ssize_t)(hp->n * 8);
+    out = PyByteArray_FromStringAndSize(NULL, 6 * n8);
+    if (out != NULL && n8) {
+        char *o = PyByteArray_AS_STRING(out);
+        memcpy(o, hp->i, n8); memcpy(o + n8, hp->j, n8); memcpy(o + 2 * n8, hp->x, n8);
+        memcpy(o + 3 * n8, hp->y, n8); memcpy(o + 4 * n8, hp->z, n8);
+        memcpy(o + 5 * n8, hp->s, n8);
+    }
 done:
-    hits_free(&h);
+    if (hp->cap > SCRATCH_KEPT) {
+        free(hp->i); free(hp->j); free(hp->x); free(hp->y); free(hp->z); free(hp->s);
+        *hp = (Hits){0};
+    }
     PyBuffer_Release(&tb);
     PyBuffer_Release(&ob);
     return out;
@@ -144,7 +154,7 @@ done:
 
 static PyMethodDef methods[] = {
     {"cast", cast, METH_VARARGS,
-     "cast(tri, shift0, shift1, pitch, nx, offsets) -> (i, j, x, y, z, sign) bytearrays"},
+     "cast(tri, shift0, shift1, pitch, nx, offsets) -> bytearray of i, j, x, y, z, sign"},
     {NULL, NULL, 0, NULL},
 };
 

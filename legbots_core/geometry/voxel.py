@@ -118,11 +118,13 @@ def _cast(tri: NDArray[np.float64], origin_xy: NDArray[np.float64], pitch: float
     got = _voxcast.cast(np.ascontiguousarray(tri, dtype=np.float64).data, float(shift[0]),
                         float(shift[1]), float(pitch), int(n_cols[0]),
                         np.ascontiguousarray(offs, dtype=np.float64).data)
-    i, j, x, y, z, sign = got
-    f8 = np.float64
-    return _Hits(np.frombuffer(i, dtype=np.int64), np.frombuffer(j, dtype=np.int64),
-                 np.frombuffer(x, dtype=f8), np.frombuffer(y, dtype=f8),
-                 np.frombuffer(z, dtype=f8), np.frombuffer(sign, dtype=f8))
+    n = len(got) // 48  # six arrays of n 8-byte values, one after another
+    if n == 0:
+        return _Hits(*(np.zeros(0, dtype=np.int64),) * 2, *(np.zeros(0),) * 4)
+    i, j = (np.frombuffer(got, dtype=np.int64, count=n, offset=8 * n * k) for k in (0, 1))
+    x, y, z, sign = (np.frombuffer(got, dtype=np.float64, count=n, offset=8 * n * k)
+                     for k in (2, 3, 4, 5))
+    return _Hits(i, j, x, y, z, sign)
 
 
 def _cast_numpy(tri: NDArray[np.float64], origin_xy: NDArray[np.float64], pitch: float,

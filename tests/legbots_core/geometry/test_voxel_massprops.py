@@ -357,6 +357,18 @@ def test_the_c_caster_gives_every_part_the_numpy_crossings(name: str) -> None:
                     _same_hits(voxel._cast(*args), voxel._cast_numpy(*args))
 
 
+def test_the_c_caster_past_its_kept_scratch_and_after() -> None:
+    # Over 2**20 crossings: the scratch grows, is freed after the call, grows again.
+    big = mesh.evaluate(csg.Box((100.0, 100.0, 10.0)))
+    small = mesh.evaluate(csg.Box((3.0, 4.0, 5.0)).rotate((10, 20, 30)))
+    for m, pitch in ((big, 0.07), (small, 0.5), (big, 0.07), (small, 0.5)):
+        tri, origin, shape = voxel._prepare(m, pitch)
+        args = (tri, origin[:2], pitch, (int(shape[0]), int(shape[1])), None)
+        got = voxel._cast(*args)
+        _same_hits(got, voxel._cast_numpy(*args))
+        assert (len(got.z) > 2**20) == (m is big)
+
+
 def test_column_moments_count_the_distinct_columns_hit() -> None:
     m = mesh.evaluate(csg.Box((7, 9, 11)).rotate((10, 20, 30)) - csg.Cylinder(2, 30))
     cm = voxel.column_moments(m, 1.0, 8)
