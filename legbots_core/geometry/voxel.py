@@ -4,7 +4,9 @@ The paper (§3.2) voxelizes parts and models on a 1 mm³ lattice with the
 even-odd rule. Here a ray is cast along +Z through every voxel-column centre;
 each triangle crossing flips the parity of every voxel centre above the hit, so
 a voxel is inside when an odd number of surface crossings lies below its centre.
-Everything is numpy: no Python loop over triangles or voxels (docs/ecosystem.md §4).
+No Python loop over triangles or voxels (docs/ecosystem.md §4): the ray caster is a C
+kernel (``_voxcast.c``, built by setup.py) that gives the numpy caster's crossings bit
+for bit, in its order; the numpy caster is its oracle and the fallback without it.
 
 The lattice is **global**: voxel centres sit at ``(i + ½)·pitch`` in the
 mesh's frame for integer i, whatever the mesh's bounds. Two meshes voxelized
