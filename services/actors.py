@@ -212,7 +212,7 @@ class Evaluator:
     ``env`` is set in the process's environment before anything reads it (the store's
     root and options, the tests' hang hook): an argument rather than a Ray
     ``runtime_env``, which would make Ray start a dedicated process for the actor and
-    leave the workers it prestarted idle (a pool ready 25-35 % sooner, the idle workers'
+    leave the workers it prestarted idle (a pool ready 20-33 % sooner, the idle workers'
     start not wasted: see tests/benchmarks/bench_service.py).
     """
 
