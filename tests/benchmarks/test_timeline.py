@@ -1,0 +1,51 @@
+"""The service benchmark's accounting (tests/benchmarks/timeline.py) against hand-made
+ledgers whose split is known."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from tests.benchmarks import timeline
+
+
+def ev(gen: int, worker: int, start: float, end: float, sim: float, status: str = "ok",
+       impulse: float = 0.0, stream: float = 0.0) -> dict[str, Any]:
+    """An evaluation record of worker ``worker`` from ``start`` to ``end`` (unix s): 0.1 s
+    compile, 0.05 s setup, ``sim`` s simulation, 0.02 s of request handling."""
+    total = 0.1 + 0.05 + sim + 0.02
+    return {"generation": gen, "worker": worker, "status": status,
+            "terms": {"impulse_ns": impulse},
+            "timings_s": {"compile_s": 0.1, "setup_s": 0.05, "sim_s": sim, "stream_s": stream,
+                          "total_s": total, "worker_s": end - start, "worker_cpu_s": sim,
+                          "start_unix": start, "end_unix": end}}
+
+
+def test_the_capacity_splits_into_known_parts_that_sum_to_one() -> None:
+    # two workers, two generations; worker 1 ends generation 0 at 3, the last ends at 4;
+    # generation 1 starts at 5 on both
+    evals = [ev(0, 0, 1.0, 2.5, 1.2), ev(0, 1, 1.0, 3.0, 1.7, stream=0.1),
+             ev(0, 0, 2.5, 4.0, 1.2), ev(1, 0, 5.0, 6.0, 0.7), ev(1, 1, 5.0, 6.0, 0.7)]
+    tl = timeline.timeline(evals, 0.0, 7.0, 2)
+    s = tl["seconds"]
+    assert tl["startup_s"] == 1.0 and tl["steady_s"] == 5.0 and tl["teardown_s"] == 1.0
+    assert s["startup"] == 2.0 and s["teardown"] == 2.0
+    assert s["barrier"] == pytest.approx(1.0)  # worker 1 waits from 3 to 4
+    assert s["between_generations"] == pytest.approx(2.0)  # both wait from 4 to 5
+    assert s["streaming"] == pytest.approx(0.1) and s["compile"] == pytest.approx(0.5)
+    assert s["simulation"] == pytest.approx(1.2 + 1.6 + 1.2 + 0.7 + 0.7)
+    assert s["dispatch_gaps"] == pytest.approx(0.0)  # back to back within a generation
+    assert sum(tl["fractions"].values()) == pytest.approx(1.0)
+    assert sum(tl["steady"].values()) == pytest.approx(1.0)
+    assert [g["barrier_idle_s"] for g in tl["generations"]] == pytest.approx([1.0, 0.0])
+
+
+def test_by_status_counts_crawlers_apart_and_shares_the_worker_time() -> None:
+    evals = [ev(0, 0, 0.0, 1.0, 0.5), ev(0, 0, 1.0, 4.0, 2.5, impulse=2.0),
+             ev(0, 1, 0.0, 2.0, 1.5, impulse=1.0), ev(0, 1, 2.0, 2.5, 0.0, "infeasible")]
+    got = timeline.by_status(evals)
+    assert list(got) == ["crawling", "ok", "infeasible"]  # dearest first
+    assert got["crawling"]["count"] == 2 and got["crawling"]["median_s"] == 2.5
+    assert got["crawling"]["share"] == pytest.approx(5.0 / 6.5)
+    assert got["infeasible"]["total_s"] == 0.5
