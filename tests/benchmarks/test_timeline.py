@@ -49,3 +49,18 @@ def test_by_status_counts_crawlers_apart_and_shares_the_worker_time() -> None:
     assert got["crawling"]["count"] == 2 and got["crawling"]["median_s"] == 2.5
     assert got["crawling"]["share"] == pytest.approx(5.0 / 6.5)
     assert got["infeasible"]["total_s"] == 0.5
+
+
+
+def test_a_process_keeps_its_role_through_a_vague_sample() -> None:
+    """Ray runs the evaluators in the workers it prestarted: a process seen as an evaluator
+    stays one when a later sample reads its title as an idle worker's, or not at all."""
+    roles = ["other ray workers", "evaluators", "other", "other ray workers"]
+    seen = None
+    for r in roles:
+        seen = timeline.kept_role(seen, r)
+    assert seen == "evaluators"
+    assert timeline.kept_role(None, "other") == "other"
+    assert timeline.kept_role("other ray workers", "raylet") == "raylet"
+    assert timeline.role_of("ray::Evaluator.evaluate") == "evaluators"
+    assert timeline.role_of("ray::IDLE") == "other ray workers"

@@ -37,12 +37,24 @@ ROLES: tuple[tuple[str, str], ...] = (
 """(what its command line holds, role) of the processes a run starts, first match wins."""
 
 
+VAGUE = frozenset({"other", "other ray workers"})
+"""Roles a process may show on the way to its own (a Ray worker before it takes an actor,
+a title being rewritten): a process seen in another role keeps it."""
+
+
 def role_of(cmdline: str) -> str:
     """The role of a process from its command line (``other`` when none matches)."""
     for needle, role in ROLES:
         if needle in cmdline:
             return role
     return "other"
+
+
+def kept_role(old: str | None, new: str) -> str:
+    """The role of a process seen as ``old`` and now as ``new``: a vague sample
+    (:data:`VAGUE`) does not undo a definite role (a prestarted Ray worker that became an
+    evaluator stays one, whatever its title reads as later)."""
+    return old if old is not None and old not in VAGUE and new in VAGUE else new
 
 
 class CpuSampler:
@@ -78,10 +90,8 @@ class CpuSampler:
             except psutil.Error:  # gone between the listing and the read
                 continue
             old = self._seen.get(key)
-            if old is None or role != "other ray workers" or old[0] == role:
-                self._seen[key] = (role, t.user + t.system)
-            else:  # an idle worker that became an evaluator keeps its new role
-                self._seen[key] = (old[0], t.user + t.system)
+            self._seen[key] = (kept_role(None if old is None else old[0], role),
+                               t.user + t.system)
 
     def _loop(self) -> None:
         while not self._stop.wait(self.period_s):
