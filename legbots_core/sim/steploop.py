@@ -21,7 +21,7 @@ import functools
 import os
 import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from legbots_core.errors import LegbotsError
 from legbots_core.servo import ServoBank
@@ -105,6 +105,20 @@ def bind(pybullet_path: str) -> str:
     return ""
 
 
+class WorldLease:
+    """Whether a World still holds its client (its ``close`` clears ``open``).
+
+    A closed World's client is emptied and given to the next World of the process
+    (legbots_core.sim.world.ClientPool), under the same client id, so the id alone cannot
+    tell a loop that its world is gone: the lease does.
+    """
+
+    __slots__ = ("open",)
+
+    def __init__(self) -> None:
+        self.open = True
+
+
 @dataclass(frozen=True)
 class WorldIds:
     """What the C loop needs of a world (:meth:`World.loop_ids` gives it).
@@ -118,6 +132,7 @@ class WorldIds:
         feet: Bullet link indices of the feet.
         n_bodies: pybullet's count of bodies in the client.
         n_body_joints: pybullet's count of the robot's joints.
+        lease: open while the world holds the client.
     """
 
     pybullet_path: str
@@ -128,6 +143,7 @@ class WorldIds:
     feet: tuple[int, ...]
     n_bodies: int
     n_body_joints: int
+    lease: WorldLease = field(default_factory=WorldLease, compare=False, repr=False)
 
 
 class StepLoop:
@@ -138,8 +154,10 @@ class StepLoop:
         servo: the bank whose state arrays the loop updates in place.
     """
 
-    def __init__(self, loop: _steploop.Loop, servo: ServoBank) -> None:
+    def __init__(self, loop: _steploop.Loop, servo: ServoBank,
+                 lease: WorldLease | None = None) -> None:
         self._loop = loop
+        self._lease = lease or WorldLease()
         self._omega, self._prev, self._abs_sum = servo.state_arrays()
 
     def run(self, n_steps: int, q_target: object, c_impulse: float) -> tuple[float, float, float]:
@@ -155,8 +173,10 @@ class StepLoop:
             sum N, last step's ground normal-force sum of non-foot links N).
 
         Raises:
-            StepLoopError: Bullet answered unexpectedly (the world is then mid-step).
+            StepLoopError: the world was closed, or Bullet answered unexpectedly (the world
+                is then mid-step).
         """
+        self._check_open()
         try:
             return self._loop.run(n_steps, q_target, self._omega, self._prev, self._abs_sum,
                                   c_impulse)
@@ -165,10 +185,17 @@ class StepLoop:
 
     def replay(self, torques: object) -> None:
         """Apply each row of a contiguous (k, n_joints) float64 array and step (benchmarks)."""
+        self._check_open()
         try:
             self._loop.replay(torques)
         except _steploop.LoopError as e:
             raise StepLoopError(f"the C step loop failed: {e}") from e
+
+
+    def _check_open(self) -> None:
+        if not self._lease.open:
+            raise StepLoopError("the C step loop's world is closed (its client is not connected"
+                                " to it any more)")
 
 
 def verify(ids: WorldIds) -> str:
@@ -208,4 +235,4 @@ def c_loop(ids: WorldIds, servo: ServoBank, dt_s: float) -> StepLoop | None:
                               servo.params.brake_on_torque)
     except (_steploop.LoopError, ValueError):
         return None
-    return StepLoop(loop, servo)
+    return StepLoop(loop, servo, ids.lease)

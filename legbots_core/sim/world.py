@@ -22,6 +22,7 @@ import ctypes
 import math
 import os
 import sys
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -32,7 +33,7 @@ from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MM
 from legbots_core.ranges import check_ranges, ranged
 from legbots_core.robot.model import CompiledRobot, Link, matrix
-from legbots_core.sim.steploop import WorldIds
+from legbots_core.sim.steploop import WorldIds, WorldLease
 
 
 @contextlib.contextmanager
@@ -69,6 +70,81 @@ _LIBC = ctypes.CDLL(None)
 
 with _quiet_stdio():
     import pybullet as pb
+
+RENDERER_PLUGIN = "tinyRendererPlugin"
+"""pybullet's built-in software renderer, loaded into every client (docs/sim-speed.md).
+
+It only serves getCameraImage, which legbots never calls (the viewer draws the link poses),
+yet it builds a tessellated visual mesh for every cylinder and sphere of a body that has
+no visual shape, and a textured checkerboard for the ground plane: half of a World's
+construction. It takes no part in the physics, so each client unloads it."""
+
+
+def _connect() -> int:
+    """A new DIRECT client without the renderer plugin."""
+    with _quiet_stdio():  # pybullet prints its build time on every connect
+        c: int = pb.connect(pb.DIRECT)
+    plugin = pb.loadPlugin(RENDERER_PLUGIN, physicsClientId=c)  # the loaded one's id
+    if plugin >= 0:
+        pb.unloadPlugin(plugin, physicsClientId=c)
+    return c
+
+
+class ClientPool:
+    """The idle pybullet clients of this process, emptied and ready for the next World.
+
+    Connecting a DIRECT client costs more than building a robot in it (5-20 ms on 2 cores),
+    and an evaluator builds one World per evaluation. A closed World's client is emptied
+    by ``resetSimulation`` (Bullet deletes its dynamics world and creates an empty one: no
+    body, shape, constraint or collision filter survives) and kept here for the next, up to
+    ``keep`` of them; the World sets every engine parameter it relies on each time, so a
+    reused client simulates bit for bit as a new one (tests/legbots_core/sim/test_world.py).
+    A forked child drops its parent's idle clients rather than share them.
+    """
+
+    def __init__(self, keep: int = 2) -> None:
+        self.keep = keep
+        self._idle: list[int] = []
+        self._pid = os.getpid()
+        self._lock = threading.Lock()
+
+    def take(self) -> int:
+        """An idle client, or a new one."""
+        with self._lock:
+            if self._pid != os.getpid():
+                self._idle, self._pid = [], os.getpid()
+            if self._idle:
+                return self._idle.pop()
+        return _connect()
+
+    def give(self, c: int) -> None:
+        """Take back a client its World is done with: emptied and kept, or disconnected."""
+        try:
+            pb.resetSimulation(physicsClientId=c)
+        except pb.error:  # no longer connected: nothing to keep
+            return
+        with self._lock:
+            if self._pid == os.getpid() and len(self._idle) < self.keep:
+                self._idle.append(c)
+                return
+        pb.disconnect(physicsClientId=c)
+
+    def clear(self) -> None:
+        """Disconnect every idle client."""
+        with self._lock:
+            idle, self._idle = self._idle, []
+        for c in idle:
+            with contextlib.suppress(pb.error):
+                pb.disconnect(physicsClientId=c)
+
+    @property
+    def idle(self) -> int:
+        """Clients kept for the next World."""
+        return len(self._idle)
+
+
+CLIENTS = ClientPool()
+"""The process's pool (World takes its client from it and gives it back on close)."""
 
 
 Array = NDArray[np.float64]
@@ -255,8 +331,8 @@ class World:
         self.robot, self.settings = robot, settings
         self.n_joints = len(robot.joints)
         self._q0 = np.zeros(self.n_joints) if q0 is None else np.asarray(q0, dtype=np.float64)
-        with _quiet_stdio():  # pybullet prints its build time on every connect
-            self._c: int = pb.connect(pb.DIRECT)
+        self._c: int = CLIENTS.take()
+        self._lease = WorldLease()
         try:
             self._build(self._q0)
         except BaseException:
@@ -379,7 +455,7 @@ class World:
             u_indices=tuple(int(pb.getJointInfo(b, j, physicsClientId=c)[4])
                             for j in self._actuated),
             feet=tuple(sorted(self.foot_links)), n_bodies=int(pb.getNumBodies(physicsClientId=c)),
-            n_body_joints=int(pb.getNumJoints(b, physicsClientId=c)))
+            n_body_joints=int(pb.getNumJoints(b, physicsClientId=c)), lease=self._lease)
 
     def joint_angles(self) -> Array:
         """(n_joints,) actuated joint angles, rad (rotor angles with backlash)."""
@@ -517,8 +593,9 @@ class World:
     def close(self) -> None:
         """Disconnect the client (idempotent)."""
         if self._c >= 0:
-            pb.disconnect(physicsClientId=self._c)
-            self._c = -1
+            self._lease.open = False
+            c, self._c = self._c, -1
+            CLIENTS.give(c)
 
     def __enter__(self) -> World:
         return self

@@ -120,7 +120,7 @@ def test_the_verification_rejects_a_wrong_client(robot: CompiledRobot) -> None:
         assert steploop.verify(dataclasses.replace(ids, client=other.loop_ids().client)) == ""
         loop = steploop.c_loop(ids, bank, 1e-3)
         assert loop is not None
-    with pytest.raises(steploop.StepLoopError, match="not connected"):
+    with pytest.raises(steploop.StepLoopError, match="closed"):
         loop.run(1, np.zeros(w.n_joints), 0.0)
 
 
