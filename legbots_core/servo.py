@@ -201,7 +201,7 @@ class ServoBank:
     @property
     def energy_nms(self) -> float:
         """Energy cost Σ|τ|·Δt so far, N·m·s."""
-        return float(np.sum(self._abs_sum)) * self.params.dt_s
+        return float(self._abs_sum.sum()) * self.params.dt_s  # np.sum's own reduction
 
     def state(self) -> ServoState:
         """A frozen snapshot of the current state."""

@@ -412,11 +412,22 @@ def start_overlap(world: World, s: SimSettings, q_start: Array,
 
 
 def _instability(pos: Array, v: Array, contact_n: float, s: SimSettings) -> str:
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(v)) and math.isfinite(contact_n)):
+    """Why the base's state at a tick is an explosion ("" if it is not).
+
+    Checked every tick, so on floats: np.hypot and np.linalg.norm (a few µs each) run only
+    when |x| + |y| or |vx| + |vy| + |vz|, which bound them, reach half their limit; the
+    decision is theirs, as it always was.
+    """
+    px, py, pz = pos.tolist()
+    vx, vy, vz = v.tolist()
+    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz) and math.isfinite(vx)
+            and math.isfinite(vy) and math.isfinite(vz) and math.isfinite(contact_n)):
         return "nan"
-    if abs(pos[2]) > s.max_height_m or np.hypot(pos[0], pos[1]) > 100 * s.max_height_m:
+    far = 100 * s.max_height_m
+    if abs(pz) > s.max_height_m or (abs(px) + abs(py) > 0.5 * far and np.hypot(px, py) > far):
         return "flying"
-    if float(np.linalg.norm(v)) > s.max_speed_m_s:
+    if (abs(vx) + abs(vy) + abs(vz) > 0.5 * s.max_speed_m_s
+            and float(np.linalg.norm(v)) > s.max_speed_m_s):
         return "speed"
     if contact_n > s.max_contact_n:
         return "contacts"

@@ -8,12 +8,14 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from legbots_core.params import ParameterError
 from legbots_core.robot import CompiledRobot
 from legbots_core.robot.kinematics import fk, ik_dls, leg_chain
 from legbots_core.scores import PENALTIES, Status
-from legbots_core.sim.episode import SimSettings, TaskError, simulate, task
+from legbots_core.sim.episode import SimSettings, TaskError, _instability, simulate, task
 from legbots_core.sim.legs import group_legs, ik_batch
 from legbots_core.sim.world import PhysicsSettings
 from tests.legbots_core.sim.conftest import TOY_GAIT
@@ -113,3 +115,34 @@ def test_batched_ik_agrees_with_the_per_leg_reference(robot: CompiledRobot) -> N
         ref_tips = np.array([fk(c, q) for c, q in zip(chains, ref, strict=True)])
         assert np.abs(ref_tips - targets).max() < 1e-3
         assert np.abs(tips - ref_tips).max() < 0.5
+
+
+def _instability_as_written(pos: np.ndarray, v: np.ndarray, contact_n: float,
+                            s: SimSettings) -> str:
+    """The checks in their first form (numpy all the way): the oracle of the float path."""
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(v)) and np.isfinite(contact_n)):
+        return "nan"
+    if abs(pos[2]) > s.max_height_m or np.hypot(pos[0], pos[1]) > 100 * s.max_height_m:
+        return "flying"
+    if float(np.linalg.norm(v)) > s.max_speed_m_s:
+        return "speed"
+    if contact_n > s.max_contact_n:
+        return "contacts"
+    return ""
+
+
+_coord = st.one_of(st.floats(-300.0, 300.0), st.sampled_from([np.nan, np.inf, -np.inf, 0.0]),
+                   st.sampled_from([141.42135623730951, 200.0, 100.0, 11.547005383792516,
+                                    2.0, 20.0 / 3 ** 0.5]))
+
+
+@settings(max_examples=400, deadline=None)
+@given(pos=st.tuples(_coord, _coord, _coord), v=st.tuples(_coord, _coord, _coord),
+       contact_n=st.one_of(st.floats(0.0, 2e4), st.just(np.nan)))
+def test_the_instability_checks_decide_as_numpy_does(pos: tuple[float, float, float],
+                                                     v: tuple[float, float, float],
+                                                     contact_n: float) -> None:
+    """Values on and about every limit (r = 200 m, 2 m, |v| = 20 m/s, on a diagonal too)."""
+    s = SimSettings()
+    p, w = np.array(pos), np.array(v)
+    assert _instability(p, w, contact_n, s) == _instability_as_written(p, w, contact_n, s)
