@@ -10,24 +10,37 @@ the baseline the optimizer must beat, whatever it shows.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from components import corpus
-from legbots_core.sim.episode import simulate, task
+from legbots_core.robot import CompiledRobot
+from legbots_core.sim.episode import EvalResult, simulate, task
 from tests.benchmarks.common import write
 from tests.components.test_walking import HAND_PICKED
 
 
+def cases() -> list[tuple[str, Mapping[str, float] | None]]:
+    """(robot, gait) of every walk: each corpus robot at its default gait (None), and r01
+    with the hand-picked one."""
+    return [(rid, None) for rid in corpus.ids()] + [("r01", HAND_PICKED)]
+
+
+def walk(rid: str, gait: Mapping[str, float] | None) -> tuple[CompiledRobot, EvalResult, float]:
+    """(the compiled robot, its 6 s walk, the walk's wall s) of one case."""
+    spec = corpus.load(rid)
+    robot = corpus.compile(spec)
+    t = time.perf_counter()
+    res = simulate(robot, spec.gait if gait is None else gait, task("walk"))
+    return robot, res, time.perf_counter() - t
+
+
 def main(out_dir: Path) -> dict[str, Any]:
     rows = []
-    cases = [(rid, None) for rid in corpus.ids()] + [("r01", HAND_PICKED)]
-    for rid, gait in cases:
+    for rid, gait in cases():
         spec = corpus.load(rid)
-        robot = corpus.compile(spec)
-        t = time.perf_counter()
-        res = simulate(robot, spec.gait if gait is None else gait, task("walk"))
-        wall = time.perf_counter() - t
+        robot, res, wall = walk(rid, gait)
         te = res.terms
         rows.append({"robot": rid, "gait": "hand-picked" if gait is not None else "default",
                      "legs": len(robot.legs), "status": str(res.status.value),

@@ -17,7 +17,6 @@ numpy IK the kernel replaced) for the duration of the runs; nothing else changes
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -30,8 +29,8 @@ from legbots_core.gait import Gait, Steering, foot_targets
 from legbots_core.robot import CompiledRobot
 from legbots_core.sim import episode
 from legbots_core.sim.legs import ik_batch
+from tests.benchmarks import bench_corpus_walk
 from tests.benchmarks.common import write
-from tests.components.test_walking import HAND_PICKED
 
 DELTA_RAD = 1e-12
 N_PERTURBED = 3
@@ -69,16 +68,11 @@ def numpy_ik(noise_seed: int | None) -> Iterator[None]:
 def walks(label: str) -> list[dict[str, Any]]:
     """The corpus walks of bench_corpus_walk: x_mm, status and score per case."""
     rows = []
-    cases = [(rid, None) for rid in corpus.ids()] + [("r01", HAND_PICKED)]
-    for rid, gait in cases:
-        spec = corpus.load(rid)
-        robot = corpus.compile(spec)
-        t = time.perf_counter()
-        res = episode.simulate(robot, spec.gait if gait is None else gait, episode.task("walk"))
+    for rid, gait in bench_corpus_walk.cases():
+        _, res, wall = bench_corpus_walk.walk(rid, gait)
         rows.append({"robot": rid, "gait": "hand-picked" if gait is not None else "default",
                      "variant": label, "status": str(res.status.value),
-                     "x_mm": res.terms.get("x_mm"), "score": res.score,
-                     "wall_s": time.perf_counter() - t})
+                     "x_mm": res.terms.get("x_mm"), "score": res.score, "wall_s": wall})
         print(f"  {label:10} {rid} {rows[-1]['gait']:11} x {rows[-1]['x_mm']:8.1f} mm "
               f"{rows[-1]['status']}", flush=True)
     return rows
