@@ -591,7 +591,7 @@ class World:
                              physicsClientId=self._c)
 
     def close(self) -> None:
-        """Disconnect the client (idempotent)."""
+        """Give the client back to the process's pool, emptied (idempotent; see ClientPool)."""
         if self._c >= 0:
             self._lease.open = False
             c, self._c = self._c, -1
