@@ -344,6 +344,10 @@ PROBE_TIMEOUT_S = 30.0
 """A probe unanswered this long is sent again, s."""
 RESTARTING = frozenset({"RESTARTING", "PENDING_CREATION", "DEPENDENCIES_UNREADY"})
 """Actor states in which a call cannot run yet."""
+SETTLE_S = 10.0
+"""How long a feed that has every record still waits for the probe of a lost call, s: its
+worker's death is then recorded with the run that lost it (a generation can end sooner than
+a lost node's actor restarts elsewhere, 1-2 s)."""
 
 
 def _actor_state(actor: Any) -> str | None:
@@ -591,7 +595,9 @@ class EvaluatorPool:
     def serve(self, feed: Feed) -> None:
         """Evaluate what ``feed`` gives until it says it is finished (see :class:`Feed`):
         each job exactly once, dispatched to whichever actor is free, as :meth:`run`
-        describes (a lost call goes back to the feed, behind the others)."""
+        describes (a lost call goes back to the feed, behind the others). With every
+        record in, it still waits, up to :data:`SETTLE_S`, for the probe of a call lost
+        during this call, so that its worker's death is recorded with the run that lost it."""
         done: set[tuple[str, str]] = set()
 
         def finish(k: int | None, job: Job, rec: EvalRecord) -> None:
@@ -608,8 +614,16 @@ class EvaluatorPool:
         def emit(job: Job | None, ev: dict[str, Any]) -> None:
             feed.event(None if job is None else job.tag, ev)
 
-        while not feed.finished():
+        settle_by: float | None = None
+        began = time.monotonic()
+        while True:
             now = time.monotonic()
+            if feed.finished():  # done, unless a lost call's process is not yet known dead
+                if not self._undecided(began):
+                    break
+                settle_by = now + SETTLE_S if settle_by is None else settle_by
+                if now >= settle_by:
+                    break
             for k, s in enumerate(self.slots):
                 if s.down_since is None and s.call is None:
                     job = feed.take()
@@ -641,6 +655,9 @@ class EvaluatorPool:
                     if s.call and s.started is not None
                     and (limit := self._limit(s.call[2])) is not None]
             timeout = max(0.0, min(due) - now) if due else None
+            if settle_by is not None:
+                timeout = max(0.0, min(settle_by - now, timeout if timeout is not None
+                                       else settle_by - now))
             if not waiting:  # every actor waits for its next probe
                 if timeout is None:  # nothing queued, nothing in flight: the feed is done
                     break
@@ -668,6 +685,12 @@ class EvaluatorPool:
                 if s.probe is not None and time.monotonic() - s.probe_sent > PROBE_TIMEOUT_S:
                     s.probe, s.probe_at = None, time.monotonic()
         self._recycle()
+
+    def _undecided(self, since: float) -> bool:
+        """A call was lost (at ``since`` or later) and no probe has told yet whether its
+        actor's process died (a death is recorded, and counted against the request it ran,
+        only then). Older ones are not waited for again: their settling time has passed."""
+        return any(s.down_since is not None and s.down_since >= since for s in self.slots)
 
     def _limit(self, job: Job) -> float | None:
         """The wall time ``job`` may take, s: its own, else the pool's (None: no limit)."""
