@@ -211,7 +211,7 @@ def _hermite(
 ) -> tuple[FloatArray, FloatArray]:
     """Hermite basis form: knots (m,) each, phases ph (k,) in [0, 1] -> (k,) values, slopes.
 
-    :func:`foot_targets` uses the power-basis coefficients of :func:`_plan` instead;
+    :func:`foot_targets` uses the power-basis coefficients of :func:`foot_plan` instead;
     tests compare the two.
     """
     i = np.minimum(np.searchsorted(knot_phase, ph, side="right") - 1, len(knot_phase) - 2)
@@ -228,8 +228,9 @@ def _hermite(
 
 
 @functools.lru_cache(maxsize=256)
-def _plan(gait: Gait) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Per-gait constants of :func:`foot_targets`, computed once (read-only arrays).
+def foot_plan(gait: Gait) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Per-gait constants of :func:`foot_targets`, computed once (read-only arrays); the
+    compiled controller (``legbots_core.sim.legs.feet_kernel``) evaluates the same ones.
 
     Returns:
         knot phases (4,), 1/segment length (3,), power-basis coefficients (3, 4, 2)
@@ -248,16 +249,9 @@ def _plan(gait: Gait) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     return out
 
 
-def foot_plan(gait: Gait) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """The per-gait constants :func:`foot_targets` evaluates (see ``_plan``), for the
-    compiled controller (``legbots_core.sim.legs.feet_kernel``), which evaluates the same
-    polynomials in the same order."""
-    return _plan(gait)
-
-
 def _step_rise(gait: Gait, t_s: float) -> tuple[FloatArray, FloatArray]:
     """(n,) step (units of the step vector) and rise (mm) of every leg at time t."""
-    knot_phase, inv_h, coef, offsets = _plan(gait)
+    knot_phase, inv_h, coef, offsets = foot_plan(gait)
     ph = np.mod(offsets + gait.freq_hz * t_s, 1.0)
     i = np.minimum(np.searchsorted(knot_phase, ph, side="right") - 1, 2)
     u = ((ph - knot_phase[i]) * inv_h[i])[:, None]

@@ -654,10 +654,9 @@ class EvaluatorPool:
             due += [s.started + limit for s in self.slots
                     if s.call and s.started is not None
                     and (limit := self._limit(s.call[2])) is not None]
-            timeout = max(0.0, min(due) - now) if due else None
             if settle_by is not None:
-                timeout = max(0.0, min(settle_by - now, timeout if timeout is not None
-                                       else settle_by - now))
+                due.append(settle_by)
+            timeout = max(0.0, min(due) - now) if due else None
             if not waiting:  # every actor waits for its next probe
                 if timeout is None:  # nothing queued, nothing in flight: the feed is done
                     break

@@ -237,6 +237,7 @@ class Controller:
         self.feet_mm = np.empty((len(robot.legs), 3))
         self.q = np.zeros(len(robot.joints))
         self.rng = np.random.default_rng(seed)
+        self.straight = Steering(gait.dx_mm)  # no steering: the gait's own stride
 
     def targets(self, t_s: float, steering: Steering | None = None) -> Array:
         """(n_joints,) joint targets at time t (warm-started from the last call).
@@ -244,7 +245,7 @@ class Controller:
         The feet are ``foot_targets(gait, rest_mm, t_s, steering)`` and the ``dls`` IK
         is ``legs.ik_batch`` on every group, both compiled (docs/ik.md).
         """
-        s = steering if steering is not None else Steering(self.gait.dx_mm)
+        s = steering if steering is not None else self.straight
         feet = self.feet_mm
         self.feet.at(feet, t_s, s.dx_mm, s.dy_mm, s.dtheta_rad)
         if self.ik == "dls":

@@ -191,7 +191,6 @@ class StepLoop:
         except _steploop.LoopError as e:
             raise StepLoopError(f"the C step loop failed: {e}") from e
 
-
     def _check_open(self) -> None:
         if not self._lease.open:
             raise StepLoopError("the C step loop's world is closed (its client is not connected"
