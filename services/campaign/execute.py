@@ -9,7 +9,7 @@ named after it, as they always were.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import ExitStack
 from typing import Any
 
@@ -28,6 +28,7 @@ from services.campaign.prepare import (
     store_flag,
 )
 from services.campaign.scheduler import PoolShare, RunScheduler
+from services.campaign.warmup import Warmup
 from services.coordinator import Coordinator, Progress
 
 
@@ -54,13 +55,20 @@ def submit_local(runs: Sequence[Run], options: Options, reporter: Reporter,
             raise LegbotsError(f"the runs use {len(stores)} stores ({', '.join(stores)}): "
                                "one pool of workers compiles through one; give the campaign "
                                "one [store] root, or --store")
-        rt = actors.connect(num_cpus=None, dashboard=options.dashboard,
-                            dashboard_port=options.dashboard_port)
+        warmup = Warmup(todo).start()  # the first generations compile while Ray starts
+        try:
+            rt = actors.connect(num_cpus=None, dashboard=options.dashboard,
+                                dashboard_port=options.dashboard_port)
+        except BaseException:
+            warmup.stop()
+            raise
     except KeyboardInterrupt:
         raise StartupInterrupted() from None
     try:
-        done = {o.run_id: o for o in execute(todo, rt, options, reporter)}
+        done = {o.run_id: o for o in execute(todo, rt, options, reporter,
+                                             before_serve=warmup.stop)}
     finally:
+        warmup.stop()
         if rt.embedded:
             actors.shutdown(rt)
     return [done[p.run_id] if isinstance(p, Prepared) else p for p in ready]
@@ -76,10 +84,13 @@ def pool_name(todo: Sequence[Prepared]) -> str:
 
 
 def execute(todo: Sequence[Prepared], rt: actors.Runtime, options: Options,
-            reporter: Reporter) -> list[Outcome]:
+            reporter: Reporter, before_serve: Callable[[], object] | None = None
+            ) -> list[Outcome]:
     """Drive the prepared runs together on the connected Ray, on one pool of workers
     (the most any run asks for, at most the cluster's CPUs), until every run ends or
-    Ctrl-C stops them all at a resumable point."""
+    Ctrl-C stops them all at a resumable point. ``before_serve`` is called once the pool
+    and the coordinators exist, before the first evaluation is dispatched (it stops the
+    :class:`~services.campaign.warmup.Warmup`)."""
     n = max(p.workers for p in todo)
     cpus = actors.cluster_cpus()
     if n > cpus:
@@ -113,7 +124,7 @@ def execute(todo: Sequence[Prepared], rt: actors.Runtime, options: Options,
         watch = stack.enter_context(reporter.watch(
             [(p.run_id, p.experiment.budget.max_evaluations) for p in todo]))
         coords = [_coordinator(pr, pool, lives.get(pr.run_id), watch) for pr in todo]
-        return _drive(todo, coords, pool, lives, reporter)
+        return _drive(todo, coords, pool, lives, reporter, before_serve)
     raise AssertionError("unreachable")  # ExitStack does not swallow exceptions
 
 
@@ -132,13 +143,16 @@ def _coordinator(pr: Prepared, pool: actors.EvaluatorPool, live: streaming.RunSt
 
 
 def _drive(todo: Sequence[Prepared], coords: list[Coordinator], pool: actors.EvaluatorPool,
-           lives: dict[str, streaming.RunStream], reporter: Reporter) -> list[Outcome]:
+           lives: dict[str, streaming.RunStream], reporter: Reporter,
+           before_serve: Callable[[], object] | None = None) -> list[Outcome]:
     """Step the coordinators on the pool; the outcomes (interrupted on Ctrl-C)."""
     scheduler = RunScheduler(coords, streamed=lives, timeouts={
         pr.run_id: pr.experiment.budget.evaluation_timeout_s for pr in todo})
     interrupted = False
     try:
         scheduler.start()
+        if before_serve is not None:
+            before_serve()
         pool.serve(scheduler)
     except KeyboardInterrupt:
         interrupted = True
