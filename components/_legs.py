@@ -61,13 +61,13 @@ def build_motor_leg(name: str, mount: Mount, p: Mapping[str, float]) -> Build:
     a, w, angle = p["SizeA"], p["SizeB"], p["FixationAngle"]
     fixed: list[csg.Node] = []
     if mount == "bottom":
-        pivot = tf.translation((0.0, FAR_END_MM + t, 0.0)) @ rz(90.0 + angle)
+        pivot = tf.mul(tf.translation((0.0, FAR_END_MM + t, 0.0)), rz(90.0 + angle))
         leg = LegProfile(a, w, p["SizeC"], p["SizeBottom"], p["SizeTop"], start_mm=-t)
         fixed.append(end_cap(t))
     elif mount == "bottom_angle":
         y = FAR_END_MM + t + w / 2.0
         reach = HALF_X_MM + t
-        pivot = tf.translation((-reach, y, 0.0)) @ rz(180.0 + angle)
+        pivot = tf.mul(tf.translation((-reach, y, 0.0)), rz(180.0 + angle))
         leg = LegProfile(a - reach, w, p["SizeC"], p["SizeBottom"], p["SizeTop"])
         fixed += [end_cap(t),
                   csg.Box((2 * reach, w, LEG_THICKNESS_MM)).translate((0.0, y, 0.0)),
@@ -75,7 +75,7 @@ def build_motor_leg(name: str, mount: Mount, p: Mapping[str, float]) -> Build:
     else:
         x = HALF_X_MM + w / 2.0
         y0 = -xl320.SHAFT_TO_END_MM + 4.0
-        pivot = tf.translation((x, FAR_END_MM, 0.0)) @ rz(90.0 + angle)
+        pivot = tf.mul(tf.translation((x, FAR_END_MM, 0.0)), rz(90.0 + angle))
         leg = LegProfile(a, w, p["SizeC"], p["SizeBottom"], p["SizeTop"])
         bar = csg.Box((w, FAR_END_MM - y0, LEG_THICKNESS_MM)).translate(
             (x, (FAR_END_MM + y0) / 2.0, 0.0))
@@ -83,6 +83,6 @@ def build_motor_leg(name: str, mount: Mount, p: Mapping[str, float]) -> Build:
         fixed += [bar - holes,
                   csg.Cylinder(w / 2.0, LEG_THICKNESS_MM).translate((x, FAR_END_MM, 0.0))]
     shape = csg.union(*fixed, leg.shape().transform(pivot)) - servo_box()
-    markers = csg.Tip("tip").transform(pivot @ leg.tip())
+    markers = csg.Tip("tip").transform(tf.mul(pivot, leg.tip()))
     return Build(name, dict(p), parts=(Part("leg", csg.union(shape, markers)),),
                  models=xl320.servo_models(None, prefix="servo", anchor="a"))

@@ -72,14 +72,14 @@ def screw_holes(points_mm: Sequence[Sequence[float]], axis: Sequence[float],
     """Screw holes (visual-only) through ``points_mm``, along ``axis``, ``length_mm`` long."""
     z = np.array([0.0, 0.0, 1.0])
     a = np.asarray(axis, dtype=np.float64)
-    a = a / np.linalg.norm(a)
+    a = a / tf.norm(a)
     c = np.cross(z, a)
-    if np.linalg.norm(c) < 1e-12:
+    if tf.norm(c) < 1e-12:
         rot = tf.identity() if a[2] > 0 else tf.rotation_axis_angle((1, 0, 0), 180.0)
     else:
-        angle = math.degrees(math.acos(float(np.clip(z @ a, -1.0, 1.0))))
+        angle = math.degrees(math.acos(float(np.clip(tf.dot(z, a), -1.0, 1.0))))
         rot = tf.rotation_axis_angle(c.tolist(), angle)
-    holes = [csg.Cylinder(SCREW_RADIUS_MM, length_mm).transform(tf.translation(p) @ rot)
+    holes = [csg.Cylinder(SCREW_RADIUS_MM, length_mm).transform(tf.mul(tf.translation(p), rot))
              for p in points_mm]
     return csg.union(*holes).tag(csg.VISUAL_ONLY)
 
@@ -146,7 +146,7 @@ class LegProfile:
                      self.length_mm - r - 1.0)
         knee = np.array([knee_x, 0.0])
         seg = tip - knee
-        seg_len = float(np.linalg.norm(seg))
+        seg_len = tf.norm(seg)
         d = seg / seg_len
         centre = tip - r * d
         pieces: list[csg.Node] = [csg.Sphere(r).translate((centre[0], centre[1], 0.0))]
@@ -155,12 +155,12 @@ class LegProfile:
             pieces.append(csg.Box((beam, self.width_mm, LEG_THICKNESS_MM)).translate(
                 (self.start_mm + beam / 2.0, 0.0, 0.0)))
         # Foot segment: from the knee to the ball centre, with a round joint at the knee.
-        foot_len = float(np.linalg.norm(centre - knee))
+        foot_len = tf.norm(centre - knee)
         if foot_len > 0.5:
             mid = (knee + centre) / 2.0
             ang = math.degrees(math.atan2(d[1], d[0]))
             pieces.append(csg.Box((foot_len, self.foot_width_mm, LEG_THICKNESS_MM))
-                          .transform(tf.translation((mid[0], mid[1], 0.0)) @ rz(ang)))
+                          .transform(tf.mul(tf.translation((mid[0], mid[1], 0.0)), rz(ang))))
         pieces.append(csg.Cylinder(min(self.width_mm, self.foot_width_mm) / 2.0,
                                    LEG_THICKNESS_MM).translate((knee[0], 0.0, 0.0)))
         return csg.union(*pieces)
@@ -168,7 +168,7 @@ class LegProfile:
 
 def polar(radius_mm: float, azimuth_deg: float) -> tf.Matrix:
     """Rz(azimuth) · T(radius, 0, 0): a frame on a circle, X pointing radially out."""
-    return rz(azimuth_deg) @ tf.translation((radius_mm, 0.0, 0.0))
+    return tf.mul(rz(azimuth_deg), tf.translation((radius_mm, 0.0, 0.0)))
 
 
 def leg_azimuths(legs: int) -> list[float]:
@@ -201,7 +201,7 @@ def servo_points(poses: Sequence[tf.Matrix], points_mm: Sequence[Sequence[float]
     out = []
     for m in poses:
         for p in points_mm:
-            q = m @ np.array([p[0], p[1], p[2], 1.0])
+            q = tf.mul(m, np.array([p[0], p[1], p[2], 1.0]))
             out.append((float(q[0]), float(q[1]), float(q[2])))
     return out
 

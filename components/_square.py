@@ -59,9 +59,10 @@ def servo_poses(width_mm: float, spacing_mm: float, legs: int, side: bool) -> li
     spacing = max(spacing_mm, MIN_SPACING_MM[side])
     half = spacing * (n - 1) / 2.0
     turn = frame((0, 0, -1), (0, 1, 0)) if side else tf.identity()
-    left = [tf.translation((half - i * spacing, width_mm / 2.0, 0.0)) @ turn for i in range(n)]
-    right = [tf.translation((-half + i * spacing, -width_mm / 2.0, 0.0)) @ rz(180.0) @ turn
-             for i in range(n)]
+    left = [tf.mul(tf.translation((half - i * spacing, width_mm / 2.0, 0.0)), turn)
+            for i in range(n)]
+    right = [tf.mul(tf.mul(tf.translation((-half + i * spacing, -width_mm / 2.0, 0.0)), rz(180.0)),
+                    turn) for i in range(n)]
     return left + right
 
 

@@ -39,10 +39,11 @@ def _build(p: Mapping[str, float]) -> Build:
     h, r, t, angle = p["Height"], p["Radius"], p["Thickness"], p["Angle"]
     fork = u_fork(h, r, t)
     # Outer horn fixation on the base: a cheek whose axis is +X, turned by Angle.
-    to_b_face = tf.translation((h + t, 0.0, 0.0)) @ tf.rotation_axis_angle((1, 0, 0), angle)
+    to_b_face = tf.mul(tf.translation((h + t, 0.0, 0.0)), tf.rotation_axis_angle((1, 0, 0), angle))
     outer = horn_cheek(r, t).rotate((0.0, 90.0, 0.0)).translate((t / 2.0, 0.0, 0.0))
     # Anchor b: where the child servo's frame origin lands, its horn side (+Z) facing the base.
-    b_pose = to_b_face @ tf.translation((HORN_FACE_MM + t, 0.0, 0.0)) @ tf.rotation_xyz((0, -90, 0))
+    b_pose = tf.mul(tf.mul(to_b_face, tf.translation((HORN_FACE_MM + t, 0.0, 0.0))),
+                    tf.rotation_xyz((0, -90, 0)))
     shape = csg.union(
         fork,
         outer.transform(to_b_face),

@@ -33,13 +33,13 @@ def servo_poses(size_mm: float, legs: int) -> list[tf.Matrix]:
     """Servo frames in the body frame, leg 1 first (shaft +Z, body pointing to the centre)."""
     inner = max(size_mm, ring_radius(legs, xl320.BODY_MM[0] / 2.0))
     r = inner + FAR_END_MM
-    return [polar(r, a) @ rz(90.0) for a in leg_azimuths(legs)]
+    return [tf.mul(polar(r, a), rz(90.0)) for a in leg_azimuths(legs)]
 
 
 def _build(p: Mapping[str, float]) -> Build:
     size, legs = p["Size"], int(p["Legs"])
     poses = servo_poses(size, legs)
-    r = float(poses[0][:3, 3] @ poses[0][:3, 3]) ** 0.5
+    r = tf.norm(poses[0][:3, 3])
     inner = r - FAR_END_MM
     holes = servo_points(poses, [(x, FAR_END_MM - 4.0, 0.0) for x in (-8.0, 8.0)])
     return star_body("body", p, poses, holes, min(inner + 4.0, 30.0), leg_azimuths(legs),

@@ -26,13 +26,13 @@ SPACER_MAX_MM = 20.0
 def anchor_poses(size_mm: float, legs: int) -> list[tf.Matrix]:
     """Female anchor frames, leg 1 first (Z up, Y radially outwards)."""
     r = max(size_mm, xl320.SHAFT_TO_END_MM + ring_radius(legs, xl320.BODY_MM[0] / 2.0))
-    return [polar(r, a) @ rz(-90.0) for a in leg_azimuths(legs)]
+    return [tf.mul(polar(r, a), rz(-90.0)) for a in leg_azimuths(legs)]
 
 
 def _build(p: Mapping[str, float]) -> Build:
     size, legs, t = p["Size"], int(p["Legs"]), p["Thickness"]
     poses = anchor_poses(size, legs)
-    r = float(poses[0][:3, 3] @ poses[0][:3, 3]) ** 0.5
+    r = tf.norm(poses[0][:3, 3])
     hub = r - xl320.HORN_RADIUS_MM - 1.0  # clear of the horns and the servo ends
     zc = xl320.HORN_FACE_MM + t / 2.0
     plates = []

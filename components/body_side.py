@@ -38,13 +38,13 @@ def servo_poses(size_mm: float, legs: int) -> list[tf.Matrix]:
                 CLAMP_HALF_SPAN_MM / math.sin(math.pi / legs) - FAR_END_MM)
     r = inner + FAR_END_MM
     side = frame((0, 0, -1), (-1, 0, 0))
-    return [polar(r, a) @ side for a in leg_azimuths(legs)]
+    return [tf.mul(polar(r, a), side) for a in leg_azimuths(legs)]
 
 
 def _build(p: Mapping[str, float]) -> Build:
     size, legs = p["Size"], int(p["Legs"])
     poses = servo_poses(size, legs)
-    r = float(poses[0][:3, 3] @ poses[0][:3, 3]) ** 0.5
+    r = tf.norm(poses[0][:3, 3])
     inner = r - FAR_END_MM
     holes = servo_points(poses, [(0.0, y, 0.0) for y in (-5.0, FAR_END_MM - 4.0)])
     return star_body("body_side", p, poses, holes, min(inner + 4.0, 30.0), leg_azimuths(legs),

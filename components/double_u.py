@@ -23,10 +23,10 @@ from legbots_core.geometry import transforms as tf
 def _build(p: Mapping[str, float]) -> Build:
     h, r, t, angle = p["Height"], p["Radius"], p["Thickness"], p["Angle"]
     arm = h / 2.0 - t / 2.0  # both base plates coincide at x = h/2
-    b_pose = tf.translation((h, 0.0, 0.0)) @ tf.rotation_axis_angle((1, 0, 0), angle)
+    b_pose = tf.mul(tf.translation((h, 0.0, 0.0)), tf.rotation_axis_angle((1, 0, 0), angle))
     shape = csg.union(
         u_clamp(arm, r, t),
-        u_clamp(arm, r, t).transform(b_pose @ rz(180.0)),
+        u_clamp(arm, r, t).transform(tf.mul(b_pose, rz(180.0))),
         csg.Anchor("a", "female", CONNECTOR),
         csg.Anchor("b", "female", CONNECTOR).transform(b_pose),
     )

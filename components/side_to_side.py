@@ -35,7 +35,7 @@ def _build(p: Mapping[str, float]) -> Build:
         holes = screw_holes([(x, y, z) for y in hole_y for z in (-6.0, 6.0)], (1, 0, 0),
                             t + 2.0)
         parts.append(Part(name, plate - holes))
-    b_pose = tf.translation((0.0, size, 0.0)) @ rz(180.0)
+    b_pose = tf.mul(tf.translation((0.0, size, 0.0)), rz(180.0))
     models = (*xl320.servo_models(None, prefix="servo_a", anchor="a"),
               *xl320.servo_models(b_pose, prefix="servo_b", anchor="b"))
     return Build("side_to_side", dict(p), parts=tuple(parts), models=models)

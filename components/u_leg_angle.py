@@ -30,7 +30,7 @@ def _build(p: Mapping[str, float]) -> Build:
     px = h + t + BLOCK_MM / 2.0
     block = csg.Box((BLOCK_MM + t, 2 * RADIUS_MM, 2 * (HORN_FACE_MM + t))).translate(
         (px - t / 2.0, 0.0, 0.0))
-    pivot = tf.translation((px, 0.0, 0.0)) @ rz(angle)
+    pivot = tf.mul(tf.translation((px, 0.0, 0.0)), rz(angle))
     leg = LegProfile(p["SizeA"], w, p["SizeC"], FOOT_MM)
     hinge = csg.Cylinder(w / 2.0, LEG_THICKNESS_MM).translate((px, 0.0, 0.0))
     # The clamped servo's box is cut out so that no Angle or width makes the leg reach it.
@@ -38,7 +38,7 @@ def _build(p: Mapping[str, float]) -> Build:
     shape = csg.union(
         body - servo_box(),
         csg.Anchor("a", "female", CONNECTOR),
-        csg.Tip("tip").transform(pivot @ leg.tip()),
+        csg.Tip("tip").transform(tf.mul(pivot, leg.tip())),
     )
     return Build("u_leg_angle", dict(p), parts=(Part("leg", shape),))
 

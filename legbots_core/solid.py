@@ -138,7 +138,7 @@ def _split_model(solid: Model) -> tuple[Solid, Matrix | None]:
     placement = np.eye(4)
     shape = solid.shape
     while isinstance(shape, csg.Transform) and tf.is_rigid(shape.m):
-        placement = placement @ shape.m
+        placement = tf.mul(placement, shape.m)
         shape = shape.child
     if shape is solid.shape:
         return solid, None

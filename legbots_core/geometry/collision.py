@@ -49,7 +49,8 @@ class CollisionShape:
 
     def moved(self, matrix: tf.Matrix) -> CollisionShape:
         """This shape under the rigid ``matrix`` (mm)."""
-        return CollisionShape(self.kind, self.size_mm, tuple((matrix @ self.matrix).reshape(16)))
+        return CollisionShape(self.kind, self.size_mm,
+                              tuple(tf.mul(matrix, self.matrix).reshape(16)))
 
     def as_csg(self) -> csg.Node:
         """The shape as a CSG node (for meshing and checks)."""
@@ -120,7 +121,7 @@ def collision_shapes(node: csg.Node,
             if not (n.tags & DROPPED_TAGS):
                 stack.append((n.child, m))
         elif isinstance(n, csg.Transform):
-            stack.append((n.child, m @ n.m))
+            stack.append((n.child, tf.mul(m, n.m)))
         elif isinstance(n, csg.Union):
             stack.extend((c, m) for c in reversed(n.children))
         elif isinstance(n, csg.Difference):

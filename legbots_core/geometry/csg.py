@@ -257,7 +257,7 @@ def walk(node: Node, matrix: tf.Matrix | None = None,
         n, mm, tg = stack.pop()
         yield n, mm, tg
         if isinstance(n, Transform):
-            stack.append((n.child, mm @ n.m, tg))
+            stack.append((n.child, tf.mul(mm, n.m), tg))
         elif isinstance(n, Union | Intersection):
             stack.extend((c, mm, tg) for c in reversed(n.children))
         elif isinstance(n, Difference):

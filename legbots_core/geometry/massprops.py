@@ -12,6 +12,7 @@ axes of the frame the geometry was described in.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -19,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from legbots_core.errors import GeometryError
+from legbots_core.geometry import transforms as tf
 from legbots_core.geometry.voxel import ColumnMoments, VoxelGrid
 
 MM = 1e-3
@@ -68,8 +70,9 @@ class MassProperties:
         return np.array(self.inertia_kgm2)
 
     def principal(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Principal moments (3,) ascending, kg·m², and axes (3, 3) as columns, det +1."""
-        moments, axes = np.linalg.eigh(self.inertia)
+        """Principal moments (3,) ascending, kg·m², and axes (3, 3) as columns, det +1
+        (:func:`eigh3`: the same bits on every CPU, where LAPACK's are its BLAS kernel's)."""
+        moments, axes = eigh3(self.inertia)
         if np.linalg.det(axes) < 0:
             axes[:, 2] = -axes[:, 2]
         return moments, axes
@@ -77,14 +80,15 @@ class MassProperties:
     def inertia_about(self, point_m: Sequence[float] | NDArray[np.float64]) -> NDArray[np.float64]:
         """Inertia about ``point_m`` (parallel-axis theorem), kg·m²."""
         d = self.com - np.asarray(point_m, dtype=np.float64)
-        return self.inertia + self.mass_kg * (float(d @ d) * np.eye(3) - np.outer(d, d))
+        return self.inertia + self.mass_kg * (tf.dot(d, d) * np.eye(3) - np.outer(d, d))
 
     def transformed(self, matrix: NDArray[np.float64]) -> MassProperties:
         """These properties after a rigid motion ``matrix`` (4×4, translation in **m**)."""
         r, t = matrix[:3, :3], matrix[:3, 3]
         if not np.allclose(r.T @ r, np.eye(3), atol=1e-9):
             raise GeometryError("mass properties move only under rigid transforms")
-        return MassProperties.make(self.mass_kg, r @ self.com + t, r @ self.inertia @ r.T,
+        return MassProperties.make(self.mass_kg, tf.mul(r, self.com) + t,
+                                   tf.mul(tf.mul(r, self.inertia), r.T),
                                    self.volume_m3)
 
     def is_physical(self, rel_tol: float = 1e-9) -> bool:
@@ -96,6 +100,57 @@ class MassProperties:
             return False
         scale = rel_tol * float(m.sum())
         return bool(m[0] + m[1] >= m[2] - scale)
+
+
+def eigh3(m: NDArray[np.float64], max_sweeps: int = 50
+          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Eigenvalues (3,) ascending and unit eigenvectors (3, 3) as columns of a symmetric
+    3×3, by cyclic Jacobi rotations in plain floats (Press et al., Numerical Recipes,
+    §11.1), so that they have the same bits on every CPU: ``np.linalg.eigh`` runs LAPACK
+    on the BLAS kernel OpenBLAS picks by the CPU, and a link's principal frame (what the
+    URDF and the World give Bullet) differed in its last bits between two x86-64 CPUs.
+
+    Each rotation zeroes one off-diagonal element; an element too small to change the
+    diagonal beside it is set to zero, and the sweeps end when all three are zero.
+    """
+    a = [[float(m[i][j]) for j in range(3)] for i in range(3)]
+    v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    for sweep in range(max_sweeps):
+        if a[0][1] == 0.0 and a[0][2] == 0.0 and a[1][2] == 0.0:
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            apq = a[p][q]
+            if apq == 0.0:
+                continue
+            g = 100.0 * abs(apq)
+            if sweep > 3 and abs(a[p][p]) + g == abs(a[p][p]) \
+                    and abs(a[q][q]) + g == abs(a[q][q]):
+                a[p][q] = a[q][p] = 0.0
+                continue
+            h = a[q][q] - a[p][p]
+            if abs(h) + g == abs(h):
+                t = apq / h
+            else:
+                theta = 0.5 * h / apq
+                t = 1.0 / (abs(theta) + math.sqrt(1.0 + theta * theta))
+                if theta < 0.0:
+                    t = -t
+            c = 1.0 / math.sqrt(1.0 + t * t)
+            s = t * c
+            for k in range(3):  # columns p, q of A J, then rows p, q of Jᵀ (A J)
+                akp, akq = a[k][p], a[k][q]
+                a[k][p], a[k][q] = c * akp - s * akq, s * akp + c * akq
+            for k in range(3):
+                apk, aqk = a[p][k], a[q][k]
+                a[p][k], a[q][k] = c * apk - s * aqk, s * apk + c * aqk
+            a[p][q] = a[q][p] = 0.0
+            for k in range(3):
+                vkp, vkq = v[k][p], v[k][q]
+                v[k][p], v[k][q] = c * vkp - s * vkq, s * vkp + c * vkq
+    order = sorted(range(3), key=lambda i: a[i][i])
+    values = np.array([a[i][i] for i in order])
+    vectors = np.array([[v[k][i] for i in order] for k in range(3)])
+    return values, vectors
 
 
 def combine(bodies: Sequence[MassProperties]) -> MassProperties:
@@ -151,13 +206,13 @@ def from_voxels(grid: VoxelGrid, *, density_kg_m3: float | None = None,
     cxz = occ.sum(axis=1, dtype=np.int64)
     cyz = occ.sum(axis=0, dtype=np.int64)
     cx, cy, cz = cxy.sum(axis=1), cxy.sum(axis=0), cxz.sum(axis=0)
-    mean = np.array([cx @ x, cy @ y, cz @ z]) / n
+    mean = np.array([tf.dot(cx, x), tf.dot(cy, y), tf.dot(cz, z)]) / n
     # Central second moments, computed on coordinates relative to the mean.
     xr, yr, zr = x - mean[0], y - mean[1], z - mean[2]
-    sxx, syy, szz = (cx @ xr**2) / n, (cy @ yr**2) / n, (cz @ zr**2) / n
-    sxy = (xr @ cxy @ yr) / n
-    sxz = (xr @ cxz @ zr) / n
-    syz = (yr @ cyz @ zr) / n
+    sxx, syy, szz = tf.dot(cx, xr**2) / n, tf.dot(cy, yr**2) / n, tf.dot(cz, zr**2) / n
+    sxy = tf.dot(np.outer(xr, yr).ravel(), cxy.ravel()) / n
+    sxz = tf.dot(np.outer(xr, zr).ravel(), cxz.ravel()) / n
+    syz = tf.dot(np.outer(yr, zr).ravel(), cyz.ravel()) / n
     own = p_m**2 / 6.0  # a cube's own inertia per unit mass about each axis
     inertia = mass * np.array([
         [syy + szz + own, -sxy, -sxz],

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from legbots_core.errors import GeometryError
 from legbots_core.geometry import csg
+from legbots_core.geometry import transforms as tf
 
 
 @dataclass(frozen=True)
@@ -69,7 +70,7 @@ class Mesh:
 
     def transformed(self, matrix: NDArray[np.float64]) -> Mesh:
         """This mesh under the affine 4×4 ``matrix`` (winding flipped for reflections)."""
-        v = self.vertices @ matrix[:3, :3].T + matrix[:3, 3]
+        v = tf.mul(self.vertices, matrix[:3, :3].T) + matrix[:3, 3]
         f = self.faces if np.linalg.det(matrix[:3, :3]) > 0 else self.faces[:, ::-1].copy()
         return Mesh(v, f)
 

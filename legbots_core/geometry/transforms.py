@@ -3,6 +3,10 @@
 All functions return fresh float64 arrays of shape (4, 4). Rotations follow the
 right-hand rule; `rotation_xyz` applies X first, then Y, then Z (extrinsic),
 the OpenSCAD ``rotate([x, y, z])`` convention used by the paper's components.
+
+Products go through :func:`mul` and :func:`dot`, not numpy's ``@``: what the compiler
+stores must have the same bits on every CPU (docs/sim-speed.md, The same bits on every
+CPU).
 """
 
 from __future__ import annotations
@@ -13,6 +17,54 @@ import numpy as np
 from numpy.typing import NDArray
 
 Matrix = NDArray[np.float64]
+
+
+def mul(a: NDArray[np.float64] | Sequence[float], b: NDArray[np.float64] | Sequence[float]
+        ) -> Matrix:
+    """``a @ b`` with the same bits on every CPU, for the small products of geometry.
+
+    numpy hands a float64 ``@`` to BLAS, whose kernel OpenBLAS picks by the CPU at run
+    time (fused multiply-adds or not, another order of the sum): compiled placements,
+    meshes and mass properties differed in their last bits between two x86-64 CPUs, so a
+    store shared by a cluster held whichever node compiled a robot first, and a run's
+    scores depended on it. Here every product is rounded by itself and the sum over the
+    inner index runs in index order, in numpy's element-wise operations (which never fuse).
+
+    Args:
+        a: (..., m, n) or (n,).
+        b: (n, p) or (n,).
+
+    Returns:
+        (..., m, p), (..., m), (p,) or a 0-d array, as ``a @ b``.
+    """
+    a_ = np.asarray(a, dtype=np.float64)
+    b_ = np.asarray(b, dtype=np.float64)
+    a2 = a_[None, :] if a_.ndim == 1 else a_
+    b2 = b_[:, None] if b_.ndim == 1 else b_
+    n = a2.shape[-1]
+    if b2.ndim != 2 or b2.shape[0] != n:
+        raise ValueError(f"cannot multiply shapes {a_.shape} and {b_.shape}")
+    out: Matrix = a2[..., :, 0:1] * b2[0]
+    for k in range(1, n):
+        out = out + a2[..., :, k:k + 1] * b2[k]
+    if b_.ndim == 1:
+        out = out[..., 0]
+    if a_.ndim == 1:
+        out = out[0]
+    return out
+
+
+def dot(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+    """Σ a·b over two long vectors with the same bits on every CPU (see :func:`mul`): the
+    products rounded one by one, summed in numpy's pairwise order."""
+    return float(np.add.reduce(np.asarray(a, dtype=np.float64) * b))
+
+
+def norm(v: NDArray[np.float64] | Sequence[float]) -> float:
+    """The Euclidean length of a vector, as :func:`dot` sums (``np.linalg.norm`` of a
+    vector is a BLAS dot product)."""
+    a = np.asarray(v, dtype=np.float64)
+    return float(np.sqrt(dot(a, a)))
 
 
 def identity() -> Matrix:
@@ -30,7 +82,7 @@ def translation(offset_mm: Sequence[float]) -> Matrix:
 def rotation_axis_angle(axis: Sequence[float], angle_deg: float) -> Matrix:
     """Rotation of ``angle_deg`` about ``axis`` (any non-zero 3-vector), Rodrigues' formula."""
     a = np.asarray(axis, dtype=np.float64)
-    n = float(np.linalg.norm(a))
+    n = norm(a)
     if n == 0.0:
         raise ValueError("rotation axis must be non-zero")
     x, y, z = a / n
@@ -38,18 +90,15 @@ def rotation_axis_angle(axis: Sequence[float], angle_deg: float) -> Matrix:
     c, s = np.cos(t), np.sin(t)
     k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     m = np.eye(4)
-    m[:3, :3] = np.eye(3) + s * k + (1.0 - c) * (k @ k)
+    m[:3, :3] = np.eye(3) + s * k + (1.0 - c) * mul(k, k)
     return m
 
 
 def rotation_xyz(angles_deg: Sequence[float]) -> Matrix:
     """Rotation about X, then Y, then Z (extrinsic, degrees), as OpenSCAD ``rotate([x,y,z])``."""
     ax, ay, az = (float(v) for v in angles_deg)
-    return (
-        rotation_axis_angle((0, 0, 1), az)
-        @ rotation_axis_angle((0, 1, 0), ay)
-        @ rotation_axis_angle((1, 0, 0), ax)
-    )
+    return mul(mul(rotation_axis_angle((0, 0, 1), az), rotation_axis_angle((0, 1, 0), ay)),
+               rotation_axis_angle((1, 0, 0), ax))
 
 
 def scaling(factors: Sequence[float]) -> Matrix:
@@ -85,5 +134,5 @@ def invert_rigid(m: Matrix) -> Matrix:
     out = np.eye(4)
     r = m[:3, :3]
     out[:3, :3] = r.T
-    out[:3, 3] = -r.T @ m[:3, 3]
+    out[:3, 3] = -mul(r.T, m[:3, 3])
     return out

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from legbots_core.errors import GeometryError
+from legbots_core.geometry import transforms as tf
 from legbots_core.geometry.mesh import Mesh
 
 try:  # the caster in C (setup.py); the numpy caster below is its oracle and fallback
@@ -346,13 +347,13 @@ def column_moments(mesh: Mesh, pitch_mm: float = 1.0, samples: int = 8) -> Colum
     m1 = h.sign * h.z**2 / 2.0
     m2 = h.sign * h.z**3 / 3.0
     vol = area * float(m0.sum())
-    first = area * np.array([h.x @ m0, h.y @ m0, m1.sum()])
-    sxx = area * float((h.x**2) @ m0)
-    syy = area * float((h.y**2) @ m0)
+    first = area * np.array([tf.dot(h.x, m0), tf.dot(h.y, m0), m1.sum()])
+    sxx = area * tf.dot(h.x**2, m0)
+    syy = area * tf.dot(h.y**2, m0)
     szz = area * float(m2.sum())
-    sxy = area * float((h.x * h.y) @ m0)
-    sxz = area * float(h.x @ m1)
-    syz = area * float(h.y @ m1)
+    sxy = area * tf.dot(h.x * h.y, m0)
+    sxz = area * tf.dot(h.x, m1)
+    syz = area * tf.dot(h.y, m1)
     second = ((sxx, sxy, sxz), (sxy, syy, syz), (sxz, syz, szz))
     cols = 0
     if len(h.i):  # distinct columns hit: a mark per column (the count np.unique gives)

@@ -85,7 +85,7 @@ class Placement:
 
     def component_world(self, node_id: str) -> Matrix:
         """The component frame of ``node_id`` in the base frame at zero pose (mm)."""
-        return self.link_world[node_id] @ self.component_in_link[node_id]
+        return tf.mul(self.link_world[node_id], self.component_in_link[node_id])
 
 
 def _anchor_frame(build: Build, name: str) -> Matrix:
@@ -161,9 +161,9 @@ def place(spec: RobotSpec, registry: Registry, values: Mapping[str, float]) -> P
         a_p = _anchor_frame(builds[node.parent], node.parent_anchor)
         a_c = _anchor_frame(b, node.anchor)
         turn = math.radians(node.zero_deg + node.offset_deg)
-        origin[node.id] = cil[node.parent] @ a_p @ _rz(turn)
+        origin[node.id] = tf.mul(tf.mul(cil[node.parent], a_p), _rz(turn))
         cil[node.id] = tf.invert_rigid(a_c)
-        world[node.id] = world[node.parent] @ origin[node.id]
+        world[node.id] = tf.mul(world[node.parent], origin[node.id])
     return Placement(builds, cil, world, origin)
 
 
@@ -257,9 +257,9 @@ def compile_robot(spec: RobotSpec, registry: Registry,
                 meshes[key] = compiled[key].mesh
             cs = compiled[key]
             owner = node.id if solid.follows is None else _owner(spec, node.id, solid.follows)
-            pose = tf.invert_rigid(pl.link_world[owner]) @ pl.component_world(node.id)
+            pose = tf.mul(tf.invert_rigid(pl.link_world[owner]), pl.component_world(node.id))
             if placement is not None:
-                pose = pose @ placement
+                pose = tf.mul(pose, placement)
             sku = getattr(solid, "sku", "")
             vis = Visual(key, pose16(pose), cs.kind, f"{b.component}/{solid.name}", sku,
                          cs.mass.mass_kg)
@@ -278,7 +278,7 @@ def compile_robot(spec: RobotSpec, registry: Registry,
         links.append(Link(node.id, b.component, dict(b.params), pose16(cil), mass, shapes,
                           tuple(v for v, _ in items)))
         for t in _markers_of(b)[1]:
-            p = cil[:3, :3] @ t.position_mm + cil[:3, 3]
+            p = tf.mul(cil[:3, :3], t.position_mm) + cil[:3, 3]
             tips.append(Tip(i, (float(p[0]), float(p[1]), float(p[2]))))
     index = {n.id: i for i, n in enumerate(spec.nodes)}
     joints = tuple(

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from legbots_core.geometry import transforms as tf
 from legbots_core.geometry.collision import CollisionShape
 from legbots_core.geometry.massprops import MassProperties
 from legbots_core.geometry.mesh import Mesh
@@ -193,11 +194,11 @@ class CompiledRobot:
         for k, j in enumerate(self.joints):
             c, s = np.cos(qs[k]), np.sin(qs[k])
             rz = np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-            poses.append(poses[j.parent] @ matrix(j.origin_mm) @ rz)
+            poses.append(tf.mul(tf.mul(poses[j.parent], matrix(j.origin_mm)), rz))
         return poses
 
     def tip_positions(self, q: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """(n_tips, 3) tip positions in the base frame (mm) at joint positions ``q``."""
         poses = self.link_poses(q)
-        return np.array([poses[t.link][:3, :3] @ np.array(t.position_mm) + poses[t.link][:3, 3]
-                         for t in self.tips]).reshape(-1, 3)
+        return np.array([tf.mul(poses[t.link][:3, :3], np.array(t.position_mm))
+                         + poses[t.link][:3, 3] for t in self.tips]).reshape(-1, 3)

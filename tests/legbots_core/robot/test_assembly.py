@@ -122,9 +122,13 @@ def test_identical_solids_are_compiled_once(toy_spec):
                              "toy_foot/bar"]
     servos = {v.mesh for link in robot.links for v in link.visuals
               if v.kind == "model" and not v.name.endswith("_horns")}
-    placed = [v for link in robot.links for v in link.visuals if v.mesh in servos]
+    placed = [(link.name, v.pose_mm) for link in robot.links for v in link.visuals
+              if v.mesh in servos]
     assert len(servos) == 1 and len(placed) == 8
-    assert len({v.pose_mm for v in placed}) == 8  # one mesh, eight placements
+    # one mesh, eight placements: four on the body, one in each foot's own frame (the
+    # same pose in each, exactly: the compiler's products add no rounding noise to it)
+    assert len(set(placed)) == 8
+    assert len({pose for name, pose in placed if name == "body"}) == 4
 
 
 def test_collision_shapes_are_in_the_link_frame(toy_robot):

@@ -1,0 +1,80 @@
+"""The products and the eigen-decomposition of the compiler (transforms.mul, transforms.dot,
+massprops.eigh3): numpy's ``@`` and ``eigh`` to within rounding, and a fixed order of
+operations, which is what makes them CPU-independent (tests/components/test_cpu.py runs
+the compiler on several BLAS kernels)."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from legbots_core.geometry import transforms as tf
+from legbots_core.geometry.massprops import eigh3
+
+finite = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+
+
+def sequential(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a @ b in plain Python floats, each sum from the first inner index on."""
+    out = np.empty((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            s = a[i, 0] * b[0, j]
+            for k in range(1, a.shape[1]):
+                s = s + a[i, k] * b[k, j]
+            out[i, j] = s
+    return out
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 5), st.integers(1, 4), st.integers(1, 5), st.data())
+def test_mul_is_the_sequential_sum_bit_for_bit_and_numpys_product(m, n, p, data):
+    a = data.draw(arrays(np.float64, (m, n), elements=finite))
+    b = data.draw(arrays(np.float64, (n, p), elements=finite))
+    got = tf.mul(a, b)
+    assert got.shape == (a @ b).shape
+    assert np.array_equal(got, sequential(a, b))
+    assert np.allclose(got, a @ b, rtol=1e-12, atol=1e-9)
+
+
+def test_mul_takes_the_shapes_of_at():
+    rng = np.random.default_rng(1)
+    m, v, pts = rng.random((4, 4)), rng.random(4), rng.random((7, 3))
+    assert tf.mul(m, v).shape == (4,)
+    assert tf.mul(v, m).shape == (4,)
+    assert np.ndim(tf.mul(v, v)) == 0
+    assert tf.mul(pts, m[:3, :3].T).shape == (7, 3)
+    assert np.allclose(tf.mul(v, m), v @ m, rtol=1e-14)
+    assert np.isclose(float(tf.mul(v, v)), v @ v, rtol=1e-14)
+
+
+def test_dot_and_norm_agree_with_numpy():
+    rng = np.random.default_rng(2)
+    a, b = rng.standard_normal(10_001), rng.standard_normal(10_001)
+    assert np.isclose(tf.dot(a, b), a @ b, rtol=1e-12)
+    assert np.isclose(tf.norm(a), np.linalg.norm(a), rtol=1e-14)
+    assert tf.dot(a, b) == float(np.add.reduce(a * b))
+
+
+symmetric = arrays(np.float64, (3, 3), elements=st.floats(-1.0, 1.0, allow_nan=False)).map(
+    lambda a: a + a.T)
+
+
+@settings(max_examples=300, deadline=None)
+@given(symmetric, st.sampled_from([1.0, 1e-6, 1e-9]))
+def test_eigh3_decomposes_a_symmetric_matrix_as_eigh_does(a, scale):
+    a = a * scale  # inertia tensors of the corpus are 1e-9 to 1e-4 kg m^2
+    w, v = eigh3(a)
+    big = max(float(np.abs(a).max()), 1e-300)
+    assert np.all(np.diff(w) >= 0)
+    assert np.allclose(v.T @ v, np.eye(3), atol=1e-13)
+    assert np.allclose(v @ np.diag(w) @ v.T, a, atol=1e-13 * big)
+    assert np.allclose(w, np.linalg.eigvalsh(a), atol=1e-13 * big)
+
+
+def test_eigh3_of_a_diagonal_matrix_is_its_diagonal_sorted_exactly():
+    w, v = eigh3(np.diag([3.0, 1.0, 2.0]))
+    assert w.tolist() == [1.0, 2.0, 3.0]
+    assert np.array_equal(np.abs(v), np.eye(3)[:, [1, 2, 0]])
