@@ -14,6 +14,12 @@ durations that schedule alone has a makespan (``schedule_bound_s``); its
 efficiency is the best any pool could reach on these requests, and
 ``pool_vs_schedule`` = schedule bound / pool time is what the service itself
 achieves against it.
+
+End to end (issue [sim-speed]): the quick start as ``legbots submit`` runs it, its
+evaluations per second per core against the sum of their simulation time, and where the
+rest of the workers' capacity went (:func:`timeline.timeline`); then two quick starts
+(seeds 1 and 2) as one campaign on the same 2 workers, where neither run's generation end
+idles a worker while the other run has work.
 """
 
 from __future__ import annotations
@@ -59,6 +65,8 @@ max_evaluations = 200
 N = 10
 QUICKSTART = Path(__file__).parents[2] / "experiments" / "quickstart.toml"
 E2E_WORKERS = 2
+CAMPAIGN_SEEDS = (1, 2)
+"""The campaign case: the quick start with two seeds at once, on the same 2 workers."""
 
 
 def requests(problem: Problem, n: int) -> list[EvalRequest]:
@@ -103,11 +111,23 @@ class InstantPool:
         pass
 
 
-def end_to_end(store: Path, dashboard: bool = False) -> dict[str, Any]:
+def quickstart_runs(seeds: tuple[int, ...]) -> list[Any]:
+    """The quick start's run with each experiment seed of ``seeds`` (one run each)."""
+    text = QUICKSTART.read_text()
+    assert "\nseed = 1\n" in text
+    return [parse_runs(text.replace("\nseed = 1\n", f"\nseed = {s}\n"), str(QUICKSTART))[0]
+            for s in seeds]
+
+
+def end_to_end(store: Path, dashboard: bool = False, seeds: tuple[int, ...] = (1,)
+               ) -> dict[str, Any]:
     """The quick start through the service: wall, throughput, the time it spent off the
     simulation, the timeline split of the worker capacity (:func:`timeline.timeline`) and
-    the CPU of every process of the run by role (:class:`timeline.CpuSampler`)."""
-    (run,) = parse_runs(QUICKSTART.read_text(), str(QUICKSTART))
+    the CPU of every process of the run by role (:class:`timeline.CpuSampler`). Several
+    ``seeds``: that many quick starts as one campaign, sharing the 2 workers (what
+    ``legbots submit`` does with a campaign file), where one run's generation end is not
+    the workers' barrier."""
+    runs = quickstart_runs(seeds)
     sampler = timeline.CpuSampler()
     sampler.start()
     connect, marks = actors.connect, {}
@@ -122,27 +142,28 @@ def end_to_end(store: Path, dashboard: bool = False) -> dict[str, Any]:
     actors.connect = timed_connect  # the one name submit_local calls it by
     t0u, t = time.time(), time.perf_counter()
     try:
-        (outcome,) = submit_local([run], Options(store=str(store), workers=E2E_WORKERS,
-                                                 dashboard=dashboard,
-                                                 dashboard_port=actors.free_port()
-                                                 if dashboard else None,
-                                                 stream=free_endpoint()),
-                                  SilentReporter())
+        outcomes = submit_local(runs, Options(store=str(store), workers=E2E_WORKERS,
+                                              dashboard=dashboard,
+                                              dashboard_port=actors.free_port()
+                                              if dashboard else None,
+                                              stream=free_endpoint()),
+                                SilentReporter())
     finally:
         actors.connect = connect
     wall = time.perf_counter() - t
     t1u = time.time()
     sampler.stop()
-    recs = [json.loads(line) for line in
-            (Path(outcome.run_dir) / "ledger.jsonl").read_text().splitlines()]
-    evals = [r for r in recs if r.get("type") == "evaluation"]
+    evals = [{**r, "run": o.run_id} for o in outcomes
+             for r in map(json.loads, (Path(o.run_dir) / "ledger.jsonl").read_text().splitlines())
+             if r.get("type") == "evaluation"]
     sums = {k: sum(float((r.get("timings_s") or {}).get(k, 0.0)) for r in evals)
             for k in ("compile_s", "setup_s", "sim_s", "stream_s", "total_s", "worker_s",
                       "worker_cpu_s")}
     core_s = wall * E2E_WORKERS
     n = len(evals)
     cpu = sampler.by_role()
-    return {"evaluations": n, "workers": E2E_WORKERS, "wall_s": wall, "dashboard": dashboard,
+    return {"evaluations": n, "runs": len(runs), "workers": E2E_WORKERS, "wall_s": wall,
+            "dashboard": dashboard,
             "evals_per_s": n / wall, "evals_per_s_per_core": n / core_s,
             "sim_only_evals_per_s_per_core": n / sums["sim_s"] if sums["sim_s"] else None,
             "sums_s": sums, "overhead": 1.0 - sums["sim_s"] / core_s,
@@ -177,7 +198,8 @@ def startup_split(evals: list[dict[str, Any]], t0_unix: float, marks: dict[str, 
 def print_end_to_end(e2e: dict[str, Any]) -> None:
     """The end-to-end figures, a few lines."""
     sp = e2e["split"]
-    print(f"quick start end to end: {e2e['evaluations']} evaluations in {e2e['wall_s']:.1f} s on "
+    what = "quick start" if e2e["runs"] == 1 else f"{e2e['runs']} quick starts sharing the pool"
+    print(f"{what} end to end: {e2e['evaluations']} evaluations in {e2e['wall_s']:.1f} s on "
           f"{e2e['workers']} workers = {e2e['evals_per_s']:.3f}/s, "
           f"{e2e['evals_per_s_per_core']:.3f}/s per core; simulation alone "
           f"{e2e['sim_only_evals_per_s_per_core']:.3f}/s per core; off the simulation "
@@ -203,8 +225,9 @@ def print_end_to_end(e2e: dict[str, Any]) -> None:
               f"{1 - st['simulation'] - st['compile']:.1%} not compile")
         print("  of workers x wall: " + timeline.fmt_fractions(tl["fractions"]))
         print("  of workers x steady window: " + timeline.fmt_fractions(tl["steady"]))
-        print("  barrier idle s / evaluations, per generation: " + " ".join(
-            f"{g['barrier_idle_s']:.2f}/{g['evaluations']}" for g in tl["generations"]))
+        if tl["generations"]:
+            print("  barrier idle s / evaluations, per generation: " + " ".join(
+                f"{g['barrier_idle_s']:.2f}/{g['evaluations']}" for g in tl["generations"]))
     cap = e2e["wall_s"] * e2e["workers"]
     print(f"CPU s by process (of {cap:.0f} core s; machine busy "
           f"{e2e['machine_busy_cpu_s'] or 0:.0f} s, all users): " + ", ".join(
@@ -264,6 +287,7 @@ def main(out_dir: Path) -> dict[str, Any]:
         t_coord = time.perf_counter() - t
         per_eval = t_coord / st.status.evaluations
         e2e = end_to_end(Path(tmp) / "quickstart-store")
+        campaign = end_to_end(Path(tmp) / "campaign-store", seeds=CAMPAIGN_SEEDS)
     print(f"{'':22} {'wall s':>8} {'evals/s':>8} {'efficiency':>10} {'schedule s':>10} "
           f"{'sched. eff.':>11} {'pool/sched.':>11}")
     for row in rows:
@@ -276,8 +300,9 @@ def main(out_dir: Path) -> dict[str, Any]:
           f"{per_eval * 1e3:.2f} ms per evaluation = {per_eval / eval_s:.2%} of an evaluation "
           f"({st.status.evaluations} evaluations)")
     print_end_to_end(e2e)
+    print_end_to_end(campaign)
     figures = {"rows": rows, "durations_s": durations, "evaluation_s": eval_s,
-               "end_to_end": e2e,
+               "end_to_end": e2e, "campaign_end_to_end": campaign,
                "coordinator_ms_per_eval": per_eval * 1e3,
                "coordinator_fraction": per_eval / eval_s, "requests": N}
     write(out_dir, "service", figures)

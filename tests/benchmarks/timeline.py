@@ -158,7 +158,9 @@ def timeline(evals: list[dict[str, Any]], t0: float, t1: float, workers: int
     stream begin/end, metrics, counters) and idle time: at the generation barrier (a
     worker done with its part of a generation while the last candidates of it run),
     between generations (both idle: tell, ledger, checkpoint, ask, dispatch) and the
-    dispatch gaps between two evaluations of one generation on one worker.
+    dispatch gaps between two evaluations of one generation on one worker. Evaluations of
+    several runs (their ``run`` field) share the workers: a generation's end is then no
+    barrier, and the idle time is all in ``dispatch_gaps``.
 
     Returns:
         seconds and ``fractions`` of the capacity (they sum to 1), ``steady`` (the
@@ -185,8 +187,8 @@ def timeline(evals: list[dict[str, Any]], t0: float, t1: float, workers: int
     for e in ev:
         gens.setdefault(int(e.get("generation", 0)), []).append(e)
     barrier, between, per_gen = 0.0, 0.0, []
-    order = sorted(gens)
-    for i, g in enumerate(order):
+    order = sorted(gens) if len({e.get("run") for e in ev}) <= 1 else []
+    for i, g in enumerate(order):  # several runs share the workers: their idle is not split
         es = gens[g]
         g_start = min(_t(e, "start_unix") for e in es)
         g_end = max(_t(e, "end_unix") for e in es)
