@@ -81,15 +81,6 @@ def requests(problem: Problem, n: int) -> list[EvalRequest]:
     return out
 
 
-def schedule_makespan(durations: list[float], workers: int) -> float:
-    """Makespan of handing ``durations`` out in order to whichever of ``workers`` is free."""
-    free = [0.0] * workers
-    for d in durations:
-        k = free.index(min(free))
-        free[k] += d
-    return max(free)
-
-
 class InstantPool:
     """Answers every request at once with a precomputed record (coordinator cost only)."""
 
@@ -172,6 +163,8 @@ def end_to_end(store: Path, dashboard: bool = False, seeds: tuple[int, ...] = (1
                                       - sums["sim_s"]) / core_s,
                       "outside_workers": 1.0 - sums["total_s"] / core_s},
             "timeline": timeline.timeline(evals, t0u, t1u, E2E_WORKERS),
+            "barrier_floor_core_s": timeline.barrier_floor(evals, E2E_WORKERS)
+            if len(runs) == 1 else None,
             "startup_split_s": startup_split(evals, t0u, marks),
             "cpu_s_by_role": cpu, "cpu_s_total": sum(cpu.values()),
             "machine_busy_cpu_s": sampler.machine_busy_s(),
@@ -228,6 +221,11 @@ def print_end_to_end(e2e: dict[str, Any]) -> None:
         if tl["generations"]:
             print("  barrier idle s / evaluations, per generation: " + " ".join(
                 f"{g['barrier_idle_s']:.2f}/{g['evaluations']}" for g in tl["generations"]))
+        floor = e2e.get("barrier_floor_core_s")
+        if floor:
+            print(f"  the barrier replayed from the worker times: {floor['ask_order']:.1f} core s "
+                  f"in ask order, {floor['longest_first']:.1f} had every duration been known "
+                  f"in advance (longest first)")
     cap = e2e["wall_s"] * e2e["workers"]
     print(f"CPU s by process (of {cap:.0f} core s; machine busy "
           f"{e2e['machine_busy_cpu_s'] or 0:.0f} s, all users): " + ", ".join(
@@ -269,7 +267,7 @@ def main(out_dir: Path) -> dict[str, Any]:
                 pool.close()
                 same = all(got[r.candidate_id].score == s.score
                            for r, s in zip(reqs, serial, strict=True))
-                bound = schedule_makespan(durations, workers)
+                bound = timeline.list_makespan(durations, workers)
                 rows.append({"workers": workers, "label": f"{workers} actor(s)", "wall_s": wall,
                              "evals_per_s": N / wall,
                              "efficiency": t_serial / (workers * wall), "same_scores": same,

@@ -41,6 +41,16 @@ def test_the_capacity_splits_into_known_parts_that_sum_to_one() -> None:
     assert [g["barrier_idle_s"] for g in tl["generations"]] == pytest.approx([1.0, 0.0])
 
 
+def test_the_barrier_floor_replays_one_generation_in_ask_order_and_longest_first() -> None:
+    # durations 1, 1, 4 in ask order on 2 workers: 1 | 1 then 4 -> makespan 5, 10 - 6 = 4
+    # idle; longest first: 4 | 1 + 1 -> makespan 4, 8 - 6 = 2
+    evals = [{**ev(0, 0, 0.0, d, d - 0.17), "candidate_id": f"c{k}"}
+             for k, d in enumerate((1.0, 1.0, 4.0))]
+    got = timeline.barrier_floor(evals, 2)
+    assert got == pytest.approx({"ask_order": 4.0, "longest_first": 2.0})
+    assert timeline.list_makespan([3.0, 1.0, 1.0, 1.0], 2) == 3.0
+
+
 def test_by_status_counts_crawlers_apart_and_shares_the_worker_time() -> None:
     evals = [ev(0, 0, 0.0, 1.0, 0.5), ev(0, 0, 1.0, 4.0, 2.5, impulse=2.0),
              ev(0, 1, 0.0, 2.0, 1.5, impulse=1.0), ev(0, 1, 2.0, 2.5, 0.0, "infeasible")]

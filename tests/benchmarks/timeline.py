@@ -219,6 +219,35 @@ def timeline(evals: list[dict[str, Any]], t0: float, t1: float, workers: int
             "generations": per_gen}
 
 
+def list_makespan(durations: Iterable[float], workers: int) -> float:
+    """The makespan of handing ``durations`` out, in order, to whichever worker is free
+    first (what the pool does with one generation)."""
+    free = [0.0] * workers
+    for d in durations:
+        k = free.index(min(free))
+        free[k] += d
+    return max(free)
+
+
+def barrier_floor(evals: list[dict[str, Any]], workers: int) -> dict[str, float]:
+    """The generation barrier's idle worker time, core s, as the pool's schedule gives it
+    (ask order) and had every duration been known before the generation began (longest
+    first), from the evaluations' own worker wall times; the work alone would need none.
+
+    Evaluations of one run only (a shared pool fills a run's barrier with the others').
+    """
+    gens: dict[int, list[dict[str, Any]]] = {}
+    for e in evals:
+        gens.setdefault(int(e.get("generation", 0)), []).append(e)
+    out = {"ask_order": 0.0, "longest_first": 0.0}
+    for es in gens.values():
+        d = [_t(e, "worker_s") for e in sorted(es, key=lambda e: str(e.get("candidate_id")))]
+        work = sum(d)
+        out["ask_order"] += workers * list_makespan(d, workers) - work
+        out["longest_first"] += workers * list_makespan(sorted(d, reverse=True), workers) - work
+    return out
+
+
 def by_status(evals: Iterable[Mapping[str, Any]], key: str = "worker_s") -> dict[str, Any]:
     """Count, median, p90 and share of the total of the wall time ``key`` of the
     evaluations by :func:`status_of` (``total_s`` where ``key`` is missing)."""
