@@ -6,6 +6,8 @@ never collide with each other, with a campaign or with a user's viewer.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import socket
 import time
 from collections.abc import Callable
@@ -98,3 +100,17 @@ def kill_after_evaluations(args: list[str], root: Any, rid: str, n: int = 7,
         child.send_signal(signal.SIGKILL)
     finally:
         child.wait(timeout=30)
+
+
+def artifact_digest(store: Any, address: str) -> str:
+    """A sha256 of every byte of the artifact at ``address`` of ``store`` (a
+    :class:`store.artifacts.Store`): its attributes and each array's name, dtype, shape
+    and data."""
+    art = store.get(address)
+    assert art is not None, address
+    h = hashlib.sha256(json.dumps(dict(art.attrs), sort_keys=True).encode())
+    for name in sorted(art.arrays):
+        a = art.arrays[name]
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()

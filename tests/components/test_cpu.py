@@ -22,20 +22,12 @@ import pytest
 
 ROBOTS = ("r01", "r04", "r12", "r15")
 PROBE = """
-import hashlib, json, sys, tempfile
+import json, sys, tempfile
 from components import REGISTRY, corpus
 from legbots_core.robot import compile_cached
 from store.artifacts import open_store
 from store.cache import StoreCache
-
-def digest(st, address):
-    art = st.get(address)
-    h = hashlib.sha256(json.dumps(dict(art.attrs), sort_keys=True).encode())
-    for name in sorted(art.arrays):
-        a = art.arrays[name]
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
+from tests.support import artifact_digest as digest
 
 out = {}
 with tempfile.TemporaryDirectory() as tmp:

@@ -4,8 +4,6 @@ compiled, so that the worker reads it instead of compiling."""
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -15,7 +13,8 @@ from services.campaign.prepare import Options, Prepared, SilentReporter, prepare
 from services.campaign.warmup import Warmup, first_requests
 from services.coordinator import Coordinator
 from services.evaluation import WorkerContext
-from store.artifacts import Store, open_store
+from store.artifacts import open_store
+from tests.support import artifact_digest
 
 EXPERIMENT = """
 [experiment]
@@ -41,18 +40,6 @@ def prepared(store: Path, text: str = EXPERIMENT) -> Prepared:
     pr = prepare(run, Options(store=str(store), dashboard=False), SilentReporter())
     assert isinstance(pr, Prepared)
     return pr
-
-
-def artifact_digest(st: Store, address: str) -> str:
-    """Every byte of an artifact's attributes and arrays."""
-    art = st.get(address)
-    assert art is not None, address
-    h = hashlib.sha256(json.dumps(dict(art.attrs), sort_keys=True).encode())
-    for name in sorted(art.arrays):
-        a = art.arrays[name]
-        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
 
 
 def robot_bytes(store: Path, requests: list) -> dict[str, str]:
