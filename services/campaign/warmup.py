@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import threading
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -57,12 +56,10 @@ def first_requests(todo: Sequence[Prepared]) -> list[EvalRequest]:
 
 @dataclass
 class WarmupStats:
-    """What a warm-up did: robots compiled (or found in the store), of those asked, and
-    the driver's wall time in it, s."""
+    """What a warm-up did: robots compiled (or found in the store), of those asked."""
 
     compiled: int = 0
     asked: int = 0
-    wall_s: float = 0.0
 
 
 class Warmup:
@@ -101,7 +98,6 @@ class Warmup:
         """Ask and compile, until done or stopped (the thread's work; in the caller's
         thread when called directly). The optimizer's import and first ask are off the
         start-up's path too."""
-        t0 = time.perf_counter()
         try:
             requests = first_requests(self.todo)
             self.stats.asked = len(requests)
@@ -117,6 +113,4 @@ class Warmup:
         except Exception:  # an optimisation only: the workers compile what is left
             log.warning("warm-up stopped: compiling the first generation failed",
                         exc_info=True)
-        finally:
-            self.stats.wall_s = time.perf_counter() - t0
         return self.stats

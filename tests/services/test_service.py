@@ -148,14 +148,14 @@ FAULTS = TINY.replace("duration_s = 0.3", "duration_s = 1.0").replace(
     "max_evaluations = 15", "max_evaluations = 25")
 """1 s episodes, six generations: long enough for kills to land mid-run."""
 
-EVALUATION_FACTS = ("candidate_id", "generation", "params", "score", "terms", "scores",
+EVALUATION_FIELDS = ("candidate_id", "generation", "params", "score", "terms", "scores",
                     "status", "robot_address", "seed", "code_version", "memo_key", "error")
 """What an evaluation record says about its candidate (not when or where it ran)."""
 
 
 def facts(records: list[dict]) -> tuple[dict[str, dict], list[dict]]:
     """Evaluation records by candidate id (their facts) and the generation statistics."""
-    evals = {r["candidate_id"]: {k: r.get(k) for k in EVALUATION_FACTS}
+    evals = {r["candidate_id"]: {k: r.get(k) for k in EVALUATION_FIELDS}
              for r in records if r["type"] == "evaluation"}
     return evals, [r["stats"] for r in records if r["type"] == "generation"]
 
