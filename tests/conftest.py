@@ -14,12 +14,19 @@ points the last fallback (``store.roots.default_root``) into the session's
 temporary directory too. After every test, that fallback must still not exist: a
 test that reaches it (by clearing ``LEGBOTS_STORE`` and opening the default root)
 fails, naming itself (tests/test_hermetic.py shows it).
+
+Ctrl-C reaches the processes the tests start however the suite was started: a shell
+starts a background job (``make test &``, ``nohup``) with SIGINT ignored, every child
+inherits that, and the tests that stop a real ``legbots`` process with Ctrl-C would
+see it ignored. A handled signal is reset to the default at ``exec``, so restoring
+Python's own handler here gives every child the default again.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
+import signal
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -30,6 +37,9 @@ from store.roots import ENV_ROOT, default_root
 from tests.support import TINY
 
 _HERMETIC = ("LEGBOTS_STORE", "LEGBOTS_STORE_OPTIONS", "XDG_CACHE_HOME")
+
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session", autouse=True)
