@@ -254,10 +254,13 @@ def print_front(s: RunSummary, f: Front) -> None:
     console.print(f"Pareto front over {', '.join(o.name for o in f.objectives)}: "
                   f"{len(f.points)} of {s.evaluations} evaluations (a point is on it when "
                   "no other is as good in every objective and better in one)", highlight=False)
-    t = Table("candidate", *(f"{o.label} {'↑' if o.sense == 'max' else '↓'}"
-                             for o in f.objectives), "robot size (mm)", "score")
-    for (r, vals), size in zip(f.points, front_sizes(s, f), strict=True):
-        t.add_row(str(r.get("candidate_id")), *(_fmt(v) for v in vals),
+    ids = [str(r.get("candidate_id")) for r, _ in f.points]
+    # Whole at any width: an id is what a reader copies (replay, export); the numbers wrap.
+    t = Table(Column("candidate", no_wrap=True, min_width=max(map(len, ids), default=9)),
+              *(f"{o.label} {'↑' if o.sense == 'max' else '↓'}" for o in f.objectives),
+              "robot size (mm)", Column("score", no_wrap=True))
+    for cid, (r, vals), size in zip(ids, f.points, front_sizes(s, f), strict=True):
+        t.add_row(cid, *(_fmt(v) for v in vals),
                   "—" if size is None else f"{size:.0f}", fmt_score(r.get("score")))
     console.print(t)
 

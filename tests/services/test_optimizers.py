@@ -147,7 +147,8 @@ def front_run(ray_cluster: Any, tmp_path_factory: pytest.TempPathFactory) -> dic
     assert a.exit_code == 0, a.output
     b = runner.invoke(app, ["best", rid, "--store", str(store), "--json"])
     assert b.exit_code == 0, b.output
-    t = runner.invoke(app, ["best", rid, "--store", str(store)], env={"COLUMNS": "200"})
+    # A terminal's default width: the ids stay whole even there.
+    t = runner.invoke(app, ["best", rid, "--store", str(store)], env={"COLUMNS": "80"})
     assert t.exit_code == 0, t.output
     return {"store": store, "rid": rid, "out": out, "best": json.loads(b.output),
             "text": t.output}
