@@ -21,6 +21,10 @@ KERNELS: list[Extension] = [
     # The voxel ray caster (legbots_core/geometry/voxel.py, whose numpy caster is its oracle).
     Extension("legbots_core.geometry._voxcast", ["legbots_core/geometry/_voxcast.c"],
               extra_compile_args=STRICT_FP),
+    # The geometry's small matrix products (legbots_core/geometry/transforms.mul, whose
+    # numpy product is its oracle).
+    Extension("legbots_core.geometry._products", ["legbots_core/geometry/_products.c"],
+              extra_compile_args=STRICT_FP),
 ]
 
 setup(ext_modules=KERNELS)

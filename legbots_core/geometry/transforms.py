@@ -16,6 +16,11 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+try:  # the product in C (setup.py); _mul_numpy is its oracle and fallback
+    from legbots_core.geometry import _products
+except ImportError:  # pragma: no cover - a tree whose kernels are not built
+    _products = None  # type: ignore[assignment]
+
 Matrix = NDArray[np.float64]
 
 
@@ -28,7 +33,8 @@ def mul(a: NDArray[np.float64] | Sequence[float], b: NDArray[np.float64] | Seque
     meshes and mass properties differed in their last bits between two x86-64 CPUs, so a
     store shared by a cluster held whichever node compiled a robot first, and a run's
     scores depended on it. Here every product is rounded by itself and the sum over the
-    inner index runs in index order, in numpy's element-wise operations (which never fuse).
+    inner index runs in index order: in C (``_products.c``) when it is built, else in
+    numpy's element-wise operations (:func:`_mul_numpy`, its oracle), with the same bits.
 
     Args:
         a: (..., m, n) or (n,).
@@ -44,13 +50,26 @@ def mul(a: NDArray[np.float64] | Sequence[float], b: NDArray[np.float64] | Seque
     n = a2.shape[-1]
     if b2.ndim != 2 or b2.shape[0] != n:
         raise ValueError(f"cannot multiply shapes {a_.shape} and {b_.shape}")
-    out: Matrix = a2[..., :, 0:1] * b2[0]
-    for k in range(1, n):
-        out = out + a2[..., :, k:k + 1] * b2[k]
+    out: Matrix
+    if _products is None:
+        out = _mul_numpy(a2, b2)
+    else:
+        p = b2.shape[1]
+        raw = _products.mul(np.ascontiguousarray(a2), np.ascontiguousarray(b2), n, p)
+        out = np.frombuffer(raw, dtype=np.float64).reshape(*a2.shape[:-1], p)
     if b_.ndim == 1:
         out = out[..., 0]
     if a_.ndim == 1:
         out = out[0]
+    return out
+
+
+def _mul_numpy(a: Matrix, b: Matrix) -> Matrix:
+    """:func:`mul` of a (..., m, n) and b (n, p) in numpy's element-wise operations (which
+    never fuse a multiply and an add): the C kernel's oracle, and its fallback."""
+    out: Matrix = a[..., :, 0:1] * b[0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., :, k:k + 1] * b[k]
     return out
 
 

@@ -39,6 +39,44 @@ def test_mul_is_the_sequential_sum_bit_for_bit_and_numpys_product(m, n, p, data)
     assert np.allclose(got, a @ b, rtol=1e-12, atol=1e-9)
 
 
+any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+def bits(x: np.ndarray) -> bytes:
+    """Every bit, −0.0 included; a NaN as the one NaN (a product of two NaNs keeps one
+    operand's payload, which numpy's vector loops and C pick differently)."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.ascontiguousarray(np.where(np.isnan(x), np.nan, x)).tobytes()
+
+
+def test_the_c_product_is_built():
+    assert tf._products is not None, "setup.py builds legbots_core/geometry/_products.c"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 3), st.integers(1, 6), st.integers(1, 5), st.integers(0, 5),
+       st.booleans(), st.data())
+def test_the_c_product_has_the_numpy_products_bits(lead, m, n, p, strided, data):
+    """Any doubles (infinities, NaNs, signed zeros, subnormals), stacked and strided
+    operands: the kernel gives _mul_numpy's bits (NaN payloads apart), so the same stored
+    robots."""
+    shape = (lead, m, n) if lead else (m, n)
+    a = data.draw(arrays(np.float64, shape, elements=any_float))
+    b = data.draw(arrays(np.float64, (2 * n if strided else n, p), elements=any_float))
+    b = b[::2] if strided else b
+    with np.errstate(all="ignore"):  # overflow and NaNs are the point here
+        got, want, at = tf.mul(a, b), tf._mul_numpy(a, b), a @ b
+    assert got.shape == at.shape and got.flags.writeable
+    assert bits(got) == bits(want)
+
+
+def test_the_c_product_of_a_mesh_is_numpys():
+    rng = np.random.default_rng(3)
+    pts = rng.standard_normal((20_000, 3)) * 50.0
+    r = tf.rotation_xyz((10.0, -30.0, 75.0))[:3, :3]
+    assert bits(tf.mul(pts, r.T)) == bits(tf._mul_numpy(pts, r.T))
+
+
 def test_mul_takes_the_shapes_of_at():
     rng = np.random.default_rng(1)
     m, v, pts = rng.random((4, 4)), rng.random(4), rng.random((7, 3))
