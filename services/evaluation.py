@@ -33,6 +33,7 @@ from components import REGISTRY, corpus
 from legbots_core import __version__
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment.parse import parse_simulation
+from legbots_core.geometry import mesh
 from legbots_core.robot import CompiledRobot, RobotSpec, compile_cached, from_record
 from legbots_core.robot.record import LazyMeshes
 from legbots_core.scores import Status, penalty
@@ -62,6 +63,9 @@ def single_blas_thread() -> bool:
 
 
 single_blas_thread()  # every process that evaluates: the CLI, the coordinator, the workers
+# And one CSG thread: an evaluator holds one of Ray's CPUs, and manifold3d would start a
+# thread per CPU of the node, busy for little gain (legbots_core/geometry/mesh.py).
+mesh.start_threads(1)
 
 PACKAGES = ("legbots_core", "components", "store", "services")
 

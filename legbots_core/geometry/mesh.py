@@ -9,6 +9,7 @@ area of a regular n-gon inscribed in a circle is (n / 2π)·sin(2π / n) of it.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import manifold3d
@@ -120,6 +121,44 @@ def _to_manifold(node: csg.Node, settings: MeshSettings) -> Manifold | None:
             return None
         return parts[0] if len(parts) == 1 else Manifold.batch_boolean(parts, OpType.Intersect)
     raise GeometryError(f"unknown CSG node {type(node).__name__}")
+
+
+def start_threads(n: int = 1) -> int:
+    """Start manifold3d's thread pool with ``n`` threads, before its first operation.
+
+    manifold3d runs its booleans on a TBB pool that TBB sizes, once per process, by the
+    CPUs the thread starting it may run on: a thread per CPU. On robot-sized meshes the
+    extra threads mostly wait busily. On a 2-core machine a pool of two took 1.12-1.44
+    times the CPU of a pool of one for a new r01 candidate, for 0.79-1.05 times its wall
+    (docs/sim-speed.md, One CSG thread), and an evaluator holds one CPU of a pool of
+    them. So the calling thread is held to ``n`` of its CPUs while a first small boolean
+    starts the pool, then given them all back. The pool's thread count does not change a
+    result's bits (the corpus compiles to the same bytes with 1 and 2;
+    tests/components/test_cpu.py).
+
+    Returns:
+        the pool's threads; 0 when this system cannot hold a thread to some CPUs, or the
+        pool had been started here already (its size stays what it was).
+    """
+    global _pool_threads
+    if _pool_threads or not hasattr(os, "sched_setaffinity"):
+        return 0
+    cpus = os.sched_getaffinity(0)
+    held = set(sorted(cpus)[:max(1, n)])
+    try:
+        os.sched_setaffinity(0, held)
+    except OSError:  # a sandbox that forbids it: the pool starts as TBB sizes it
+        return 0
+    try:
+        (Manifold.cube((1.0, 1.0, 1.0)) - Manifold.sphere(0.7, 16)).to_mesh()
+    finally:
+        os.sched_setaffinity(0, cpus)
+    _pool_threads = len(held)
+    return _pool_threads
+
+
+_pool_threads = 0
+"""The threads :func:`start_threads` started manifold3d's pool with (0: not called)."""
 
 
 def evaluate(node: csg.Node, settings: MeshSettings = DEFAULT_MESH) -> Mesh:
