@@ -13,6 +13,10 @@ before anything is written: the payload digest is the sha256 over every file,
 in sorted path order, of ``path NUL size NUL bytes``. Any root (a local
 directory, S3) then stores those files verbatim, and the directory on disk is
 an ordinary zarr group that ``zarr.open_group`` reads.
+
+zarr itself is imported only by those two reference paths (:func:`encode_with_zarr`,
+:func:`decode_with_zarr`): the direct files need numcodecs' zstd alone, and importing zarr
+costs every process that opens a store (each evaluator, ``legbots runs``) about 0.25 s.
 """
 
 from __future__ import annotations
@@ -21,17 +25,16 @@ import hashlib
 import json
 import re
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import zarr
 from numcodecs import Zstd  # type: ignore[import-untyped]
 from numpy.typing import NDArray
-from zarr.codecs import ZstdCodec
-from zarr.core.buffer import Buffer, cpu
-from zarr.storage import MemoryStore
 
 from legbots_core.cache import CacheError
+
+if TYPE_CHECKING:
+    from zarr.core.buffer import Buffer
 
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
 _PACKED = "packed_bool_shape"
@@ -152,6 +155,10 @@ def encode_with_zarr(attrs: Mapping[str, Any],
     Raises:
         CacheError: a bad array name, a non-numeric array or non-JSON metadata.
     """
+    import zarr  # the reference path only (module docstring)
+    from zarr.codecs import ZstdCodec
+    from zarr.storage import MemoryStore
+
     native = _json_native(dict(attrs), "attrs")
     files: dict[str, Buffer] = {}
     group = zarr.open_group(store=MemoryStore(files), mode="w", attributes=native)
@@ -236,6 +243,10 @@ def decode_with_zarr(files: Mapping[str, bytes]) -> tuple[dict[str, Any],
     Raises:
         CacheError: the files do not form a readable payload.
     """
+    import zarr  # layouts the direct reader does not take
+    from zarr.core.buffer import cpu
+    from zarr.storage import MemoryStore
+
     try:
         held: dict[str, Buffer] = {k: cpu.Buffer.from_bytes(v) for k, v in files.items()}
         store = MemoryStore(held)

@@ -2,22 +2,31 @@
 
 trimesh's 3MF writer needs ``networkx`` (a declared dependency) and records
 ``unit="millimeter"``. Meshes are written as evaluated; nothing is repaired.
+
+trimesh is imported when a mesh is first exported, not with this module: with scipy and
+networkx it is about 0.8 s of CPU, and the processes that import this module without
+exporting anything (every evaluator, through the robot record's URDF writer, and commands
+such as ``legbots runs``) would pay it at every start (docs/sim-speed.md, End to end).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-
-import trimesh
+from typing import TYPE_CHECKING
 
 from legbots_core.errors import LegbotsError
 from legbots_core.geometry.mesh import Mesh
+
+if TYPE_CHECKING:
+    import trimesh
 
 FORMATS = {".stl": "stl", ".3mf": "3mf"}
 
 
 def to_trimesh(mesh: Mesh) -> trimesh.Trimesh:
     """The mesh as a ``trimesh.Trimesh`` (no processing, vertex order kept)."""
+    import trimesh  # see the module docstring
+
     return trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces, process=False)
 
 

@@ -34,7 +34,7 @@ import pybullet as p
 from components import corpus
 from legbots_core.robot.export import whole_mesh
 from legbots_core.robot.urdf import write_urdf
-from tests.benchmarks.common import timeit, write
+from tests.benchmarks.common import exported_tree, timeit, write
 
 STEPS = 6000
 DT_S = 0.001
@@ -91,22 +91,6 @@ _REPO = Path(__file__).resolve().parents[2]
 _PROBE = Path(__file__).with_name("_compile_probe.py")
 
 
-_BUILD_KERNELS = """
-import runpy, setuptools
-from setuptools.command.build_ext import build_ext
-found = {}
-setuptools.setup = lambda **kw: found.update(kw)  # setup.py's extensions, not its metadata
-runpy.run_path("setup.py")
-cmd = build_ext(setuptools.Distribution({"ext_modules": found.get("ext_modules", [])}))
-cmd.inplace = 1
-cmd.ensure_finalized()
-cmd.run()
-"""
-"""Builds an exported tree's C kernels in place (``setup.py``'s extension list through
-setuptools' ``build_ext``, without its package metadata, which the venv's setuptools may be
-too old to read): a tree without them would not import, or would time the numpy fallbacks."""
-
-
 def _probe(tree: Path, out: Path, *args: str) -> None:
     subprocess.run([sys.executable, str(_PROBE), args[0], str(out), *args[1:]], check=True,
                    env={"PYTHONPATH": str(tree), "PATH": "/usr/bin:/bin",
@@ -116,14 +100,7 @@ def _probe(tree: Path, out: Path, *args: str) -> None:
 def against(rev: str, out_dir: Path, candidates: int = 8, rounds: int = 3) -> dict[str, Any]:
     """New r01 candidates in a warm store: ``rev`` against this tree, side by side."""
     with tempfile.TemporaryDirectory(prefix="legbots-bench-ab-") as tmp:
-        base = Path(tmp) / "base"
-        base.mkdir()
-        archive = subprocess.run(["git", "-C", str(_REPO), "archive", rev], check=True,
-                                 capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
-        if (base / "setup.py").exists():  # its C kernels, as make builds them in a checkout
-            subprocess.run([sys.executable, "-c", _BUILD_KERNELS], cwd=base, check=True,
-                           capture_output=True)
+        base = exported_tree(rev, Path(tmp) / "base")
         trees = {"base": base, "this": _REPO}
         cpu: dict[str, list[float]] = {k: [] for k in trees}
         wall: dict[str, list[float]] = {k: [] for k in trees}

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import platform
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -31,3 +33,34 @@ def write(out_dir: Path, topic: str, figures: dict[str, Any]) -> Path:
     path = out_dir / f"{topic}.json"
     path.write_text(json.dumps(figures, indent=2))
     return path
+
+
+REPO = Path(__file__).resolve().parents[2]
+
+_BUILD_KERNELS = """
+import runpy, setuptools
+from setuptools.command.build_ext import build_ext
+found = {}
+setuptools.setup = lambda **kw: found.update(kw)  # setup.py's extensions, not its metadata
+runpy.run_path("setup.py")
+cmd = build_ext(setuptools.Distribution({"ext_modules": found.get("ext_modules", [])}))
+cmd.inplace = 1
+cmd.ensure_finalized()
+cmd.run()
+"""
+"""Builds an exported tree's C kernels in place (``setup.py``'s extension list through
+setuptools' ``build_ext``, without its package metadata, which the venv's setuptools may be
+too old to read): a tree without them would not import, or would time the numpy fallbacks."""
+
+
+def exported_tree(rev: str, dest: Path) -> Path:
+    """The git revision ``rev`` of this repository exported to ``dest``, its C kernels built
+    there as make builds them in a checkout: the other side of an ``--against`` benchmark."""
+    dest.mkdir(parents=True)
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", rev], check=True,
+                             capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+    if (dest / "setup.py").exists():
+        subprocess.run([sys.executable, "-c", _BUILD_KERNELS], cwd=dest, check=True,
+                       capture_output=True)
+    return dest

@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 from services.cli.app import COMMANDS, app, load
 
 ROOT = Path(__file__).resolve().parents[2]
-HEAVY = ("pybullet", "ray", "zarr", "zenoh", "trimesh", "scipy", "cma", "numpy", "manifold3d",
-         "fsspec", "viser")
+HEAVY = ("pybullet", "ray", "zarr", "zenoh", "trimesh", "scipy", "networkx", "cma", "numpy",
+         "manifold3d", "fsspec", "viser")
 
 PROBE = """
 import json, sys
@@ -64,6 +64,14 @@ def test_a_command_imports_its_own_module_only() -> None:
     info, out = fresh("runs", "--help")
     assert info["code"] == 0 and "pybullet" not in info["heavy"] and "ray" not in info["heavy"]
     assert "--store" in out
+
+
+def test_listing_runs_loads_no_mesh_exporter_zarr_ray_or_pybullet(tmp_path: Path) -> None:
+    """``legbots runs`` reads ledgers: trimesh (with scipy and networkx, 0.8 s) and zarr
+    (0.25 s) load only where a mesh is exported or a payload is read through zarr."""
+    info, out = fresh("runs", "--store", str(tmp_path), "--json")
+    assert info["code"] == 0 and json.loads(out) == []
+    assert not {"trimesh", "scipy", "networkx", "zarr", "ray", "pybullet"} & set(info["heavy"])
 
 
 def test_pybullet_prints_no_banner_in_a_commands_output() -> None:

@@ -4,7 +4,10 @@ gives the ledger row's score and terms bit for bit (a real local Ray, PyBullet, 
 from __future__ import annotations
 
 import json
+import os
 import shlex
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +31,32 @@ def run(*args: str) -> tuple[int, str]:
 def as_logged(x: Any) -> Any:
     """A value as the ledger holds it (through JSON)."""
     return json.loads(json.dumps(x))
+
+
+EVALUATOR = """
+import json, sys
+from services.evaluation import EvalRequest, WorkerContext, evaluate_request
+ctx = WorkerContext(sys.argv[1])
+req = EvalRequest("r000.default.g0000.c000", "r01", {"L1": 61.0}, {"freq": 1.7}, "walk", 0.2)
+rec = evaluate_request(req, ctx)
+robot, address, _ = ctx.robot("r01", {"L1": 61.0})
+again = WorkerContext(sys.argv[1]).stored(address)  # the record and its parts, read back
+read = again is not None and again.links == robot.links and all(  # every mesh, decoded
+    (again.meshes[k].faces == robot.meshes[k].faces).all() for k in robot.meshes)
+print(json.dumps({"status": rec.status.value, "read": read,
+                  "loaded": sorted(m for m in ("trimesh", "scipy", "networkx", "zarr")
+                                   if m in sys.modules)}))
+"""
+
+
+def test_an_evaluator_loads_no_mesh_exporter_or_zarr(tmp_path: Path) -> None:
+    """What an evaluator does (compile into a store, simulate, read a robot back) needs
+    neither trimesh nor zarr: each would cost every worker's start 0.8 and 0.25 s."""
+    got = subprocess.run([sys.executable, "-c", EVALUATOR, str(tmp_path / "store")],
+                         capture_output=True, text=True, timeout=300, check=True,
+                         env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
+    out = json.loads(got.stdout.strip().splitlines()[-1])
+    assert out["status"] == "ok" and out["read"] is True and out["loaded"] == [], out
 
 
 @pytest.mark.slow
