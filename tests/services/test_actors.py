@@ -37,11 +37,14 @@ def test_a_candidate_whose_worker_dies_every_time_is_recorded_failed(ray_cluster
     finally:
         pool.close()
     assert out["c0"].status.value == "failed" and out["c0"].error == "worker died 3 times"
-    died = [e for e in events if e["event"] == "died"]
+    # A kill that lands before the candidate reached the new process (its title already
+    # says evaluate, its pid reply is not yet back: on a loaded machine any kill can) is a
+    # death charged to no candidate; the candidate's own deaths are counted 1, 2, 3.
+    died = [e for e in events if e["event"] == "died" and e["candidate_id"] is not None]
+    uncharged = [e for e in events if e["event"] == "died" and e["candidate_id"] is None]
     assert [(e["candidate_id"], e["attempt"]) for e in died] == [("c0", 1), ("c0", 2), ("c0", 3)]
-    # each death is a process the burst killed, in order (a kill that lands before the
-    # candidate reached the new process is no death of its own: on a loaded machine the
-    # first kill can)
+    assert all(e["attempt"] is None and e["pid"] in burst.killed for e in uncharged), uncharged
+    # each charged death is a process the burst killed, in order
     pids = [e["pid"] for e in died]
     assert pids == [p for p in burst.killed if p in pids] and len(set(pids)) == 3
     # a retry after each death but the last; a kill that landed before the candidate reached
