@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tests.benchmarks.common import exported_tree, write
+from tests.benchmarks.common import REPO, exported_tree, write
 
 REPEAT = 15
 TARGET_S = 0.3
@@ -40,7 +40,6 @@ import json, sys
 import services.evaluation
 print(json.dumps(sorted(m for m in {heavy!r} if m in sys.modules)), file=sys.stderr)
 """
-ROOT = Path(__file__).resolve().parents[2]
 
 PROBE = """
 import json, sys
@@ -54,7 +53,7 @@ print(json.dumps(sorted(m for m in {heavy!r} if m in sys.modules)), file=sys.std
 """
 
 
-def _env(tree: Path = ROOT) -> dict[str, str]:
+def _env(tree: Path = REPO) -> dict[str, str]:
     """As a user's shell runs it: bytecode written and reused (a shell that sets
     PYTHONDONTWRITEBYTECODE would time the compiling of every module at every start)."""
     env = {**os.environ, "PYTHONPATH": str(tree), "COLUMNS": "100"}
@@ -62,7 +61,7 @@ def _env(tree: Path = ROOT) -> dict[str, str]:
     return env
 
 
-def _once(argv: list[str], tree: Path = ROOT) -> tuple[float, float]:
+def _once(argv: list[str], tree: Path = REPO) -> tuple[float, float]:
     """One run of ``argv`` with ``tree`` on the path: (wall s, CPU s)."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
@@ -102,7 +101,7 @@ def _cases(store: Path) -> dict[str, list[str]]:
 def against(rev: str, out: Path, repeat: int = REPEAT) -> dict[str, Any]:
     """The ``runs`` and evaluator rows, ``rev`` against this tree, alternating."""
     with tempfile.TemporaryDirectory(prefix="legbots-bench-cli-") as tmp:
-        trees = {"base": exported_tree(rev, Path(tmp) / "base"), "this": ROOT}
+        trees = {"base": exported_tree(rev, Path(tmp) / "base"), "this": REPO}
         (Path(tmp) / "store").mkdir()
         cases = _cases(Path(tmp) / "store")
         got: dict[str, dict[str, list[tuple[float, float]]]] = {

@@ -34,7 +34,7 @@ import pybullet as p
 from components import corpus
 from legbots_core.robot.export import whole_mesh
 from legbots_core.robot.urdf import write_urdf
-from tests.benchmarks.common import exported_tree, timeit, write
+from tests.benchmarks.common import REPO, exported_tree, timeit, write
 
 STEPS = 6000
 DT_S = 0.001
@@ -87,7 +87,6 @@ def main(out_dir: Path) -> dict[str, Any]:
     return figures
 
 
-_REPO = Path(__file__).resolve().parents[2]
 _PROBE = Path(__file__).with_name("_compile_probe.py")
 
 
@@ -101,7 +100,7 @@ def against(rev: str, out_dir: Path, candidates: int = 8, rounds: int = 3) -> di
     """New r01 candidates in a warm store: ``rev`` against this tree, side by side."""
     with tempfile.TemporaryDirectory(prefix="legbots-bench-ab-") as tmp:
         base = exported_tree(rev, Path(tmp) / "base")
-        trees = {"base": base, "this": _REPO}
+        trees = {"base": base, "this": REPO}
         cpu: dict[str, list[float]] = {k: [] for k in trees}
         wall: dict[str, list[float]] = {k: [] for k in trees}
         for r in range(rounds):  # alternate, so load on the machine hits both alike

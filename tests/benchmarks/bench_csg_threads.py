@@ -28,12 +28,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tests.benchmarks.common import write
+from tests.benchmarks.common import REPO, write
 
 ROUNDS = 3
 CANDIDATES = 8
 WALKS = 3
-_REPO = Path(__file__).resolve().parents[2]
 
 CHILD = """
 import json, sys, tempfile, time
@@ -73,9 +72,9 @@ COLD_ROBOTS = ("r01", "r15")
 def _child(threads: int, *args: str, **kw: Any) -> subprocess.Popen[str]:
     """The child of :data:`CHILD` with a pool of ``threads``: ``time OUT N``, ``cold RID…``
     or ``churn START``."""
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(_REPO)}
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
     return subprocess.Popen([sys.executable, "-c", CHILD, str(threads), *args], env=env,
-                            cwd=_REPO, stdout=subprocess.PIPE, text=True, **kw)
+                            cwd=REPO, stdout=subprocess.PIPE, text=True, **kw)
 
 
 def _result(proc: subprocess.Popen[str], threads: int) -> dict[str, Any]:
