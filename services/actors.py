@@ -34,6 +34,7 @@ from typing import Any, Protocol
 import ray
 from ray._private import ray_constants
 from ray._private import state as ray_state
+from ray._private import worker as ray_worker
 from ray.exceptions import ActorDiedError, GetTimeoutError, RayActorError, RayTaskError
 from ray.util.metrics import Counter, Gauge, Histogram
 
@@ -190,9 +191,38 @@ def cluster_cpus() -> int:
 def shutdown(rt: Runtime) -> None:
     """Disconnect (and stop an embedded cluster, then whatever of it is left)."""
     if ray.is_initialized():
+        if rt.embedded:
+            _stop_autoscaler_monitor()
         ray.shutdown()
     if rt.watchdog is not None:
         _stop_watchdog(rt.watchdog)
+
+
+def _stop_autoscaler_monitor(timeout_s: float = 5.0) -> None:
+    """Kill the embedded cluster's autoscaler monitor before ``ray.shutdown`` stops the rest.
+
+    ``ray.shutdown`` stops the processes ``ray.init`` started one after another, each given
+    a SIGTERM and up to 1 s before a SIGKILL, the GCS before the monitor. The monitor
+    answers SIGTERM by reporting its own death to the GCS, which is gone by then, so it
+    always used its whole second: 1.0 of the 1.3-1.6 s a shutdown took (docs/sim-speed.md,
+    End to end). Nothing of a local cluster that is being torn down needs that report or
+    anything else of the monitor, so it gets the SIGKILL at once; ``ray.shutdown`` then
+    finds it ended and goes on. A Ray without the process table (an internal of
+    ``ray.init``'s node) keeps its own order.
+    """
+    node = getattr(ray_worker, "_global_node", None)
+    table = getattr(node, "all_processes", None)
+    if not isinstance(table, dict):
+        return
+    for info in table.get(ray_constants.PROCESS_TYPE_MONITOR, ()):
+        proc = getattr(info, "process", None)
+        if proc is None or proc.poll() is not None:
+            continue
+        proc.kill()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:  # ray.shutdown waits for it again
+            pass
 
 
 def _stop_watchdog(dog: subprocess.Popen[bytes], timeout_s: float = 15.0) -> None:
@@ -263,15 +293,22 @@ class Evaluator:
             rec = evaluate_request(request, ctx)
         else:  # the wire format is JSON: the request as a dict, the outcome's summary
             with live.evaluation(request.as_dict()) as frames:
-                on_frame = frames.on_frame
+                due, send = frames.due, frames.send
+
+                def timed_due(t_s: float) -> bool:  # most ticks end here: no poses read
+                    nonlocal stream_s
+                    t = time.perf_counter()
+                    wanted = due(t_s)
+                    stream_s += time.perf_counter() - t
+                    return wanted
 
                 def timed_frame(t_s: float, poses: Any) -> None:
                     nonlocal stream_s
                     t = time.perf_counter()
-                    on_frame(t_s, poses)
+                    send(t_s, poses)
                     stream_s += time.perf_counter() - t
 
-                rec = evaluate_request(request, ctx, timed_frame)
+                rec = evaluate_request(request, ctx, timed_frame, frame_due=timed_due)
                 # terms and error too: a watcher says what the robot did, or why it failed
                 frames.end({"score": rec.score, "status": rec.status.value,
                             "robot_address": rec.robot_address, "terms": dict(rec.terms),

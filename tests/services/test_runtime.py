@@ -298,10 +298,16 @@ def test_an_explicit_busy_dashboard_port_is_one_line_and_exit_2(
 
 
 @pytest.mark.slow
-def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced(tmp_path: Path) -> None:
+def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_whole(
+        tmp_path: Path) -> None:
     """Ray's temp dir names the cluster `ray start` (or a test cluster) started last, and a
     ``ray.init()`` without an address attaches to it: the embedded Ray asks for a new one.
-    Here the announced cluster is gone (nothing listens at its address)."""
+    Here the announced cluster is gone (nothing listens at its address).
+
+    Its shutdown kills the autoscaler monitor first (``ray.shutdown`` would give it a
+    second it always used up, docs/sim-speed.md): the monitor is gone while every other
+    process of the cluster still runs and the cluster still serves; after ``shutdown``
+    none of them runs. Ray's process table is an internal: this fails if it changes."""
     ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))
     try:
         (ray_dir / "ray").mkdir()
@@ -312,16 +318,34 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced(tmp_path: 
         env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
         env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
         child = ("from services import actors\n"
+                 "import ray\n"
+                 "from ray._private import worker\n"
                  "rt = actors.connect(num_cpus=1, dashboard=False)\n"
                  "print(rt.embedded, rt.address)\n"
-                 "actors.shutdown(rt)\n")
+                 "procs = {t: [i.process for i in infos]\n"
+                 "         for t, infos in worker._global_node.all_processes.items()}\n"
+                 "actors._stop_autoscaler_monitor()\n"
+                 "print('monitor', [p.poll() is not None for p in procs['monitor']])\n"
+                 "print('types', sorted(procs))\n"
+                 "print('ended', sorted(t for t, ps in procs.items() if t != 'monitor'\n"
+                 "                      and any(p.poll() is not None for p in ps)))\n"
+                 "print('serves', ray.get(ray.put(7)))\n"
+                 "actors.shutdown(rt)\n"
+                 "print('after', sorted(t for t, ps in procs.items()\n"
+                 "                      if any(p.poll() is None for p in ps)))\n")
         out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True,
                              text=True, timeout=120)
     finally:
         shutil.rmtree(ray_dir, ignore_errors=True)
     assert out.returncode == 0, out.stderr[-2000:]
-    embedded, address = out.stdout.split()[-2:]
+    lines = out.stdout.splitlines()
+    embedded, address = lines[-6].split()
     assert embedded == "True" and address != dead
+    assert lines[-5] == "monitor [True]", out.stdout
+    assert "'gcs_server'" in lines[-4] and "'raylet'" in lines[-4], out.stdout
+    assert lines[-3] == "ended []", out.stdout  # the monitor alone
+    assert lines[-2] == "serves 7", out.stdout
+    assert lines[-1] == "after []", out.stdout
 
 
 @pytest.mark.slow
