@@ -37,7 +37,14 @@ from legbots_core.geometry import mesh
 from legbots_core.robot import CompiledRobot, RobotSpec, compile_cached, from_record
 from legbots_core.robot.record import LazyMeshes
 from legbots_core.scores import Status, penalty
-from legbots_core.sim.episode import FrameCallback, Recording, SimSettings, simulate, task
+from legbots_core.sim.episode import (
+    FrameCallback,
+    FrameGate,
+    Recording,
+    SimSettings,
+    simulate,
+    task,
+)
 from legbots_core.sources import tree_digest
 from store.address import is_address
 from store.artifacts import open_store
@@ -315,7 +322,7 @@ def sim_settings(table: Mapping[str, Any]) -> SimSettings:
 
 def evaluate_request(req: EvalRequest, ctx: WorkerContext,
                      on_frame: FrameCallback | None = None, *,
-                     record: bool = False) -> EvalRecord:
+                     record: bool = False, frame_due: FrameGate | None = None) -> EvalRecord:
     """Run one request; the outcome is a record, never an exception.
 
     The one evaluation path: the workers of ``submit``, ``legbots evaluate``, ``legbots
@@ -330,6 +337,8 @@ def evaluate_request(req: EvalRequest, ctx: WorkerContext,
             pacing to the wall clock, collecting frames. It observes, it never changes
             the result.
         record: keep the trajectory in the record's ``recording``.
+        frame_due: asked before each frame; False skips it and the poses it needs
+            (a publisher's :meth:`~services.streaming.publish.FramePublisher.due`).
 
     Returns:
         the record: score, status and terms of the simulation, timings_s (compile_s,
@@ -346,7 +355,7 @@ def evaluate_request(req: EvalRequest, ctx: WorkerContext,
         t1 = time.perf_counter()
         settings = sim_settings(req.simulation)
         res = simulate(robot, req.gait_values, task(req.task, req.duration_s), settings,
-                       seed=req.seed, on_frame=on_frame, record=record)
+                       seed=req.seed, on_frame=on_frame, record=record, frame_due=frame_due)
         rec = replace(base, score=res.score, status=res.status, terms=dict(res.terms),
                       timings_s={"compile_s": t1 - t0, **res.timings}, recording=res.recording)
     except Exception as e:  # a failure is a value (STYLE rule 5)

@@ -59,6 +59,8 @@ from legbots_core.sim.world import PhysicsSettings, World, collision_pairs
 Array = NDArray[np.float64]
 FrameCallback = Callable[[float, Array], None]
 """on_frame(sim time s, (n_links, 7) link poses: x, y, z m, qx, qy, qz, qw)."""
+FrameGate = Callable[[float], bool]
+"""frame_due(sim time s): whether the frame of this tick is wanted (False: no poses read)."""
 
 
 class TaskError(LegbotsError):
@@ -259,7 +261,8 @@ class Controller:
 
 def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_task: Task,
              settings: SimSettings | None = None, seed: int = 1,
-             on_frame: FrameCallback | None = None, record: bool = False) -> EvalResult:
+             on_frame: FrameCallback | None = None, record: bool = False,
+             frame_due: FrameGate | None = None) -> EvalResult:
     """Evaluate a robot with a gait on a task.
 
     Args:
@@ -270,6 +273,9 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
         seed: seeds everything random in the evaluation.
         on_frame: called at the control rate with (sim time, link poses).
         record: keep the trajectory in the result.
+        frame_due: asked at each control tick before ``on_frame``; False skips that
+            frame and the link poses it would need (about 40 µs a tick, 3 % of a walk:
+            a publisher nobody watches, or one over its rate, takes no frame).
 
     Returns:
         The result; an explosion gives status ``unstable`` and a penalty; links
@@ -347,9 +353,11 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
                 steering = steer(steering, heading_error(rel, _yaw(orn),
                                                          WAYPOINTS_MM[waypoint]), gains)
             q_target = ctrl.targets(t, steering)
-            if on_frame is not None or record:
+            wanted = on_frame is not None and (frame_due is None or frame_due(t))
+            if wanted or record:
                 poses = world.link_poses()
-                if on_frame is not None:
+                if wanted:
+                    assert on_frame is not None
                     on_frame(t, poses)
                 if record:
                     rec["t"].append(np.array(t))

@@ -102,23 +102,29 @@ class FramePublisher:
         if self._meta_pub is not None and self._meta_pub.matching_status.matching:
             self._meta_pub.put(json.dumps(self.meta, default=float))
 
-    def on_frame(self, t_s: float, poses: NDArray[np.float64]) -> None:
-        """The simulation's frame callback (``legbots_core.sim.episode.FrameCallback``)."""
-        pub = self._frame
-        if pub is None or t_s + 1e-9 < self._next_t:
-            return
+    def due(self, t_s: float) -> bool:
+        """Whether the frame at sim time ``t_s`` goes out: all that :meth:`on_frame` decides
+        before it needs the poses (the rate, a matching subscriber, the wall cap, the meta
+        repeated for late joiners). True: pass the poses to :meth:`send` now.
+
+        A simulation asks this first (``frame_due``) and reads the link poses only for
+        the frames sent: about 40 µs a control tick, 3 % of a walk, that every
+        evaluation paid while nobody watched (docs/sim-speed.md, End to end).
+        """
+        if self._frame is None or t_s + 1e-9 < self._next_t:
+            return False
         if self.rate_hz > 0:
             self._next_t = (math.floor(t_s * self.rate_hz + 1e-6) + 1) / self.rate_hz
         try:
             if not self._listening():
                 self.skipped += 1
                 self._next_meta = t_s  # send the meta as soon as someone matches
-                return
+                return False
             if self.max_wall_hz > 0:
                 now = time.monotonic()
                 if now < self._next_wall:
                     self.capped += 1
-                    return
+                    return False
                 period = 1.0 / self.max_wall_hz  # slots of this period; no burst after a pause
                 late = now - self._next_wall
                 self._next_wall = self._next_wall + period if late < period else now + period
@@ -127,13 +133,33 @@ class FramePublisher:
                 self._next_meta = t_s + self.meta_every_s
             elif self._next_meta == math.inf:
                 self._next_meta = t_s + self.meta_every_s
+        except Exception as e:  # never disturb the simulation
+            self._failed(e)
+            return False
+        return True
+
+    def send(self, t_s: float, poses: NDArray[np.float64]) -> None:
+        """Publish the frame that :meth:`due` let through."""
+        pub = self._frame
+        if pub is None:
+            return
+        try:
             pub.put(encode_frame(self._seq, t_s, poses))
             self._seq += 1
             self.sent += 1
         except Exception as e:  # never disturb the simulation
-            self.errors += 1
-            if self.errors <= 3:
-                log.warning("frame not published: %s", e)
+            self._failed(e)
+
+    def on_frame(self, t_s: float, poses: NDArray[np.float64]) -> None:
+        """The simulation's frame callback (``legbots_core.sim.episode.FrameCallback``):
+        :meth:`due`, then :meth:`send`."""
+        if self.due(t_s):
+            self.send(t_s, poses)
+
+    def _failed(self, e: Exception) -> None:
+        self.errors += 1
+        if self.errors <= 3:
+            log.warning("frame not published: %s", e)
 
     def end(self, result: Mapping[str, Any] | None = None) -> None:
         """Finish the current evaluation (its final meta carries ``result``)."""

@@ -5,9 +5,11 @@ viewer); the worker is this process, with numpy's BLAS on one thread as in a Ray
 worker (with two BLAS threads, zenoh's I/O thread waking on the other core makes
 OpenBLAS spin-wait: +10 % in that configuration, which no worker has).
 
-1. Wall time of one 6 s walk of r01 (the evaluation a worker runs) in four ways,
+1. Wall time of one 6 s walk of r01 (the evaluation a worker runs) in five ways,
    interleaved: no stream at all, streaming with nobody subscribed (publisher
-   matching skips everything), streaming at the defaults (30 frames per simulated
+   matching skips everything; the link poses are not even read), the same as the
+   evaluators streamed before (the poses read at every tick for a callback that
+   dropped them), streaming at the defaults (30 frames per simulated
    second, at most 60 per wall second) with a subscriber attached in another
    process, and the same without the wall cap (30 per simulated second only: the
    simulation runs about 4x faster than real time, so about 120 frames per wall
@@ -34,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from legbots_core.sim.world import World
 from services import streaming as st
 from services.evaluation import EvalRequest, WorkerContext, evaluate_request, single_blas_thread
 from tests.benchmarks.common import write
@@ -108,27 +111,54 @@ def _subscriber(ep: str, frames: int) -> subprocess.Popen[str]:
     return p
 
 
-def _eval_s(ws: st.WorkerStream | None, ctx: WorkerContext) -> dict[str, float]:
+def _eval_s(ws: st.WorkerStream | None, ctx: WorkerContext,
+            gated: bool = True) -> dict[str, float]:
     """Wall and CPU (this thread) seconds of one evaluation, frames sent, and the wall and
-    CPU seconds spent in the frame callback."""
+    CPU seconds spent in the frame callback. ``gated``: as an evaluator streams (the
+    publisher's ``due`` asked first, the link poses read only for the frames sent); else
+    ``on_frame`` at every tick with the poses read for it (the evaluators before)."""
     t, c = time.perf_counter(), time.thread_time()
     if ws is None:
         evaluate_request(REQ, ctx)
         return {"wall": time.perf_counter() - t, "cpu": time.thread_time() - c, "frames": 0,
-                "cb_wall": 0.0, "cb_cpu": 0.0}
-    spent = [0.0, 0.0]
+                "cb_wall": 0.0, "cb_cpu": 0.0, "poses_cpu": 0.0}
+    spent = [0.0, 0.0, 0.0]
+    link_poses = World.link_poses
+
+    def poses_timed(world: World) -> Any:  # the share of the evaluation reading poses
+        c1 = time.thread_time()
+        out = link_poses(world)
+        spent[2] += time.thread_time() - c1
+        return out
+
+    World.link_poses = poses_timed  # type: ignore[method-assign]
+    try:
+        return _streamed(ws, ctx, gated, spent, t, c)
+    finally:
+        World.link_poses = link_poses  # type: ignore[method-assign]
+
+
+def _streamed(ws: st.WorkerStream, ctx: WorkerContext, gated: bool, spent: list[float],
+              t: float, c: float) -> dict[str, float]:
     with ws.evaluation(REQ.as_dict()) as fp:
         sent = fp.sent
 
-        def on_frame(t_s: float, poses: Any) -> None:
-            t1, c1 = time.perf_counter(), time.thread_time()
-            fp.on_frame(t_s, poses)
-            spent[0] += time.perf_counter() - t1
-            spent[1] += time.thread_time() - c1
+        def timed(f: Any) -> Any:
+            def call(*args: Any) -> Any:
+                t1, c1 = time.perf_counter(), time.thread_time()
+                out = f(*args)
+                spent[0] += time.perf_counter() - t1
+                spent[1] += time.thread_time() - c1
+                return out
+            return call
 
-        evaluate_request(REQ, ctx, on_frame)
+        if gated:
+            evaluate_request(REQ, ctx, timed(fp.send), frame_due=timed(fp.due))
+        else:
+            evaluate_request(REQ, ctx, timed(fp.on_frame))
         return {"wall": time.perf_counter() - t, "cpu": time.thread_time() - c,
-                "frames": fp.sent - sent, "cb_wall": spent[0], "cb_cpu": spent[1]}
+                "frames": fp.sent - sent, "cb_wall": spent[0], "cb_cpu": spent[1],
+                "poses_cpu": spent[2]}
 
 
 def overhead(repeat: int = 8) -> dict[str, Any]:
@@ -140,7 +170,7 @@ def overhead(repeat: int = 8) -> dict[str, Any]:
     time of the evaluating thread much less.
     """
     ep = _endpoint()
-    ways = ["none", "unsubscribed", "subscribed", "subscribed_uncapped"]
+    ways = ["none", "unsubscribed", "unsubscribed_ungated", "subscribed", "subscribed_uncapped"]
     runs: dict[str, list[dict[str, float]]] = {w: [] for w in ways}
     with _hub(ep), st.WorkerStream(ep, "bench", 0) as ws:
         sub = subprocess.Popen([sys.executable, "-c", TOGGLED, ep], stdin=subprocess.PIPE,
@@ -157,10 +187,11 @@ def overhead(repeat: int = 8) -> dict[str, Any]:
             evaluate_request(REQ, ws.context)  # compile once, warm up
             cap = ws.frames.max_wall_hz
             for k in range(repeat):  # every order in turn; each run after the same pause
-                for way in ways[k % 4:] + ways[:k % 4]:
+                for way in ways[k % len(ways):] + ways[:k % len(ways)]:
                     command("on" if way.startswith("subscribed") else "off")
                     ws.frames.max_wall_hz = 0.0 if way == "subscribed_uncapped" else cap
-                    runs[way].append(_eval_s(None if way == "none" else ws, ws.context))
+                    runs[way].append(_eval_s(None if way == "none" else ws, ws.context,
+                                             gated=not way.endswith("_ungated")))
             ws.frames.max_wall_hz = cap
         finally:
             sub.stdin.close()
@@ -179,9 +210,16 @@ def overhead(repeat: int = 8) -> dict[str, Any]:
             "callback_share": med("subscribed", "cb_cpu") / med("none", "cpu"),
             "ratio_subscribed": med("subscribed", "wall") / med("none", "wall"),
             "ratio_unsubscribed": med("unsubscribed", "wall") / med("none", "wall"),
+            "ratio_unsubscribed_ungated": med("unsubscribed_ungated", "wall") / med("none", "wall"),
             "ratio_subscribed_uncapped": med("subscribed_uncapped", "wall") / med("none", "wall"),
             "cpu_ratio_subscribed": med("subscribed", "cpu") / med("none", "cpu"),
-            "cpu_ratio_unsubscribed": med("unsubscribed", "cpu") / med("none", "cpu")}
+            "cpu_ratio_unsubscribed": med("unsubscribed", "cpu") / med("none", "cpu"),
+            "cpu_ratio_unsubscribed_ungated": (med("unsubscribed_ungated", "cpu")
+                                               / med("none", "cpu")),
+            # within each evaluation (robust to the machine's speed, which moves the ratios
+            # of medians by more than these shares): CPU reading link poses / the evaluation's
+            "poses_share": {w: statistics.median(r["poses_cpu"] / r["cpu"] for r in runs[w])
+                            for w in ways if w != "none"}}
 
 
 def latency(n: int = 600, hz: float = 30.0) -> dict[str, Any]:
@@ -216,6 +254,12 @@ def main(out_dir: Path) -> dict[str, Any]:
           f"{o['frames_per_eval']:.0f} frames); without the wall cap "
           f"{m['subscribed_uncapped']:.3f} s (ratio {o['ratio_subscribed_uncapped']:.3f}, "
           f"{o['frames_per_eval_uncapped']:.0f} frames)")
+    print(f"  unsubscribed with the poses read at every tick (before the publisher's due): "
+          f"{m['unsubscribed_ungated']:.3f} s (ratio {o['ratio_unsubscribed_ungated']:.3f}), "
+          f"CPU ratio {o['cpu_ratio_unsubscribed_ungated']:.3f}")
+    share = o["poses_share"]
+    print("  CPU reading link poses, share of each evaluation's (median): " + ", ".join(
+        f"{w} {100 * v:.2f} %" for w, v in share.items()))
     print(f"  CPU of the evaluating thread: {c['none']:.3f} / {c['unsubscribed']:.3f} / "
           f"{c['subscribed']:.3f} s (ratios {o['cpu_ratio_unsubscribed']:.3f}, "
           f"{o['cpu_ratio_subscribed']:.3f}); {o['frames_per_eval']:.0f} frames, frame callback "

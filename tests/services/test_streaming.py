@@ -74,13 +74,16 @@ def test_frames_decode_to_the_simulated_poses(
 
             def on_frame(t: float, poses: np.ndarray) -> None:
                 produced[t] = poses.copy()
-                fp.on_frame(t, poses)
+                fp.send(t, poses)
 
-            rec = evaluate_request(EvalRequest.from_dict(REQ), ws.context, on_frame=on_frame)
+            # as an evaluator streams: the poses are read only for the frames due
+            rec = evaluate_request(EvalRequest.from_dict(REQ), ws.context, on_frame=on_frame,
+                                   frame_due=fp.due)
             fp.end({"score": rec.score, "status": rec.status.value})
         events = drain(sub, lambda got: len(got) >= fp.sent, "frame")
-    # one frame per 1/30 s slot: ticks at 0.02, 0.04 ... 1.0 s fill the slots 0..30
-    assert rec.status.value == "ok" and fp.sent == len(events) == 31
+    # one frame per 1/30 s slot: ticks at 0.02, 0.04 ... 1.0 s fill the slots 0..30, and
+    # the 50 ticks' other 19 asked for no poses
+    assert rec.status.value == "ok" and fp.sent == len(events) == len(produced) == 31
     for e in events:
         assert e.ev == REQ["candidate_id"] and e.frame is not None
         np.testing.assert_array_equal(e.frame.poses, produced[e.frame.t_s].astype(np.float32))
@@ -123,6 +126,27 @@ def test_nothing_is_published_without_a_subscriber(hub: st.RunStream) -> None:
         for k in range(50):
             fp.on_frame(0.02 * (k + 1), np.zeros((3, 7)))
     assert fp.sent == 0 and fp.skipped == 31  # every slot of (0, 1] s skipped
+
+
+def test_an_evaluation_nobody_watches_reads_no_link_poses_and_scores_the_same(
+        hub: st.RunStream, monkeypatch: pytest.MonkeyPatch) -> None:
+    from legbots_core.sim.world import World
+
+    reads = []
+    link_poses = World.link_poses
+
+    def counted(self: World) -> Any:
+        reads.append(1)
+        return link_poses(self)
+
+    req = EvalRequest.from_dict(REQ)
+    with st.WorkerStream(hub.endpoint, "run-a", 0) as ws:
+        alone = evaluate_request(req, ws.context)
+        monkeypatch.setattr(World, "link_poses", counted)  # the real one, counted
+        with ws.evaluation(REQ) as fp:
+            rec = evaluate_request(req, ws.context, on_frame=fp.send, frame_due=fp.due)
+    assert (fp.sent, fp.skipped, len(reads)) == (0, 31, 0)
+    assert (rec.score, rec.status, rec.terms) == (alone.score, alone.status, alone.terms)
 
 
 def test_a_late_viewer_fetches_the_geometry_and_the_meta(hub: st.RunStream) -> None:

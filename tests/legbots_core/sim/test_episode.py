@@ -82,6 +82,28 @@ def test_frames_and_recording_follow_the_control_rate(robot: CompiledRobot) -> N
     assert not feet.all(axis=0).any()
 
 
+def test_a_frame_gate_passes_the_frames_it_wants_and_changes_nothing(
+        robot: CompiledRobot) -> None:
+    every: list[tuple[float, np.ndarray]] = []
+    asked: list[float] = []
+    gated: list[tuple[float, np.ndarray]] = []
+
+    def every_third(t: float) -> bool:
+        asked.append(t)
+        return len(asked) % 3 == 0
+
+    full = simulate(robot, TOY_GAIT, task("walk", 0.5), FAST,
+                    on_frame=lambda t, p: every.append((t, p.copy())))
+    part = simulate(robot, TOY_GAIT, task("walk", 0.5), FAST,
+                    on_frame=lambda t, p: gated.append((t, p.copy())), frame_due=every_third)
+    assert len(asked) == len(every) == 25 and [t for t, _ in every] == asked
+    assert [t for t, _ in gated] == asked[2::3]
+    for (t, p), (t_full, p_full) in zip(gated, every[2::3], strict=True):
+        assert t == t_full
+        np.testing.assert_array_equal(p, p_full)
+    assert (part.score, part.status, part.terms) == (full.score, full.status, full.terms)
+
+
 def test_checkpoint_runs_stop_at_the_duration_without_reaching_all(robot: CompiledRobot) -> None:
     res = simulate(robot, {**TOY_GAIT, "maxTurn": 1.0, "kt": 1.0}, task("checkpoints", 1.0),
                    FAST)
