@@ -37,8 +37,10 @@ lint: $(STAMP)
 	$(BIN)/mypy legbots_core components store services
 	$(BIN)/lint-imports
 
+# Two pytest workers: the Ray, CLI and other end-to-end tests one after another on one
+# of them, the rest beside them on the other (tests/conftest.py, SERIAL_GROUP).
 test: lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n 2 --dist loadgroup
 
 # The inner loop: ruff, then the tests that need no local Ray and are not end-to-end
 # (-m "not slow and not ray"), stopping at the first failure. `make test` runs them all.

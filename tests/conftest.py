@@ -71,13 +71,32 @@ def no_default_store(hermetic_store: Path) -> Iterator[None]:
                     f"(outside tests: the user's store); pass a store or use LEGBOTS_STORE")
 
 
+SERIAL_GROUP = "services"
+"""The xdist group whose tests run one after another on one worker (``make test`` runs two).
+
+Everything of ``tests/services`` (Ray, zenoh, the CLI, the browser) and every ``ray`` or
+``slow`` test elsewhere: their faults and timeouts are real and timed, and two of them
+side by side would share the 2 cores with each other's Ray clusters. The rest (geometry,
+components, the store, the strategies) runs on the other worker beside them.
+"""
+SERIAL_PATHS = ("tests/services/", "tests/test_hermetic.py", "tests/deploy/",
+                "tests/store/test_concurrency.py", "tests/components/test_cpu.py")
+"""Besides ``ray`` and ``slow``: the tests that start many processes or time a signal."""
+
+
 @pytest.hookimpl(tryfirst=True)  # before -m deselects
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark ``ray`` every test that starts (or shares) the local Ray: ``make test-fast``
-    leaves them out with the ``slow`` ones."""
+    leaves them out with the ``slow`` ones. Put the tests of :data:`SERIAL_PATHS`, ``ray``
+    and ``slow`` in the xdist group :data:`SERIAL_GROUP` (``--dist loadgroup``)."""
+    root = Path(str(config.rootpath))
     for item in items:
         if "ray_cluster" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.ray)
+        rel = Path(str(item.path)).relative_to(root).as_posix()
+        if (rel.startswith(SERIAL_PATHS) or item.get_closest_marker("ray") is not None
+                or item.get_closest_marker("slow") is not None):
+            item.add_marker(pytest.mark.xdist_group(SERIAL_GROUP))
 
 
 @pytest.fixture
