@@ -274,8 +274,8 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
         on_frame: called at the control rate with (sim time, link poses).
         record: keep the trajectory in the result.
         frame_due: asked at each control tick before ``on_frame``; False skips that
-            frame and the link poses it would need (about 40 µs a tick, 3 % of a walk:
-            a publisher nobody watches, or one over its rate, takes no frame).
+            frame and the link poses it would need (about 40 µs a tick, 1.1 % of a default
+            r01 walk: a publisher nobody watches, or one over its rate, takes no frame).
 
     Returns:
         The result; an explosion gives status ``unstable`` and a penalty; links

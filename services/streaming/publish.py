@@ -108,8 +108,8 @@ class FramePublisher:
         repeated for late joiners). True: pass the poses to :meth:`send` now.
 
         A simulation asks this first (``frame_due``) and reads the link poses only for
-        the frames sent: about 40 µs a control tick, 3 % of a walk, that every
-        evaluation paid while nobody watched (docs/sim-speed.md, End to end).
+        the frames sent: about 40 µs a control tick, 1.1 % of a default r01 walk, that
+        every evaluation paid while nobody watched (docs/sim-speed.md, End to end).
         """
         if self._frame is None or t_s + 1e-9 < self._next_t:
             return False
