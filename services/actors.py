@@ -293,22 +293,19 @@ class Evaluator:
             rec = evaluate_request(request, ctx)
         else:  # the wire format is JSON: the request as a dict, the outcome's summary
             with live.evaluation(request.as_dict()) as frames:
-                due, send = frames.due, frames.send
+                def timed(f: Callable[..., Any]) -> Callable[..., Any]:
+                    def call(*args: Any) -> Any:
+                        nonlocal stream_s
+                        t = time.perf_counter()
+                        try:
+                            return f(*args)
+                        finally:
+                            stream_s += time.perf_counter() - t
+                    return call
 
-                def timed_due(t_s: float) -> bool:  # most ticks end here: no poses read
-                    nonlocal stream_s
-                    t = time.perf_counter()
-                    wanted = due(t_s)
-                    stream_s += time.perf_counter() - t
-                    return wanted
-
-                def timed_frame(t_s: float, poses: Any) -> None:
-                    nonlocal stream_s
-                    t = time.perf_counter()
-                    send(t_s, poses)
-                    stream_s += time.perf_counter() - t
-
-                rec = evaluate_request(request, ctx, timed_frame, frame_due=timed_due)
+                # due first (most ticks end there, no poses read), send for the frames due
+                rec = evaluate_request(request, ctx, timed(frames.send),
+                                       frame_due=timed(frames.due))
                 # terms and error too: a watcher says what the robot did, or why it failed
                 frames.end({"score": rec.score, "status": rec.status.value,
                             "robot_address": rec.robot_address, "terms": dict(rec.terms),

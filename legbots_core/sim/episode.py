@@ -353,12 +353,11 @@ def simulate(robot: CompiledRobot, gait_values: Mapping[str, float] | None, the_
                 steering = steer(steering, heading_error(rel, _yaw(orn),
                                                          WAYPOINTS_MM[waypoint]), gains)
             q_target = ctrl.targets(t, steering)
-            wanted = on_frame is not None and (frame_due is None or frame_due(t))
-            if wanted or record:
+            frame = on_frame if frame_due is None or on_frame is None or frame_due(t) else None
+            if frame is not None or record:
                 poses = world.link_poses()
-                if wanted:
-                    assert on_frame is not None
-                    on_frame(t, poses)
+                if frame is not None:
+                    frame(t, poses)
                 if record:
                     rec["t"].append(np.array(t))
                     rec["poses"].append(poses)

@@ -122,43 +122,46 @@ def _eval_s(ws: st.WorkerStream | None, ctx: WorkerContext,
         evaluate_request(REQ, ctx)
         return {"wall": time.perf_counter() - t, "cpu": time.thread_time() - c, "frames": 0,
                 "cb_wall": 0.0, "cb_cpu": 0.0, "poses_cpu": 0.0}
-    spent = [0.0, 0.0, 0.0]
-    link_poses = World.link_poses
+    spent = [0.0, 0.0]
 
-    def poses_timed(world: World) -> Any:  # the share of the evaluation reading poses
-        c1 = time.thread_time()
-        out = link_poses(world)
-        spent[2] += time.thread_time() - c1
-        return out
+    def timed(f: Any) -> Any:
+        def call(*args: Any) -> Any:
+            t1, c1 = time.perf_counter(), time.thread_time()
+            out = f(*args)
+            spent[0] += time.perf_counter() - t1
+            spent[1] += time.thread_time() - c1
+            return out
+        return call
 
-    World.link_poses = poses_timed  # type: ignore[method-assign]
-    try:
-        return _streamed(ws, ctx, gated, spent, t, c)
-    finally:
-        World.link_poses = link_poses  # type: ignore[method-assign]
-
-
-def _streamed(ws: st.WorkerStream, ctx: WorkerContext, gated: bool, spent: list[float],
-              t: float, c: float) -> dict[str, float]:
-    with ws.evaluation(REQ.as_dict()) as fp:
+    with ws.evaluation(REQ.as_dict()) as fp, _poses_timed() as poses_cpu:
         sent = fp.sent
-
-        def timed(f: Any) -> Any:
-            def call(*args: Any) -> Any:
-                t1, c1 = time.perf_counter(), time.thread_time()
-                out = f(*args)
-                spent[0] += time.perf_counter() - t1
-                spent[1] += time.thread_time() - c1
-                return out
-            return call
-
         if gated:
             evaluate_request(REQ, ctx, timed(fp.send), frame_due=timed(fp.due))
         else:
             evaluate_request(REQ, ctx, timed(fp.on_frame))
-        return {"wall": time.perf_counter() - t, "cpu": time.thread_time() - c,
-                "frames": fp.sent - sent, "cb_wall": spent[0], "cb_cpu": spent[1],
-                "poses_cpu": spent[2]}
+    return {"wall": time.perf_counter() - t, "cpu": time.thread_time() - c,
+            "frames": fp.sent - sent, "cb_wall": spent[0], "cb_cpu": spent[1],
+            "poses_cpu": poses_cpu[0]}
+
+
+@contextmanager
+def _poses_timed() -> Iterator[list[float]]:
+    """The CPU seconds (this thread) the real ``World.link_poses`` takes meanwhile, in [0]
+    (the share of the evaluation reading poses)."""
+    spent = [0.0]
+    link_poses = World.link_poses
+
+    def timed(world: World) -> Any:
+        c = time.thread_time()
+        out = link_poses(world)
+        spent[0] += time.thread_time() - c
+        return out
+
+    World.link_poses = timed  # type: ignore[method-assign]
+    try:
+        yield spent
+    finally:
+        World.link_poses = link_poses  # type: ignore[method-assign]
 
 
 def overhead(repeat: int = 8) -> dict[str, Any]:
