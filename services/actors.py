@@ -174,6 +174,7 @@ def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int |
     finally:
         for var in session_env:
             os.environ.pop(var, None)
+    _stop_log_monitor()  # log_to_driver=False: nothing reads what it publishes
     url = info.dashboard_url or None
     return Runtime(_gcs_address(info), f"http://{url}" if url else None, True, dog)
 
@@ -207,14 +208,36 @@ def _stop_autoscaler_monitor(timeout_s: float = 5.0) -> None:
     always used its whole second: 1.0 of the 1.3-1.6 s a shutdown took (docs/sim-speed.md,
     End to end). Nothing of a local cluster that is being torn down needs that report or
     anything else of the monitor, so it gets the SIGKILL at once; ``ray.shutdown`` then
-    finds it ended and goes on. A Ray without the process table (an internal of
-    ``ray.init``'s node) keeps its own order.
+    finds it ended and goes on.
+    """
+    _kill_ray_processes(ray_constants.PROCESS_TYPE_MONITOR, timeout_s)
+
+
+def _stop_log_monitor(timeout_s: float = 5.0) -> None:
+    """Kill the embedded cluster's log monitor, which nothing of it reads.
+
+    The log monitor tails every log file of the node and publishes new lines to the GCS for
+    drivers that print their workers' output; the embedded cluster's only driver starts
+    with ``log_to_driver=False``, and the dashboard, ``ray logs`` and Ray Jobs read the log
+    files themselves (through the dashboard agent). Polling the log directory twice a
+    second cost it about 1 % of a core for as long as a run lasted (docs/sim-speed.md,
+    End to end). Ray's ``ray.init`` has no switch for it (``ray start`` and Ray's own test
+    clusters do), so it is stopped once the cluster is up.
+    """
+    _kill_ray_processes(ray_constants.PROCESS_TYPE_LOG_MONITOR, timeout_s)
+
+
+def _kill_ray_processes(kind: str, timeout_s: float) -> None:
+    """SIGKILL the running processes of ``kind`` (a ``ray_constants.PROCESS_TYPE_*``) of
+    the node this driver's ``ray.init`` started, and wait up to ``timeout_s`` for each.
+    ``ray.shutdown`` later finds them ended and goes on. A Ray without the process table
+    (an internal of ``ray.init``'s node) is left as it is.
     """
     node = getattr(ray_worker, "_global_node", None)
     table = getattr(node, "all_processes", None)
     if not isinstance(table, dict):
         return
-    for info in table.get(ray_constants.PROCESS_TYPE_MONITOR, ()):
+    for info in table.get(kind, ()):
         proc = getattr(info, "process", None)
         if proc is None or proc.poll() is not None:
             continue

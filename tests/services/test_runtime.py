@@ -304,7 +304,8 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
     ``ray.init()`` without an address attaches to it: the embedded Ray asks for a new one.
     Here the announced cluster is gone (nothing listens at its address).
 
-    Its shutdown kills the autoscaler monitor first (``ray.shutdown`` would give it a
+    Once started, its log monitor (whose output nothing reads) has ended and nothing else
+    has. Its shutdown kills the autoscaler monitor first (``ray.shutdown`` would give it a
     second it always used up, docs/sim-speed.md): the monitor is gone while every other
     process of the cluster still runs and the cluster still serves; after ``shutdown``
     none of them runs. Ray's process table is an internal: this fails if it changes."""
@@ -324,10 +325,13 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
                  "print(rt.embedded, rt.address)\n"
                  "procs = {t: [i.process for i in infos]\n"
                  "         for t, infos in worker._global_node.all_processes.items()}\n"
+                 "print('started', sorted(t for t, ps in procs.items()\n"
+                 "                        if any(p.poll() is not None for p in ps)))\n"
                  "actors._stop_autoscaler_monitor()\n"
                  "print('monitor', [p.poll() is not None for p in procs['monitor']])\n"
                  "print('types', sorted(procs))\n"
-                 "print('ended', sorted(t for t, ps in procs.items() if t != 'monitor'\n"
+                 "print('ended', sorted(t for t, ps in procs.items()\n"
+                 "                      if t not in ('monitor', 'log_monitor')\n"
                  "                      and any(p.poll() is not None for p in ps)))\n"
                  "print('serves', ray.get(ray.put(7)))\n"
                  "actors.shutdown(rt)\n"
@@ -339,13 +343,49 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
         shutil.rmtree(ray_dir, ignore_errors=True)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = out.stdout.splitlines()
-    embedded, address = lines[-6].split()
+    embedded, address = lines[-7].split()
     assert embedded == "True" and address != dead
+    assert lines[-6] == "started ['log_monitor']", out.stdout
     assert lines[-5] == "monitor [True]", out.stdout
     assert "'gcs_server'" in lines[-4] and "'raylet'" in lines[-4], out.stdout
-    assert lines[-3] == "ended []", out.stdout  # the monitor alone
+    assert lines[-3] == "ended []", out.stdout  # the monitors alone
     assert lines[-2] == "serves 7", out.stdout
     assert lines[-1] == "after []", out.stdout
+
+
+@pytest.mark.slow
+def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log_monitor(
+        ) -> None:
+    """The embedded Ray stops its log monitor (nothing reads what it publishes to drivers,
+    docs/sim-speed.md): a worker's output is still there for the dashboard, ``ray logs``
+    and Ray's state API, which read the node's log files through the dashboard agent."""
+    ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))  # short socket paths
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
+    child = ("import services\n"
+             "import ray\n"
+             "from ray._private import worker\n"
+             "from ray.util.state import get_log, list_logs\n"
+             "from services import actors\n"
+             "rt = actors.connect(num_cpus=1, dashboard=True, dashboard_port=0)\n"
+             "procs = worker._global_node.all_processes['log_monitor']\n"
+             "print('log monitor ended', all(i.process.poll() is not None for i in procs))\n"
+             "@ray.remote\n"
+             "def say():\n"
+             "    print('legbots-worker-line', flush=True)\n"
+             "ray.get(say.remote())\n"
+             "node = ray.get_runtime_context().get_node_id()\n"
+             "lines = [ln for name in list_logs(address=rt.address, node_id=node)['worker_out']\n"
+             "         for ln in get_log(address=rt.address, filename=name, node_id=node)]\n"
+             "print('read', sum('legbots-worker-line' in ln for ln in lines))\n"
+             "actors.shutdown(rt)\n")
+    try:
+        out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True,
+                             text=True, timeout=120)
+    finally:
+        shutil.rmtree(ray_dir, ignore_errors=True)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.splitlines()[-2:] == ["log monitor ended True", "read 1"], out.stdout
 
 
 @pytest.mark.slow
