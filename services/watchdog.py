@@ -7,9 +7,9 @@ that is gone (45-100 s measured), and a Ctrl-C during ``ray.init`` leaves them t
 
 The driver runs this module as a separate process, in its own session (a terminal's
 Ctrl-C or hang-up does not reach it), holding the write end of a pipe on its stdin.
-While the driver lives, the watchdog notes its descendants every
-:data:`POLL_S` (once the driver is gone they are reparented, and no longer found
-by ancestry); the driver also marks every process its ``ray.init`` starts with an
+While the driver lives, the watchdog notes its descendants every :data:`POLL_S`
+in which a process was created (:class:`Notes`; once the driver is gone they are
+reparented, and no longer found by ancestry); the driver also marks every process its ``ray.init`` starts with an
 environment variable (:data:`MARK` = a token, inherited down to the raylet's
 workers and agents), which catches processes younger than the last poll (a
 process that rewrites its title, as Ray's do, may hide its environment, hence
@@ -135,6 +135,54 @@ def reap(token: str, noted: set[Proc], exclude: frozenset[int] = frozenset(),
     return total
 
 
+def last_pid() -> bytes | None:
+    """The id the kernel gave last to a new process or thread of this pid namespace (the
+    last field of /proc/loadavg), None where it cannot be read."""
+    try:
+        with open("/proc/loadavg", "rb") as f:
+            return f.read().split()[-1]
+    except (OSError, IndexError):
+        return None
+
+
+class Notes:
+    """The processes of one session, noted by :meth:`poll` while the driver lives.
+
+    A poll reads the whole process table only when a process or thread was created since
+    the one before (:func:`last_pid` moved): without one, no process can have joined the
+    session, and those that end or are reparented were noted already. An embedded Ray in
+    its steady state creates a thread now and then, so most polls read one small file
+    instead of every process's stat (docs/sim-speed.md, End to end).
+
+    Args:
+        driver: the process whose ``ray.init`` started the session.
+        token: the session's :data:`MARK` value.
+    """
+
+    def __init__(self, driver: int, token: str) -> None:
+        self.driver = driver
+        self.needle = f"{MARK}={token}".encode()
+        self.checked: set[Proc] = set()  # the driver's children, looked at once
+        self.ray: set[Proc] = set()  # those ray.init started (marked): the session's roots
+        self.noted: set[Proc] = set()
+        self._last: bytes | None = None
+
+    def poll(self) -> bool:
+        """Note the session's processes now; whether the process table was read."""
+        newest = last_pid()  # before the table: a process created meanwhile moves it again
+        if newest is not None and newest == self._last:
+            return False
+        self._last = newest
+        table = _table()
+        for pid, (ppid, _, start) in table.items():
+            if ppid == self.driver and (pid, start) not in self.checked:
+                self.checked.add((pid, start))
+                if _is_marked(pid, self.needle):
+                    self.ray.add((pid, start))
+        self.noted |= descendants({p for p, _ in _alive(self.ray)}, table)
+        return True
+
+
 def main(argv: list[str]) -> int:
     """Note the driver's descendants until end-of-file on stdin, then reap them and the
     processes marked with ``argv[1]``."""
@@ -142,22 +190,13 @@ def main(argv: list[str]) -> int:
         signal.signal(sig, signal.SIG_IGN)  # only the driver's end decides
     token = argv[1]
     me, driver = os.getpid(), os.getppid()
-    needle = f"{MARK}={token}".encode()
-    checked: set[Proc] = set()  # the driver's children, looked at once
-    ray: set[Proc] = set()  # those ray.init started (marked): the roots of the session
-    noted: set[Proc] = set()
+    notes = Notes(driver, token)
     while True:
         readable, _, _ = select.select([0], [], [], POLL_S)
         if readable and not os.read(0, 4096):
             break
-        table = _table()
-        for pid, (ppid, _, start) in table.items():
-            if ppid == driver and (pid, start) not in checked:
-                checked.add((pid, start))
-                if _is_marked(pid, needle):
-                    ray.add((pid, start))
-        noted |= descendants({p for p, _ in _alive(ray)}, table)
-    noted = {p for p in noted if p[0] not in (me, driver)}
+        notes.poll()
+    noted = {p for p in notes.noted if p[0] not in (me, driver)}
     reap(token, noted, exclude=frozenset({me, driver}))
     return 0
 

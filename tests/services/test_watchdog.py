@@ -1,0 +1,78 @@
+"""The watchdog's notes of a session (services/watchdog.py), on real processes.
+
+The end-to-end cases (a SIGKILLed ``legbots submit`` leaves nothing) are in test_runtime;
+these check the poll that skips the process table when no process was created.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from services import watchdog
+
+SLEEPER = [sys.executable, "-c", "import time; time.sleep(60)"]
+
+
+@pytest.fixture
+def spawned() -> Iterator[list[subprocess.Popen[bytes]]]:
+    procs: list[subprocess.Popen[bytes]] = []
+    yield procs
+    for p in procs:
+        p.kill()
+        p.wait()
+
+
+def test_a_new_process_moves_the_last_pid() -> None:
+    before = watchdog.last_pid()
+    assert before is not None and before.isdigit()
+    subprocess.run(["true"], check=True)
+    assert watchdog.last_pid() != before
+
+
+def test_a_poll_notes_a_marked_child_and_its_child_started_after_the_last_poll(
+        spawned: list[subprocess.Popen[bytes]]) -> None:
+    token = "t" + os.urandom(4).hex()
+    notes = watchdog.Notes(os.getpid(), token)
+    assert notes.poll() is True  # the first poll reads the table
+    assert notes.noted == set()
+    # A marked child of the "driver" (this process) with a child of its own, as a raylet
+    # with a worker; and an unmarked child, which is not the session's.
+    parent = subprocess.Popen([sys.executable, "-c",
+                               "import subprocess, sys, time\n"
+                               f"print(subprocess.Popen({SLEEPER!r}).pid, flush=True)\n"
+                               "time.sleep(60)\n"],
+                              env={**os.environ, watchdog.MARK: token},
+                              stdout=subprocess.PIPE)
+    spawned.append(parent)
+    spawned.append(subprocess.Popen(SLEEPER))
+    assert parent.stdout is not None
+    grandchild = int(parent.stdout.readline())
+    try:
+        assert notes.poll() is True
+        assert {p for p, _ in notes.noted} == {parent.pid, grandchild}, notes.noted
+    finally:
+        os.kill(grandchild, signal.SIGKILL)
+
+
+def test_polls_without_a_new_process_skip_the_table_and_keep_their_notes(
+        spawned: list[subprocess.Popen[bytes]]) -> None:
+    token = "t" + os.urandom(4).hex()
+    notes = watchdog.Notes(os.getpid(), token)
+    spawned.append(subprocess.Popen(SLEEPER, env={**os.environ, watchdog.MARK: token}))
+    assert notes.poll() is True and {p for p, _ in notes.noted} == {spawned[0].pid}
+    kept = set(notes.noted)
+    # Other programs may create processes or threads between two polls (then the table is
+    # read again): of 200 polls 5 ms apart, some find nothing new.
+    scanned = []
+    for _ in range(200):
+        scanned.append(notes.poll())
+        time.sleep(0.005)
+    assert not all(scanned)
+    assert notes.noted == kept
