@@ -7,16 +7,16 @@ that is gone (45-100 s measured), and a Ctrl-C during ``ray.init`` leaves them t
 
 The driver runs this module as a separate process, in its own session (a terminal's
 Ctrl-C or hang-up does not reach it), holding the write end of a pipe on its stdin.
-While the driver lives, the watchdog notes its descendants every :data:`POLL_S`
-in which a process was created (:class:`Notes`; once the driver is gone they are
-reparented, and no longer found by ancestry); the driver also marks every process its ``ray.init`` starts with an
-environment variable (:data:`MARK` = a token, inherited down to the raylet's
-workers and agents), which catches processes younger than the last poll (a
-process that rewrites its title, as Ray's do, may hide its environment, hence
-both). When the driver ends, however it ends, the pipe reads end-of-file and the
-watchdog terminates every noted or marked process and their descendants, then
-exits. The driver closes the pipe itself after a normal ``ray.shutdown``, to
-sweep up what is left without waiting for its own exit.
+While the driver lives, the watchdog notes its descendants every :data:`POLL_S` in which
+a process was created (:class:`Notes`; once the driver is gone they are reparented, and
+no longer found by ancestry); the driver also marks every process its ``ray.init``
+starts with an environment variable (:data:`MARK` = a token, inherited down to the
+raylet's workers and agents), which catches processes younger than the last poll (a
+process that rewrites its title, as Ray's do, may hide its environment, hence both).
+When the driver ends, however it ends, the pipe reads end-of-file and the watchdog
+terminates every noted or marked process and their descendants, then exits. The driver
+closes the pipe itself after a normal ``ray.shutdown``, to sweep up what is left without
+waiting for its own exit.
 
 Standard library only: it runs as ``python -I services/watchdog.py TOKEN``.
 """

@@ -2,10 +2,11 @@
 
 A run's first ask is a pure function of its experiment (the strategy is seeded from it),
 so the driver knows the first generation's morphologies before a worker exists. Ray's
-start and the actors' (about 7 s on 2 cores, when one core is mostly idle) would otherwise
-be followed by every worker compiling its first candidates, and the first generation,
-which compiles the servos and brackets too in a new store, is the dearest to compile of a
-run (about a quarter of the quick start's compile time).
+start and the actors' (about 5 s on 2 cores, in which Ray's processes use about two
+thirds of the cores' time: docs/sim-speed.md) would otherwise be followed by every
+worker compiling its first candidates, and the first generation, which compiles the
+servos and brackets too in a new store, is the dearest to compile of a run (about a
+quarter of the quick start's compile time).
 
 :class:`Warmup` compiles them in a background thread of the driver, from the start of
 :func:`services.campaign.execute.submit_local` until the pool begins to serve; a worker
