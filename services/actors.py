@@ -671,6 +671,14 @@ class EvaluatorPool:
         def emit(job: Job | None, ev: dict[str, Any]) -> None:
             feed.event(None if job is None else job.tag, ev)
 
+        def refill(k: int) -> None:
+            """Give the free, live actor ``k`` the next job waiting, if there is one."""
+            job = feed.take()
+            while job is not None and job.key in done:
+                job = feed.take()  # recorded failed while it waited
+            if job is not None:
+                self._dispatch(k, job, emit)
+
         settle_by: float | None = None
         began = time.monotonic()
         while True:
@@ -683,11 +691,7 @@ class EvaluatorPool:
                     break
             for k, s in enumerate(self.slots):
                 if s.down_since is None and s.call is None:
-                    job = feed.take()
-                    while job is not None and job.key in done:
-                        job = feed.take()  # recorded failed while it waited
-                    if job is not None:
-                        self._dispatch(k, job, emit)
+                    refill(k)
                 elif s.down_since is not None and s.probe is None and now >= s.probe_at:
                     if _actor_state(self.actors[k]) in RESTARTING:  # not back yet: look later
                         s.backoff_s = min(2 * s.backoff_s, PROBE_MAX_S)
@@ -727,7 +731,7 @@ class EvaluatorPool:
             for ref in ready:
                 k, kind = waiting[ref]
                 if kind == "call":
-                    self._collected(k, feed, finish)
+                    self._collected(k, feed, finish, refill)
                 elif kind == "started":
                     self.slots[k].started = time.monotonic()
                 else:
@@ -791,8 +795,14 @@ class EvaluatorPool:
                                  "worker was replaced", {"total_s": after_s})
         finish(None, job, replace(rec, worker=k))
 
-    def _collected(self, k: int, feed: Feed, finish: Finish) -> None:
-        """The call in flight on actor ``k`` ended: a record, or the actor is down."""
+    def _collected(self, k: int, feed: Feed, finish: Finish,
+                   refill: Callable[[int], None]) -> None:
+        """The call in flight on actor ``k`` ended: a record, or the actor is down.
+
+        With a record, the actor gets its next waiting job (``refill``) before the record
+        goes to the feed: the feed writes it down (an fsynced ledger line, the progress
+        display, the live stream), and a generation's last record is told and the next
+        generation asked there, so the actor does not wait for either mid-generation."""
         s = self.slots[k]
         assert s.call is not None
         pid_ref, ref, job = s.call
@@ -818,6 +828,7 @@ class EvaluatorPool:
         except RayTaskError as e:  # a bug in the worker: record, do not crash the run
             rec = _failed(job.request, f"{type(e).__name__}: {e}")
         s.pid = int(ray.get(pid_ref))
+        refill(k)
         finish(k, job, rec)
 
     def _probed(self, k: int, finish: Finish, emit: Emit) -> None:

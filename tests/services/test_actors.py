@@ -16,7 +16,7 @@ from services import actors
 from services.evaluation import EvalRequest
 from store import maintenance
 from store.artifacts import open_store
-from tests.services.conftest import Burst
+from tests.services.conftest import Burst, busy_evaluators
 
 
 def request(cid: str, duration_s: float) -> EvalRequest:
@@ -125,6 +125,32 @@ def test_a_hung_evaluation_times_out_and_its_actor_is_replaced(
     timeouts = [e for e in events if e["event"] == "timeout"]
     assert [(e["candidate_id"], e["pid"]) for e in timeouts] == [("c1", pid)]
     assert took_s < 60.0, "the pool waited for the hung evaluation"
+
+
+def test_an_actor_starts_its_next_job_before_its_record_is_written_down(
+        ray_cluster: Any, tmp_path: Path) -> None:
+    """The feed's ``done`` (the ledger's fsynced line, the display, a generation's tell and
+    the next ask) runs after the freed actor got its next job: while the first record is
+    being taken, the actor's process is already evaluating the second."""
+    pool = actors.EvaluatorPool("next-first", 1, store_root=str(tmp_path))
+    seen: dict[str, bool] = {}
+
+    def on_result(rec: Any) -> None:
+        if rec.candidate_id != "c0":
+            return
+        deadline = time.monotonic() + 10.0
+        seen["busy"] = False
+        while not seen["busy"] and time.monotonic() < deadline:
+            seen["busy"] = bool(busy_evaluators(["next-first-eval-0"]))
+            time.sleep(0.005)
+
+    try:
+        actors.wait_until_ready(pool)
+        out = pool.run([request("c0", 0.2), request("c1", 3.0)], on_result=on_result)
+    finally:
+        pool.close()
+    assert out["c0"].status.value == out["c1"].status.value == "ok"
+    assert seen == {"busy": True}
 
 
 def test_the_dashboard_line_says_where_the_token_is(tmp_path: Path) -> None:
