@@ -82,19 +82,28 @@ components, the store, the strategies) runs on the other worker beside them.
 SERIAL_PATHS = ("tests/services/", "tests/test_hermetic.py", "tests/deploy/",
                 "tests/store/test_concurrency.py", "tests/components/test_cpu.py")
 """Besides ``ray`` and ``slow``: the tests that start many processes or time a signal."""
+PARALLEL_PATHS = tuple(f"tests/services/{name}.py" for name in (
+    "test_cli_corpus", "test_cli_evaluate", "test_cli_fuzz", "test_cli_validate",
+    "test_coordinator", "test_quantities", "test_warmup"))
+"""The files of ``tests/services`` that start neither Ray nor zenoh and time nothing (the
+CLI's parsing and validation, the coordinator on an in-process pool, the warm-up's
+compiles): about 37 s of the serial group's 480 that run beside it instead. Their ``ray``
+or ``slow`` tests, if any, stay in the group."""
 
 
 @pytest.hookimpl(tryfirst=True)  # before -m deselects
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark ``ray`` every test that starts (or shares) the local Ray: ``make test-fast``
-    leaves them out with the ``slow`` ones. Put the tests of :data:`SERIAL_PATHS`, ``ray``
-    and ``slow`` in the xdist group :data:`SERIAL_GROUP` (``--dist loadgroup``)."""
+    leaves them out with the ``slow`` ones. Put the tests of :data:`SERIAL_PATHS` (but
+    :data:`PARALLEL_PATHS`), ``ray`` and ``slow`` in the xdist group :data:`SERIAL_GROUP`
+    (``--dist loadgroup``)."""
     root = Path(str(config.rootpath))
     for item in items:
         if "ray_cluster" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.ray)
         rel = Path(str(item.path)).relative_to(root).as_posix()
-        if (rel.startswith(SERIAL_PATHS) or item.get_closest_marker("ray") is not None
+        if ((rel.startswith(SERIAL_PATHS) and not rel.startswith(PARALLEL_PATHS))
+                or item.get_closest_marker("ray") is not None
                 or item.get_closest_marker("slow") is not None):
             item.add_marker(pytest.mark.xdist_group(SERIAL_GROUP))
 

@@ -362,7 +362,8 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
     ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))  # short socket paths
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
     env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
-    child = ("import services\n"
+    child = ("import time\n"
+             "import services\n"
              "import ray\n"
              "from ray._private import worker\n"
              "from ray.util.state import get_log, list_logs\n"
@@ -375,8 +376,19 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
              "    print('legbots-worker-line', flush=True)\n"
              "ray.get(say.remote())\n"
              "node = ray.get_runtime_context().get_node_id()\n"
-             "lines = [ln for name in list_logs(address=rt.address, node_id=node)['worker_out']\n"
-             "         for ln in get_log(address=rt.address, filename=name, node_id=node)]\n"
+             "def read():\n"
+             "    names = list_logs(address=rt.address, node_id=node)['worker_out']\n"
+             "    return [ln for name in names\n"
+             "            for ln in get_log(address=rt.address, filename=name, node_id=node)]\n"
+             "deadline = time.monotonic() + 60\n"
+             "while True:  # the agent's log service answers once it has registered\n"
+             "    try:\n"
+             "        lines = read()\n"
+             "        break\n"
+             "    except Exception:\n"
+             "        if time.monotonic() > deadline:\n"
+             "            raise\n"
+             "        time.sleep(0.5)\n"
              "print('read', sum('legbots-worker-line' in ln for ln in lines))\n"
              "actors.shutdown(rt)\n")
     try:
