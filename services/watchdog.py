@@ -135,24 +135,20 @@ def reap(token: str, noted: set[Proc], exclude: frozenset[int] = frozenset(),
     return total
 
 
-def last_pid() -> bytes | None:
-    """The id the kernel gave last to a new process or thread of this pid namespace (the
-    last field of /proc/loadavg), None where it cannot be read."""
-    try:
-        with open("/proc/loadavg", "rb") as f:
-            return f.read().split()[-1]
-    except (OSError, IndexError):
-        return None
+def pids() -> frozenset[int]:
+    """The ids of the processes /proc lists now (threads are not listed)."""
+    return frozenset(int(e) for e in os.listdir("/proc") if e.isdigit())
 
 
 class Notes:
     """The processes of one session, noted by :meth:`poll` while the driver lives.
 
-    A poll reads the whole process table only when a process or thread was created since
-    the one before (:func:`last_pid` moved): without one, no process can have joined the
-    session, and those that end or are reparented were noted already. An embedded Ray in
-    its steady state creates a thread now and then, so most polls read one small file
-    instead of every process's stat (docs/sim-speed.md, End to end).
+    A poll reads every process's stat only when /proc lists a process it did not list at
+    the poll before: without a new process nothing can have joined the session (the
+    kernel hands out pids in turn, so a new process has a new pid until they wrap), and
+    those that end or are reparented were noted already. An embedded Ray in its steady
+    state starts no process, so most polls list one directory instead of reading every
+    process's stat (docs/sim-speed.md, End to end).
 
     Args:
         driver: the process whose ``ray.init`` started the session.
@@ -165,14 +161,15 @@ class Notes:
         self.checked: set[Proc] = set()  # the driver's children, looked at once
         self.ray: set[Proc] = set()  # those ray.init started (marked): the session's roots
         self.noted: set[Proc] = set()
-        self._last: bytes | None = None
+        self._listed: frozenset[int] | None = None
 
     def poll(self) -> bool:
         """Note the session's processes now; whether the process table was read."""
-        newest = last_pid()  # before the table: a process created meanwhile moves it again
-        if newest is not None and newest == self._last:
+        listed = pids()  # before the table: a process started meanwhile is new next time
+        new = self._listed is None or not listed <= self._listed
+        self._listed = listed
+        if not new:
             return False
-        self._last = newest
         table = _table()
         for pid, (ppid, _, start) in table.items():
             if ppid == self.driver and (pid, start) not in self.checked:

@@ -1,7 +1,7 @@
 """The watchdog's notes of a session (services/watchdog.py), on real processes.
 
 The end-to-end cases (a SIGKILLed ``legbots submit`` leaves nothing) are in test_runtime;
-these check the poll that skips the process table when no process was created.
+these check the poll that skips the process table when no process was started.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 
@@ -29,11 +30,19 @@ def spawned() -> Iterator[list[subprocess.Popen[bytes]]]:
         p.wait()
 
 
-def test_a_new_process_moves_the_last_pid() -> None:
-    before = watchdog.last_pid()
-    assert before is not None and before.isdigit()
-    subprocess.run(["true"], check=True)
-    assert watchdog.last_pid() != before
+def test_a_started_process_is_listed_and_a_thread_is_not(
+        spawned: list[subprocess.Popen[bytes]]) -> None:
+    before = watchdog.pids()
+    spawned.append(subprocess.Popen(SLEEPER))
+    assert spawned[0].pid in watchdog.pids() - before
+    listed = watchdog.pids()
+    t = threading.Thread(target=time.sleep, args=(0.5,))
+    t.start()
+    try:
+        assert threading.get_native_id() in listed  # this process, by its main thread's id
+        assert t.native_id not in watchdog.pids()
+    finally:
+        t.join()
 
 
 def test_a_poll_notes_a_marked_child_and_its_child_started_after_the_last_poll(
@@ -68,8 +77,8 @@ def test_polls_without_a_new_process_skip_the_table_and_keep_their_notes(
     spawned.append(subprocess.Popen(SLEEPER, env={**os.environ, watchdog.MARK: token}))
     assert notes.poll() is True and {p for p, _ in notes.noted} == {spawned[0].pid}
     kept = set(notes.noted)
-    # Other programs may create processes or threads between two polls (then the table is
-    # read again): of 200 polls 5 ms apart, some find nothing new.
+    # Other programs may start processes between two polls (then the table is read
+    # again): of 200 polls 5 ms apart, some find nothing new.
     scanned = []
     for _ in range(200):
         scanned.append(notes.poll())
