@@ -166,6 +166,7 @@ def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int |
                         dashboard_host="127.0.0.1", dashboard_port=dashboard_port,
                         namespace=NAMESPACE, log_to_driver=False, configure_logging=False,
                         _node_ip_address=None if node_ip in services.LOOPBACK_HOSTS else node_ip)
+        _stop_log_monitor()  # log_to_driver=False: nothing reads what it publishes
     except BaseException:  # Ctrl-C or a failed start: stop what had started
         if ray.is_initialized():
             ray.shutdown()
@@ -174,7 +175,6 @@ def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int |
     finally:
         for var in session_env:
             os.environ.pop(var, None)
-    _stop_log_monitor()  # log_to_driver=False: nothing reads what it publishes
     url = info.dashboard_url or None
     return Runtime(_gcs_address(info), f"http://{url}" if url else None, True, dog)
 
@@ -218,11 +218,11 @@ def _stop_log_monitor(timeout_s: float = 5.0) -> None:
 
     The log monitor tails every log file of the node and publishes new lines to the GCS for
     drivers that print their workers' output; the embedded cluster's only driver starts
-    with ``log_to_driver=False``, and the dashboard, ``ray logs`` and Ray Jobs read the log
-    files themselves (through the dashboard agent). Polling the log directory twice a
-    second cost it about 1 % of a core for as long as a run lasted (docs/sim-speed.md,
-    End to end). Ray's ``ray.init`` has no switch for it (``ray start`` and Ray's own test
-    clusters do), so it is stopped once the cluster is up.
+    with ``log_to_driver=False``, and the dashboard's log view, ``ray logs`` and Ray's
+    state API read the log files themselves (through the dashboard agent). Polling the log
+    directory twice a second cost it about 1 % of a core for as long as a run lasted
+    (docs/sim-speed.md, End to end). Ray's ``ray.init`` has no switch for it (``ray start``
+    and Ray's own test clusters do), so it is stopped once the cluster is up.
     """
     _kill_ray_processes(ray_constants.PROCESS_TYPE_LOG_MONITOR, timeout_s)
 
@@ -733,7 +733,9 @@ class EvaluatorPool:
                 if kind == "call":
                     self._collected(k, feed, finish, refill)
                 elif kind == "started":
-                    self.slots[k].started = time.monotonic()
+                    slot = self.slots[k]
+                    if slot.call is not None and slot.call[0] == ref:  # not a job refilled since
+                        slot.started = time.monotonic()
                 else:
                     self._probed(k, finish, emit)
             for k, s in enumerate(self.slots):
