@@ -74,10 +74,11 @@ def no_default_store(hermetic_store: Path) -> Iterator[None]:
 SERIAL_GROUP = "services"
 """The xdist group whose tests run one after another on one worker (``make test`` runs two).
 
-Everything of ``tests/services`` (Ray, zenoh, the CLI, the browser) and every ``ray`` or
-``slow`` test elsewhere: their faults and timeouts are real and timed, and two of them
-side by side would share the 2 cores with each other's Ray clusters. The rest (geometry,
-components, the store, the strategies) runs on the other worker beside them.
+``tests/services`` (Ray, zenoh, the CLI's runs, the browser) but its Ray-free files
+(:data:`PARALLEL_PATHS`), and every ``ray`` or ``slow`` test anywhere: their faults and
+timeouts are real and timed, and two of them side by side would share the 2 cores with
+each other's Ray clusters. The rest (geometry, components, the store, the strategies, the
+CLI's parsing and validation) runs on the other worker beside them.
 """
 SERIAL_PATHS = ("tests/services/", "tests/test_hermetic.py", "tests/deploy/",
                 "tests/store/test_concurrency.py", "tests/components/test_cpu.py")

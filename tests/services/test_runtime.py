@@ -358,7 +358,11 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
         ) -> None:
     """The embedded Ray stops its log monitor (nothing reads what it publishes to drivers,
     docs/sim-speed.md): a worker's output is still there for the dashboard, ``ray logs``
-    and Ray's state API, which read the node's log files through the dashboard agent."""
+    and Ray's state API, which read the node's log files through the dashboard agent.
+
+    The agent serves them on a fixed port (52365) that ``ray.init`` cannot move, and the
+    suite's own Ray holds it: the child moves the default of Ray's parameters to a free one
+    (an embedded Ray without the port has no log view, log monitor or not)."""
     ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))  # short socket paths
     env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
     env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
@@ -367,7 +371,14 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
              "import ray\n"
              "from ray._private import worker\n"
              "from ray.util.state import get_log, list_logs\n"
+             "from ray._private.parameter import RayParams\n"
              "from services import actors\n"
+             "init = RayParams.__init__\n"
+             "names = list(init.__code__.co_varnames[1:init.__code__.co_argcount])\n"
+             "defaults = list(init.__defaults__)\n"
+             "at = names.index('dashboard_agent_listen_port') - (len(names) - len(defaults))\n"
+             "defaults[at] = actors.free_port()\n"
+             "init.__defaults__ = tuple(defaults)\n"
              "rt = actors.connect(num_cpus=1, dashboard=True, dashboard_port=0)\n"
              "procs = worker._global_node.all_processes['log_monitor']\n"
              "print('log monitor ended', all(i.process.poll() is not None for i in procs))\n"
