@@ -297,9 +297,26 @@ def test_an_explicit_busy_dashboard_port_is_one_line_and_exit_2(
     assert "Traceback" not in out + err
 
 
+def run_child(code: str, announced: str | None = None) -> subprocess.CompletedProcess[str]:
+    """``code`` in a fresh Python with no ``RAY_*`` variable and a Ray temp dir of its own
+    (short: Ray's socket paths must fit), where ``announced`` is, when given, the address
+    of the cluster Ray's temp dir names as the one started last."""
+    ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))
+    try:
+        if announced is not None:
+            (ray_dir / "ray").mkdir()
+            (ray_dir / "ray" / "ray_current_cluster").write_text(announced)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+        env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                              text=True, timeout=120)
+    finally:
+        shutil.rmtree(ray_dir, ignore_errors=True)
+
+
 @pytest.mark.slow
 def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_whole(
-        tmp_path: Path) -> None:
+        ) -> None:
     """Ray's temp dir names the cluster `ray start` (or a test cluster) started last, and a
     ``ray.init()`` without an address attaches to it: the embedded Ray asks for a new one.
     Here the announced cluster is gone (nothing listens at its address).
@@ -309,38 +326,29 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
     second it always used up, docs/sim-speed.md): the monitor is gone while every other
     process of the cluster still runs and the cluster still serves; after ``shutdown``
     none of them runs. Ray's process table is an internal: this fails if it changes."""
-    ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))
-    try:
-        (ray_dir / "ray").mkdir()
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            dead = f"127.0.0.1:{s.getsockname()[1]}"
-        (ray_dir / "ray" / "ray_current_cluster").write_text(dead)
-        env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
-        env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
-        child = ("from services import actors\n"
-                 "import ray\n"
-                 "from ray._private import worker\n"
-                 "rt = actors.connect(num_cpus=1, dashboard=False)\n"
-                 "print(rt.embedded, rt.address)\n"
-                 "procs = {t: [i.process for i in infos]\n"
-                 "         for t, infos in worker._global_node.all_processes.items()}\n"
-                 "print('started', sorted(t for t, ps in procs.items()\n"
-                 "                        if any(p.poll() is not None for p in ps)))\n"
-                 "actors._stop_autoscaler_monitor()\n"
-                 "print('monitor', [p.poll() is not None for p in procs['monitor']])\n"
-                 "print('types', sorted(procs))\n"
-                 "print('ended', sorted(t for t, ps in procs.items()\n"
-                 "                      if t not in ('monitor', 'log_monitor')\n"
-                 "                      and any(p.poll() is not None for p in ps)))\n"
-                 "print('serves', ray.get(ray.put(7)))\n"
-                 "actors.shutdown(rt)\n"
-                 "print('after', sorted(t for t, ps in procs.items()\n"
-                 "                      if any(p.poll() is None for p in ps)))\n")
-        out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True,
-                             text=True, timeout=120)
-    finally:
-        shutil.rmtree(ray_dir, ignore_errors=True)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        dead = f"127.0.0.1:{s.getsockname()[1]}"
+    child = ("from services import actors\n"
+             "import ray\n"
+             "from ray._private import worker\n"
+             "rt = actors.connect(num_cpus=1, dashboard=False)\n"
+             "print(rt.embedded, rt.address)\n"
+             "procs = {t: [i.process for i in infos]\n"
+             "         for t, infos in worker._global_node.all_processes.items()}\n"
+             "print('started', sorted(t for t, ps in procs.items()\n"
+             "                        if any(p.poll() is not None for p in ps)))\n"
+             "actors._stop_autoscaler_monitor()\n"
+             "print('monitor', [p.poll() is not None for p in procs['monitor']])\n"
+             "print('types', sorted(procs))\n"
+             "print('ended', sorted(t for t, ps in procs.items()\n"
+             "                      if t not in ('monitor', 'log_monitor')\n"
+             "                      and any(p.poll() is not None for p in ps)))\n"
+             "print('serves', ray.get(ray.put(7)))\n"
+             "actors.shutdown(rt)\n"
+             "print('after', sorted(t for t, ps in procs.items()\n"
+             "                      if any(p.poll() is None for p in ps)))\n")
+    out = run_child(child, announced=dead)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = out.stdout.splitlines()
     embedded, address = lines[-7].split()
@@ -363,9 +371,6 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
     The agent serves them on a fixed port (52365) that ``ray.init`` cannot move, and the
     suite's own Ray holds it: the child moves the default of Ray's parameters to a free one
     (an embedded Ray without the port has no log view, log monitor or not)."""
-    ray_dir = Path(tempfile.mkdtemp(prefix="lbrt-", dir="/tmp"))  # short socket paths
-    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
-    env.update(RAY_TMPDIR=str(ray_dir), PYTHONPATH=os.pathsep.join(sys.path))
     child = ("import time\n"
              "import services\n"
              "import ray\n"
@@ -402,11 +407,7 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
              "        time.sleep(0.5)\n"
              "print('read', sum('legbots-worker-line' in ln for ln in lines))\n"
              "actors.shutdown(rt)\n")
-    try:
-        out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True,
-                             text=True, timeout=120)
-    finally:
-        shutil.rmtree(ray_dir, ignore_errors=True)
+    out = run_child(child)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.splitlines()[-2:] == ["log monitor ended True", "read 1"], out.stdout
 
