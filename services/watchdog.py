@@ -48,12 +48,15 @@ def _is_marked(pid: int, needle: bytes) -> bool:
         return False
 
 
+def pids() -> frozenset[int]:
+    """The ids of the processes /proc lists now (threads are not listed)."""
+    return frozenset(int(e) for e in os.listdir("/proc") if e.isdigit())
+
+
 def marked(token: str, exclude: frozenset[int] = frozenset()) -> Iterator[int]:
     """Process ids whose environment (as /proc shows it) holds ``MARK=token``."""
     needle = f"{MARK}={token}".encode()
-    for entry in os.listdir("/proc"):
-        if entry.isdigit() and int(entry) not in exclude and _is_marked(int(entry), needle):
-            yield int(entry)
+    return (pid for pid in pids() - exclude if _is_marked(pid, needle))
 
 
 Proc = tuple[int, bytes]
@@ -71,12 +74,11 @@ def _stat(pid: int) -> tuple[int, bytes, bytes] | None:
     return int(rest[1]), rest[0], rest[19]
 
 
-def _table() -> dict[int, tuple[int, bytes, bytes]]:
-    out = {}
-    for entry in os.listdir("/proc"):
-        if entry.isdigit() and (st := _stat(int(entry))) is not None:
-            out[int(entry)] = st
-    return out
+def _table(listed: frozenset[int] | None = None) -> dict[int, tuple[int, bytes, bytes]]:
+    """Parent, state and start time of each process of ``listed`` (None: :func:`pids`)
+    that is still there."""
+    return {pid: st for pid in (pids() if listed is None else listed)
+            if (st := _stat(pid)) is not None}
 
 
 def descendants(roots: set[int], table: dict[int, tuple[int, bytes, bytes]]) -> set[Proc]:
@@ -135,11 +137,6 @@ def reap(token: str, noted: set[Proc], exclude: frozenset[int] = frozenset(),
     return total
 
 
-def pids() -> frozenset[int]:
-    """The ids of the processes /proc lists now (threads are not listed)."""
-    return frozenset(int(e) for e in os.listdir("/proc") if e.isdigit())
-
-
 class Notes:
     """The processes of one session, noted by :meth:`poll` while the driver lives.
 
@@ -170,7 +167,7 @@ class Notes:
         self._listed = listed
         if not new:
             return False
-        table = _table()
+        table = _table(listed)
         for pid, (ppid, _, start) in table.items():
             if ppid == self.driver and (pid, start) not in self.checked:
                 self.checked.add((pid, start))
