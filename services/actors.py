@@ -17,6 +17,8 @@ takes free ports (the dashboard 8265 when free), and a watchdog
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import math
 import os
@@ -24,14 +26,16 @@ import secrets
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
 import ray
+from ray._private import node as ray_node
 from ray._private import ray_constants
 from ray._private import state as ray_state
 from ray._private import worker as ray_worker
@@ -162,11 +166,12 @@ def _start_embedded(num_cpus: int | None, dashboard: bool, dashboard_port: int |
                                             if var not in os.environ}}
     os.environ.update(session_env)
     try:  # "local": a new cluster, even where Ray's temp dir names a running one (ray start)
-        info = ray.init(address="local", num_cpus=num_cpus, include_dashboard=dashboard,
-                        dashboard_host="127.0.0.1", dashboard_port=dashboard_port,
-                        namespace=NAMESPACE, log_to_driver=False, configure_logging=False,
-                        _node_ip_address=None if node_ip in services.LOOPBACK_HOSTS else node_ip)
-        _stop_log_monitor()  # log_to_driver=False: nothing reads what it publishes
+        with _lean_head_node():
+            info = ray.init(address="local", num_cpus=num_cpus, include_dashboard=dashboard,
+                            dashboard_host="127.0.0.1", dashboard_port=dashboard_port,
+                            namespace=NAMESPACE, log_to_driver=False, configure_logging=False,
+                            _node_ip_address=None if node_ip in services.LOOPBACK_HOSTS
+                            else node_ip)
     except BaseException:  # Ctrl-C or a failed start: stop what had started
         if ray.is_initialized():
             ray.shutdown()
@@ -213,18 +218,81 @@ def _stop_autoscaler_monitor(timeout_s: float = 5.0) -> None:
     _kill_ray_processes(ray_constants.PROCESS_TYPE_MONITOR, timeout_s)
 
 
-def _stop_log_monitor(timeout_s: float = 5.0) -> None:
-    """Kill the embedded cluster's log monitor, which nothing of it reads.
+@contextlib.contextmanager
+def _lean_head_node() -> Iterator[None]:
+    """While ``ray.init`` starts the embedded cluster's head node: no log monitor, and the
+    dashboard starting beside the raylet instead of before it.
 
-    The log monitor tails every log file of the node and publishes new lines to the GCS for
-    drivers that print their workers' output; the embedded cluster's only driver starts
-    with ``log_to_driver=False``, and the dashboard's log view, ``ray logs`` and Ray's
-    state API read the log files themselves (through the dashboard agent). Polling the log
-    directory twice a second cost it about 1 % of a core for as long as a run lasted
-    (docs/sim-speed.md, End to end). Ray's ``ray.init`` has no switch for it (``ray start``
-    and Ray's own test clusters do), so it is stopped once the cluster is up.
+    - *The log monitor* tails every log file of the node twice a second and publishes new
+      lines to the GCS for drivers that print their workers' output. The embedded
+      cluster's only driver starts with ``log_to_driver=False``, and the dashboard's log
+      view, ``ray logs`` and Ray's state API read the log files themselves (through the
+      dashboard agent). It cost about 1 % of a core for as long as a run lasted, and half a
+      core second to start (docs/sim-speed.md, End to end). ``ray start`` and Ray's test
+      clusters can leave it out (``include_log_monitor``); ``ray.init`` has no switch, so
+      the head node's parameters get it here.
+    - *The dashboard.* Ray starts the dashboard's head and waits until it has registered
+      its address (about 2 s of Python imports on 2 cores), and only then starts the raylet
+      and waits for that to register (another 2 s, its agents' imports). Nothing the raylet
+      starts needs the dashboard's address (a worker builds it from its own parameters), so
+      the dashboard starts in a thread here and ``ray.init`` waits for both at once:
+      ``ray.init`` took 3.8-3.9 s instead of 5.2-5.6 (docs/sim-speed.md). A dashboard that
+      fails to start still fails ``ray.init``, after the raylet. The thread then waits for
+      the dashboard's process: Ray asks the kernel to kill each process it starts when the
+      thread that started it ends (``PR_SET_PDEATHSIG``).
+
+    Both are internals of ``ray.init``'s node (``ray._private.node.Node``); a Ray without
+    them starts as it would without this.
     """
-    _kill_ray_processes(ray_constants.PROCESS_TYPE_LOG_MONITOR, timeout_s)
+    node_cls = getattr(ray_node, "Node", None)
+    init = getattr(node_cls, "__init__", None)
+    start_api = getattr(node_cls, "start_api_server", None)
+    if node_cls is None or init is None or start_api is None:
+        yield
+        return
+    started: list[threading.Event] = []
+    failed: list[BaseException] = []
+
+    def api_beside(node: Any, *args: Any, **kwargs: Any) -> None:
+        ready = threading.Event()
+
+        def run() -> None:
+            try:
+                start_api(node, *args, **kwargs)
+            except BaseException as e:  # raised in ray.init's thread, after the raylet
+                failed.append(e)
+                return
+            finally:
+                ready.set()
+            # Ray starts its processes with PR_SET_PDEATHSIG, which fires when the *thread*
+            # that started one ends: this one lives as long as the dashboard does.
+            for info in node.all_processes.get(ray_constants.PROCESS_TYPE_DASHBOARD, ()):
+                info.process.wait()
+
+        started.append(ready)
+        threading.Thread(target=run, name="legbots-ray-dashboard", daemon=True).start()
+
+    def lean_init(node: Any, ray_params: Any, *args: Any, **kwargs: Any) -> None:
+        if not kwargs.get("head"):  # ray.init starts its head node by keyword
+            init(node, ray_params, *args, **kwargs)
+            return
+        if getattr(ray_params, "include_log_monitor", False) is None:
+            ray_params.include_log_monitor = False
+        node.start_api_server = functools.partial(api_beside, node)
+        try:
+            init(node, ray_params, *args, **kwargs)
+        finally:
+            del node.start_api_server
+            for ready in started:  # the dashboard's process is marked before ray.init returns
+                ready.wait()
+        if failed:
+            raise failed[0]
+
+    node_cls.__init__ = lean_init
+    try:
+        yield
+    finally:
+        node_cls.__init__ = init
 
 
 def _kill_ray_processes(kind: str, timeout_s: float) -> None:

@@ -321,8 +321,8 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
     ``ray.init()`` without an address attaches to it: the embedded Ray asks for a new one.
     Here the announced cluster is gone (nothing listens at its address).
 
-    Once started, its log monitor (whose output nothing reads) has ended and nothing else
-    has. Its shutdown kills the autoscaler monitor first (``ray.shutdown`` would give it a
+    It starts no log monitor (whose output nothing reads), and once started nothing of it
+    has ended. Its shutdown kills the autoscaler monitor first (``ray.shutdown`` would give it a
     second it always used up, docs/sim-speed.md): the monitor is gone while every other
     process of the cluster still runs and the cluster still serves; after ``shutdown``
     none of them runs. Ray's process table is an internal: this fails if it changes."""
@@ -353,9 +353,10 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
     lines = out.stdout.splitlines()
     embedded, address = lines[-7].split()
     assert embedded == "True" and address != dead
-    assert lines[-6] == "started ['log_monitor']", out.stdout
+    assert lines[-6] == "started []", out.stdout
     assert lines[-5] == "monitor [True]", out.stdout
     assert "'gcs_server'" in lines[-4] and "'raylet'" in lines[-4], out.stdout
+    assert "'log_monitor'" not in lines[-4], out.stdout
     assert lines[-3] == "ended []", out.stdout  # the monitors alone
     assert lines[-2] == "serves 7", out.stdout
     assert lines[-1] == "after []", out.stdout
@@ -364,9 +365,11 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
 @pytest.mark.slow
 def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log_monitor(
         ) -> None:
-    """The embedded Ray stops its log monitor (nothing reads what it publishes to drivers,
+    """The embedded Ray starts no log monitor (nothing reads what it publishes to drivers,
     docs/sim-speed.md): a worker's output is still there for the dashboard, ``ray logs``
     and Ray's state API, which read the node's log files through the dashboard agent.
+    Its dashboard starts beside the raylet: it has not registered yet when the raylet
+    starts (a counting wrapper around Ray's own ``start_raylet``), and it serves.
 
     The agent serves them on a fixed port (52365) that ``ray.init`` cannot move, and the
     suite's own Ray holds it: the child moves the default of Ray's parameters to a free one
@@ -384,9 +387,18 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
              "at = names.index('dashboard_agent_listen_port') - (len(names) - len(defaults))\n"
              "defaults[at] = actors.free_port()\n"
              "init.__defaults__ = tuple(defaults)\n"
+             "import threading\n"
+             "from ray._private import services as ray_services\n"
+             "start_raylet = ray_services.start_raylet\n"
+             "beside = []\n"
+             "def counted(*args, **kwargs):\n"
+             "    beside.append(any(t.name == 'legbots-ray-dashboard'\n"
+             "                      for t in threading.enumerate()))\n"
+             "    return start_raylet(*args, **kwargs)\n"
+             "ray_services.start_raylet = counted\n"
              "rt = actors.connect(num_cpus=1, dashboard=True, dashboard_port=0)\n"
-             "procs = worker._global_node.all_processes['log_monitor']\n"
-             "print('log monitor ended', all(i.process.poll() is not None for i in procs))\n"
+             "print('raylet beside the dashboard', beside, rt.dashboard_url is not None)\n"
+             "print('log monitor', 'log_monitor' in worker._global_node.all_processes)\n"
              "@ray.remote\n"
              "def say():\n"
              "    print('legbots-worker-line', flush=True)\n"
@@ -409,7 +421,54 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
              "actors.shutdown(rt)\n")
     out = run_child(child)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.splitlines()[-2:] == ["log monitor ended True", "read 1"], out.stdout
+    assert out.stdout.splitlines()[-3:] == ["raylet beside the dashboard [True] True",
+                                            "log monitor False", "read 1"], out.stdout
+
+
+@pytest.mark.slow
+def test_a_dashboard_failing_to_start_fails_the_start_after_the_raylet_and_leaves_nothing(
+        ) -> None:
+    """The dashboard starts in a thread beside the raylet (services.actors._lean_head_node):
+    its failure is still ``ray.init``'s, raised once the raylet has started, and what had
+    started is stopped. The failure is Ray's own function made to raise (the real GCS and
+    raylet run); the child then waits for every process of its Ray temp dir to end."""
+    child = ("import os, time\n"
+             "from services import actors\n"
+             "from ray._private import services as ray_services\n"
+             "calls = []\n"
+             "start_raylet = ray_services.start_raylet\n"
+             "def counted(*args, **kwargs):\n"
+             "    calls.append('raylet')\n"
+             "    return start_raylet(*args, **kwargs)\n"
+             "def failing(*args, **kwargs):\n"
+             "    time.sleep(1.0)  # the raylet starts meanwhile\n"
+             "    calls.append('dashboard')\n"
+             "    raise RuntimeError('legbots-test: no dashboard')\n"
+             "ray_services.start_raylet = counted\n"
+             "ray_services.start_api_server = failing\n"
+             "try:\n"
+             "    actors.connect(num_cpus=1, dashboard=True, dashboard_port=0)\n"
+             "except RuntimeError as e:\n"
+             "    print('raised', e, calls)\n"
+             "mine = os.environ['RAY_TMPDIR']\n"
+             "def left():\n"
+             "    out = []\n"
+             "    for pid in filter(str.isdigit, os.listdir('/proc')):\n"
+             "        try:\n"
+             "            cmd = open(f'/proc/{pid}/cmdline', 'rb').read()\n"
+             "        except OSError:\n"
+             "            continue\n"
+             "        if int(pid) != os.getpid() and mine.encode() in cmd:\n"
+             "            out.append(pid)\n"
+             "    return out\n"
+             "deadline = time.monotonic() + 20\n"
+             "while left() and time.monotonic() < deadline:\n"
+             "    time.sleep(0.2)\n"
+             "print('left', left())\n")
+    out = run_child(child)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.splitlines()[-2:] == [
+        "raised legbots-test: no dashboard ['raylet', 'dashboard']", "left []"], out.stdout
 
 
 @pytest.mark.slow
