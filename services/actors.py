@@ -220,8 +220,9 @@ def _stop_autoscaler_monitor(timeout_s: float = 5.0) -> None:
 
 @contextlib.contextmanager
 def _lean_head_node() -> Iterator[None]:
-    """While ``ray.init`` starts the embedded cluster's head node: no log monitor, and the
-    dashboard starting beside the raylet instead of before it.
+    """While ``ray.init`` starts the embedded cluster's head node: no log monitor, the
+    dashboard starting beside the raylet instead of before it, and a free port for the
+    dashboard agent when its fixed one is taken.
 
     - *The log monitor* tails every log file of the node twice a second and publishes new
       lines to the GCS for drivers that print their workers' output. The embedded
@@ -240,8 +241,13 @@ def _lean_head_node() -> Iterator[None]:
       fails to start still fails ``ray.init``, after the raylet. The thread then waits for
       the dashboard's process: Ray asks the kernel to kill each process it starts when the
       thread that started it ends (``PR_SET_PDEATHSIG``).
+    - *The dashboard agent's HTTP port*, which serves Ray Jobs and the dashboard's log
+      view, is a fixed 52365 that ``ray.init`` cannot move: a second embedded run on the
+      machine found it taken and went without both. The head node's parameters get a
+      free port instead when 52365 is taken (the dashboard finds the agent through the
+      GCS, whatever its port).
 
-    Both are internals of ``ray.init``'s node (``ray._private.node.Node``); a Ray without
+    All three are internals of ``ray.init``'s node (``ray._private.node.Node``); a Ray without
     them starts as it would without this.
     """
     node_cls = getattr(ray_node, "Node", None)
@@ -278,6 +284,9 @@ def _lean_head_node() -> Iterator[None]:
             return
         if getattr(ray_params, "include_log_monitor", False) is None:
             ray_params.include_log_monitor = False
+        agent_port = getattr(ray_params, "dashboard_agent_listen_port", None)
+        if agent_port and not port_is_free(agent_port):  # another run's agent holds it
+            ray_params.dashboard_agent_listen_port = free_port()
         node.start_api_server = functools.partial(api_beside, node)
         try:
             init(node, ray_params, *args, **kwargs)

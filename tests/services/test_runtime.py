@@ -371,22 +371,15 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
     Its dashboard starts beside the raylet: it has not registered yet when the raylet
     starts (a counting wrapper around Ray's own ``start_raylet``), and it serves.
 
-    The agent serves them on a fixed port (52365) that ``ray.init`` cannot move, and the
-    suite's own Ray holds it: the child moves the default of Ray's parameters to a free one
-    (an embedded Ray without the port has no log view, log monitor or not)."""
+    The agent serves them on a fixed port (52365) that ``ray.init`` cannot move; here it is
+    held (by this test, or by the suite's own Ray, as by another run on the machine), and
+    the embedded Ray gives its agent a free one instead."""
     child = ("import time\n"
              "import services\n"
              "import ray\n"
              "from ray._private import worker\n"
              "from ray.util.state import get_log, list_logs\n"
-             "from ray._private.parameter import RayParams\n"
              "from services import actors\n"
-             "init = RayParams.__init__\n"
-             "names = list(init.__code__.co_varnames[1:init.__code__.co_argcount])\n"
-             "defaults = list(init.__defaults__)\n"
-             "at = names.index('dashboard_agent_listen_port') - (len(names) - len(defaults))\n"
-             "defaults[at] = actors.free_port()\n"
-             "init.__defaults__ = tuple(defaults)\n"
              "import threading\n"
              "from ray._private import services as ray_services\n"
              "start_raylet = ray_services.start_raylet\n"
@@ -399,6 +392,8 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
              "rt = actors.connect(num_cpus=1, dashboard=True, dashboard_port=0)\n"
              "print('raylet beside the dashboard', beside, rt.dashboard_url is not None)\n"
              "print('log monitor', 'log_monitor' in worker._global_node.all_processes)\n"
+             "port = worker._global_node.address_info['dashboard_agent_listen_port']\n"
+             "print('agent port moved', port != 52365)\n"
              "@ray.remote\n"
              "def say():\n"
              "    print('legbots-worker-line', flush=True)\n"
@@ -419,10 +414,16 @@ def test_an_embedded_rays_worker_logs_read_through_its_dashboard_without_the_log
              "        time.sleep(0.5)\n"
              "print('read', sum('legbots-worker-line' in ln for ln in lines))\n"
              "actors.shutdown(rt)\n")
-    out = run_child(child)
+    held = hold(52365)  # None: something else holds it already, which serves too
+    try:
+        out = run_child(child)
+    finally:
+        if held is not None:
+            held.close()
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.splitlines()[-3:] == ["raylet beside the dashboard [True] True",
-                                            "log monitor False", "read 1"], out.stdout
+    assert out.stdout.splitlines()[-4:] == ["raylet beside the dashboard [True] True",
+                                            "log monitor False", "agent port moved True",
+                                            "read 1"], out.stdout
 
 
 @pytest.mark.slow
