@@ -218,6 +218,13 @@ def _stop_autoscaler_monitor(timeout_s: float = 5.0) -> None:
     _kill_ray_processes(ray_constants.PROCESS_TYPE_MONITOR, timeout_s)
 
 
+DASHBOARD_SPAWN_WAIT_S = 2.0
+"""How long a failed or interrupted embedded start waits for the dashboard's thread (which
+spawns the dashboard first, then waits up to Ray's dashboard timeout, 60 s, for it to
+register); a dashboard left behind ends with that thread (``PR_SET_PDEATHSIG``) or with
+the watchdog."""
+
+
 @contextlib.contextmanager
 def _lean_head_node() -> Iterator[None]:
     """While ``ray.init`` starts the embedded cluster's head node: no log monitor, the
@@ -237,15 +244,15 @@ def _lean_head_node() -> Iterator[None]:
       and waits for that to register (another 2 s, its agents' imports). Nothing the raylet
       starts needs the dashboard's address (a worker builds it from its own parameters), so
       the dashboard starts in a thread here and ``ray.init`` waits for both at once:
-      ``ray.init`` took 3.8-3.9 s instead of 5.2-5.6 (docs/sim-speed.md). A dashboard that
+      ``ray.init`` took 3.6-4.3 s instead of 4.2-5.4 (docs/sim-speed.md). A dashboard that
       fails to start still fails ``ray.init``, after the raylet. The thread then waits for
       the dashboard's process: Ray asks the kernel to kill each process it starts when the
       thread that started it ends (``PR_SET_PDEATHSIG``).
     - *The dashboard agent's HTTP port*, which serves Ray Jobs and the dashboard's log
       view, is a fixed 52365 that ``ray.init`` cannot move: a second embedded run on the
-      machine found it taken and went without both. The head node's parameters get a
-      free port instead when 52365 is taken (the dashboard finds the agent through the
-      GCS, whatever its port).
+      machine found it taken and went without both. The head node's parameters ask for
+      port 0 instead when 52365 is taken: the agent binds a free one and reports it, and
+      the dashboard finds the agent through the GCS, whatever its port.
 
     All three are internals of ``ray.init``'s node (``ray._private.node.Node``); a Ray without
     them starts as it would without this.
@@ -275,8 +282,8 @@ def _lean_head_node() -> Iterator[None]:
             for info in node.all_processes.get(ray_constants.PROCESS_TYPE_DASHBOARD, ()):
                 info.process.wait()
 
-        started.append(ready)
         threading.Thread(target=run, name="legbots-ray-dashboard", daemon=True).start()
+        started.append(ready)  # once it runs: a thread that did not start sets nothing
 
     def lean_init(node: Any, ray_params: Any, *args: Any, **kwargs: Any) -> None:
         if not kwargs.get("head"):  # ray.init starts its head node by keyword
@@ -286,14 +293,18 @@ def _lean_head_node() -> Iterator[None]:
             ray_params.include_log_monitor = False
         agent_port = getattr(ray_params, "dashboard_agent_listen_port", None)
         if agent_port and not port_is_free(agent_port):  # another run's agent holds it
-            ray_params.dashboard_agent_listen_port = free_port()
+            ray_params.dashboard_agent_listen_port = 0  # the agent binds one and says which
         node.start_api_server = functools.partial(api_beside, node)
         try:
             init(node, ray_params, *args, **kwargs)
+        except BaseException:  # Ctrl-C or a failed start: the dashboard spawned long before
+            for ready in started:  # (the thread's first step), while the marker was set
+                ready.wait(DASHBOARD_SPAWN_WAIT_S)
+            raise
         finally:
             del node.start_api_server
-            for ready in started:  # the dashboard's process is marked before ray.init returns
-                ready.wait()
+        for ready in started:  # the dashboard has registered before ray.init returns
+            ready.wait()
         if failed:
             raise failed[0]
 
