@@ -213,9 +213,22 @@ def _stop_autoscaler_monitor(timeout_s: float = 5.0) -> None:
     always used its whole second: 1.0 of the 1.3-1.6 s a shutdown took (docs/sim-speed.md,
     End to end). Nothing of a local cluster that is being torn down needs that report or
     anything else of the monitor, so it gets the SIGKILL at once; ``ray.shutdown`` then
-    finds it ended and goes on.
+    finds it ended and goes on. A Ray without the process table (an internal of
+    ``ray.init``'s node) keeps its own order.
     """
-    _kill_ray_processes(ray_constants.PROCESS_TYPE_MONITOR, timeout_s)
+    node = getattr(ray_worker, "_global_node", None)
+    table = getattr(node, "all_processes", None)
+    if not isinstance(table, dict):
+        return
+    for info in table.get(ray_constants.PROCESS_TYPE_MONITOR, ()):
+        proc = getattr(info, "process", None)
+        if proc is None or proc.poll() is not None:
+            continue
+        proc.kill()
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:  # ray.shutdown waits for it again
+            pass
 
 
 DASHBOARD_SPAWN_WAIT_S = 2.0
@@ -313,27 +326,6 @@ def _lean_head_node() -> Iterator[None]:
         yield
     finally:
         node_cls.__init__ = init
-
-
-def _kill_ray_processes(kind: str, timeout_s: float) -> None:
-    """SIGKILL the running processes of ``kind`` (a ``ray_constants.PROCESS_TYPE_*``) of
-    the node this driver's ``ray.init`` started, and wait up to ``timeout_s`` for each.
-    ``ray.shutdown`` later finds them ended and goes on. A Ray without the process table
-    (an internal of ``ray.init``'s node) is left as it is.
-    """
-    node = getattr(ray_worker, "_global_node", None)
-    table = getattr(node, "all_processes", None)
-    if not isinstance(table, dict):
-        return
-    for info in table.get(kind, ()):
-        proc = getattr(info, "process", None)
-        if proc is None or proc.poll() is not None:
-            continue
-        proc.kill()
-        try:
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:  # ray.shutdown waits for it again
-            pass
 
 
 def _stop_watchdog(dog: subprocess.Popen[bytes], timeout_s: float = 15.0) -> None:

@@ -341,8 +341,7 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
              "actors._stop_autoscaler_monitor()\n"
              "print('monitor', [p.poll() is not None for p in procs['monitor']])\n"
              "print('types', sorted(procs))\n"
-             "print('ended', sorted(t for t, ps in procs.items()\n"
-             "                      if t not in ('monitor', 'log_monitor')\n"
+             "print('ended', sorted(t for t, ps in procs.items() if t != 'monitor'\n"
              "                      and any(p.poll() is not None for p in ps)))\n"
              "print('serves', ray.get(ray.put(7)))\n"
              "actors.shutdown(rt)\n"
@@ -357,7 +356,7 @@ def test_an_embedded_ray_is_started_even_where_a_cluster_is_announced_and_stops_
     assert lines[-5] == "monitor [True]", out.stdout
     assert "'gcs_server'" in lines[-4] and "'raylet'" in lines[-4], out.stdout
     assert "'log_monitor'" not in lines[-4], out.stdout
-    assert lines[-3] == "ended []", out.stdout  # the monitors alone
+    assert lines[-3] == "ended []", out.stdout  # the monitor alone
     assert lines[-2] == "serves 7", out.stdout
     assert lines[-1] == "after []", out.stdout
 
