@@ -15,6 +15,7 @@ from rich.table import Column, Table
 from rich.text import Text
 
 from legbots_core.errors import LegbotsError
+from services.analysis import timing
 from services.cli.common import StoreOpt, console, err_console, existing_root, user_errors
 from services.quantities import (
     fmt_score,
@@ -162,7 +163,8 @@ def status(run: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> Non
                     "candidate_id": b.get("candidate_id"), "score": b.get("score"),
                     **summary_fields(b.get("terms") or {})}}
                 for k, (g, b) in enumerate(zip(s.history, so_far, strict=True), start=1)]
-        typer.echo(json.dumps({**_run_json(s), "generations": gens}, indent=2, default=str))
+        typer.echo(json.dumps({**_run_json(s), "generations": gens,
+                               "worker_time": _worker_time(s)}, indent=2, default=str))
         return
     console.print(f"[bold]{s.run_id}[/]: {s.status}, {s.evaluations} evaluations in "
                   f"{s.generations} generations, {s.failures} not ok", highlight=False)
@@ -179,6 +181,28 @@ def status(run: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> Non
     if s.best is not None:
         console.print(f"best: {s.best['candidate_id']}: {_figures(s.best)} (score "
                       f"{fmt_score(s.best['score'])})", highlight=False)
+    for line in _worker_time_lines(_worker_time(s)):
+        console.print(line, highlight=False)
+
+
+def _worker_time(s: RunSummary) -> dict[str, Any] | None:
+    """Where the run's evaluation time went (services.analysis.timing): the workers' time
+    in calls split into its parts, and by status; None for a ledger without timings."""
+    split = timing.worker_split(s.evals)
+    return None if split is None else {**split, "by_status": timing.by_status(s.evals)}
+
+
+def _worker_time_lines(wt: dict[str, Any] | None) -> list[str]:
+    """``status``'s two lines of :func:`_worker_time`."""
+    if wt is None:
+        return []
+    parts = ", ".join(f"{k} {v:.1%}" for k, v in wt["shares"].items())
+    statuses = ", ".join(
+        f"{name} {b['count']} (median {b['median_s']:.2f} s, p90 {b['p90_s']:.2f} s, "
+        f"{b['share']:.1%})" for name, b in wt["by_status"].items())
+    crawl = " (crawling: ok with C ≥ 1 N·s)" if "crawling" in wt["by_status"] else ""
+    return [f"evaluator time: {wt['worker_s']:.1f} s in {wt['evaluations']} evaluations: {parts}",
+            f"by status{crawl}: {statuses}"]
 
 
 def parameter_rows(s: RunSummary) -> list[tuple[str, float, str, str]]:

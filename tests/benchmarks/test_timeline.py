@@ -51,17 +51,6 @@ def test_the_barrier_floor_replays_one_generation_in_ask_order_and_longest_first
     assert timeline.list_makespan([3.0, 1.0, 1.0, 1.0], 2) == 3.0
 
 
-def test_by_status_counts_crawlers_apart_and_shares_the_worker_time() -> None:
-    evals = [ev(0, 0, 0.0, 1.0, 0.5), ev(0, 0, 1.0, 4.0, 2.5, impulse=2.0),
-             ev(0, 1, 0.0, 2.0, 1.5, impulse=1.0), ev(0, 1, 2.0, 2.5, 0.0, "infeasible")]
-    got = timeline.by_status(evals)
-    assert list(got) == ["crawling", "ok", "infeasible"]  # dearest first
-    assert got["crawling"]["count"] == 2 and got["crawling"]["median_s"] == 2.5
-    assert got["crawling"]["share"] == pytest.approx(5.0 / 6.5)
-    assert got["infeasible"]["total_s"] == 0.5
-
-
-
 def test_a_process_keeps_its_role_through_a_vague_sample() -> None:
     """Ray runs the evaluators in the workers it prestarted: a process seen as an evaluator
     stays one when a later sample reads its title as an idle worker's, or not at all."""

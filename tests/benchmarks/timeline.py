@@ -4,20 +4,23 @@
 (Ray's daemons, the evaluator workers, the watchdog), classified by role; :func:`timeline`
 splits the worker capacity (workers x wall) of one run from its ledger's evaluation
 timings (``start_unix``, ``end_unix``, ``worker_s``, ``stream_s``, ... written by
-:class:`services.actors.Evaluator`); :func:`by_status` tabulates the wall time of the
-evaluations by status (ok, crawling, unstable, infeasible, ...).
+:class:`services.actors.Evaluator`); :func:`by_status` (services.analysis.timing, which
+``legbots status`` shows too) tabulates the wall time of the evaluations by status (ok,
+crawling, unstable, infeasible, ...).
 """
 
 from __future__ import annotations
 
 import importlib
-import statistics
 import threading
 from collections.abc import Iterable, Mapping
 from typing import Any
 
 import services.actors  # noqa: F401  (importing Ray puts its vendored psutil on sys.path)
-from services.quantities import WALK_MAX_IMPULSE_NS
+from services.analysis.timing import by_status, status_of
+
+__all__ = ["CpuSampler", "barrier_floor", "by_status", "fmt_fractions", "kept_role",
+           "list_makespan", "role_of", "status_of", "timeline"]
 
 psutil: Any = importlib.import_module("psutil")
 
@@ -131,16 +134,6 @@ class CpuSampler:
         return busy(self._machine1) - busy(self._machine0)
 
 
-def status_of(rec: Mapping[str, Any]) -> str:
-    """The evaluation's status, ``crawling`` for an ok one with an impulse C >= 1 N s
-    (services.quantities.WALK_MAX_IMPULSE_NS: the corpus criterion's limit)."""
-    status = str(rec.get("status"))
-    c = (rec.get("terms") or {}).get("impulse_ns")
-    if status == "ok" and isinstance(c, int | float) and c >= WALK_MAX_IMPULSE_NS:
-        return "crawling"
-    return status
-
-
 def _t(rec: Mapping[str, Any], key: str) -> float:
     return float((rec.get("timings_s") or {}).get(key, 0.0))
 
@@ -245,26 +238,6 @@ def barrier_floor(evals: list[dict[str, Any]], workers: int) -> dict[str, float]
         work = sum(d)
         out["ask_order"] += workers * list_makespan(d, workers) - work
         out["longest_first"] += workers * list_makespan(sorted(d, reverse=True), workers) - work
-    return out
-
-
-def by_status(evals: Iterable[Mapping[str, Any]], key: str = "worker_s") -> dict[str, Any]:
-    """Count, median, p90 and share of the total of the wall time ``key`` of the
-    evaluations by :func:`status_of` (``total_s`` where ``key`` is missing)."""
-    groups: dict[str, list[float]] = {}
-    for e in evals:
-        tm = e.get("timings_s") or {}
-        v = tm.get(key, tm.get("total_s"))
-        if v is None:
-            continue
-        groups.setdefault(status_of(e), []).append(float(v))
-    total = sum(sum(v) for v in groups.values())
-    out = {}
-    for s, v in sorted(groups.items(), key=lambda kv: -sum(kv[1])):
-        v.sort()
-        out[s] = {"count": len(v), "median_s": statistics.median(v),
-                  "p90_s": v[min(len(v) - 1, int(0.9 * len(v)))],
-                  "total_s": sum(v), "share": sum(v) / total if total else 0.0}
     return out
 
 

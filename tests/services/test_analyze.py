@@ -130,6 +130,23 @@ def test_runs_and_status_json_give_the_ledger_best_in_physical_units(
     gens = _ledger(store, walk, "generation")
     assert [g["sigma"] for g in st["generations"]] == [g["stats"]["sigma"] for g in gens]
     assert st["generations"][-1]["best_so_far"]["x_mm"] == st["best"]["x_mm"]
+    # where the evaluation time went: the evaluators' own timings, every evaluation
+    evals = _ledger(store, walk, "evaluation")
+    wt = st["worker_time"]
+    assert wt["evaluations"] == len(evals) == st["evaluations"]
+    assert wt["worker_s"] == pytest.approx(sum(e["timings_s"]["worker_s"] for e in evals))
+    sims = sum(e["timings_s"]["sim_s"] - e["timings_s"].get("stream_s", 0.0) for e in evals)
+    assert wt["shares"]["simulation"] == pytest.approx(sims / wt["worker_s"])
+    assert sum(wt["shares"].values()) == pytest.approx(1.0)
+    assert sum(b["count"] for b in wt["by_status"].values()) == len(evals)
+
+    def kind(e: dict[str, Any]) -> str:  # a crawler: an ok walk with C of 1 N·s or more
+        crawls = e["status"] == "ok" and e["terms"].get("impulse_ns", 0.0) >= 1.0
+        return "crawling" if crawls else str(e["status"])
+
+    for name, b in wt["by_status"].items():
+        mine = [e["timings_s"]["worker_s"] for e in evals if kind(e) == name]
+        assert b["count"] == len(mine) and b["total_s"] == pytest.approx(sum(mine)), name
 
 
 @pytest.mark.slow

@@ -41,6 +41,7 @@ def test_submit_then_runs_status_and_best(ray_cluster: Any, tmp_path: Path,
     code, out = run("status", rid, "--store", store)
     assert code == 0 and "15 evaluations" in out
     assert " mm/s, E " in out and " N·s (score " in out  # the best in physical units
+    assert " s in 15 evaluations: simulation " in out and "by status" in out
     code, out = run("best", rid, "--store", store)
     assert code == 0
     assert "legbots evaluate r01" in out and "--gait-set" in out and "--set" in out
