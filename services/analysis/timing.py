@@ -6,9 +6,10 @@ the request inside it, and ``compile_s``, ``setup_s`` and ``sim_s`` (of which
 ``stream_s`` is the live frames' callback) its parts. :func:`worker_split` shares the
 workers' time in calls out among them; :func:`by_status` tabulates it by status, with a
 crawler (an ok walk with a contact impulse of at least 1 N·s, the corpus criterion's
-limit) apart from a clean ok. ``legbots status`` shows both; the service benchmarks use
-the same functions (docs/sim-speed.md, End to end). Idle workers are not in a ledger: a
-pool shared by several runs, or a run resumed later, has no one capacity to share out.
+limit) apart from a clean ok. ``legbots status`` shows both, and the service benchmarks
+split their evaluations by status with the same :func:`by_status` (docs/sim-speed.md).
+Idle workers are not in a ledger: a pool shared by several runs, or a run resumed later,
+has no one capacity to share out.
 """
 
 from __future__ import annotations
@@ -19,10 +20,12 @@ from typing import Any
 
 from services.quantities import WALK_MAX_IMPULSE_NS
 
-PARTS = ("simulation", "compile", "setup", "streaming", "other")
+PARTS = ("simulation", "compile", "setup", "streaming", "other", "unsplit")
 """The parts of a worker's call, in :func:`worker_split`'s order: the simulation (the
 frame callback apart), the robot's compile or store read, the world's setup, the live
-frames' callback, and the rest (the request's handling and the actor's own work)."""
+frames' callback, the rest (the request's handling and the actor's own work), and the
+whole of the calls whose parts were not recorded: an evaluation that timed out (the pool
+writes only how long it ran) or raised (only its ``total_s``)."""
 
 
 def status_of(rec: Mapping[str, Any]) -> str:
@@ -63,20 +66,26 @@ def by_status(evals: Iterable[Mapping[str, Any]], key: str = "worker_s") -> dict
 
 def worker_split(evals: Iterable[Mapping[str, Any]]) -> dict[str, Any] | None:
     """The workers' time in calls (``worker_s``, else ``total_s``) of the evaluations
-    that carry timings, and the share of each of :data:`PARTS` in it (they sum to 1);
+    that carry timings, the share of each of :data:`PARTS` in it (they sum to 1) and how
+    many evaluations carry none (a request the pool recorded failed without running it);
     None when no evaluation carries timings (a ledger older than them)."""
-    n, worker = 0, 0.0
+    n, missing, worker = 0, 0, 0.0
     sums = dict.fromkeys(PARTS, 0.0)
     for e in evals:
         total = _t(e, "total_s")
         if total is None:
+            missing += 1
             continue
         call = _t(e, "worker_s")
         call = total if call is None else call
-        sim, stream = _t(e, "sim_s") or 0.0, _t(e, "stream_s") or 0.0
-        compile_s, setup = _t(e, "compile_s") or 0.0, _t(e, "setup_s") or 0.0
         n += 1
         worker += call
+        sim = _t(e, "sim_s")
+        if sim is None:  # timed out or raised: its parts are unknown
+            sums["unsplit"] += call
+            continue
+        stream = _t(e, "stream_s") or 0.0
+        compile_s, setup = _t(e, "compile_s") or 0.0, _t(e, "setup_s") or 0.0
         sums["simulation"] += sim - stream
         sums["streaming"] += stream
         sums["compile"] += compile_s
@@ -84,5 +93,5 @@ def worker_split(evals: Iterable[Mapping[str, Any]]) -> dict[str, Any] | None:
         sums["other"] += call - sim - compile_s - setup
     if n == 0:
         return None
-    return {"evaluations": n, "worker_s": worker,
+    return {"evaluations": n, "without_timings": missing, "worker_s": worker,
             "shares": {k: v / worker if worker else 0.0 for k, v in sums.items()}}

@@ -196,13 +196,17 @@ def _worker_time_lines(wt: dict[str, Any] | None) -> list[str]:
     """``status``'s two lines of :func:`_worker_time`."""
     if wt is None:
         return []
-    parts = ", ".join(f"{k} {v:.1%}" for k, v in wt["shares"].items())
+    parts = ", ".join(f"{k} {v:.1%}" for k, v in wt["shares"].items()
+                      if v or k != "unsplit")
+    unsplit = " (unsplit: timed out or raised)" if wt["shares"]["unsplit"] else ""
+    none = (f", {wt['without_timings']} more without timings" if wt["without_timings"]
+            else "")
     statuses = ", ".join(
         f"{name} {b['count']} (median {b['median_s']:.2f} s, p90 {b['p90_s']:.2f} s, "
         f"{b['share']:.1%})" for name, b in wt["by_status"].items())
     crawl = " (crawling: ok with C ≥ 1 N·s)" if "crawling" in wt["by_status"] else ""
-    return [f"evaluator time: {wt['worker_s']:.1f} s in {wt['evaluations']} evaluations: {parts}",
-            f"by status{crawl}: {statuses}"]
+    return [f"worker time: {wt['worker_s']:.1f} s in {wt['evaluations']} evaluations"
+            f"{none}: {parts}{unsplit}", f"by status{crawl}: {statuses}"]
 
 
 def parameter_rows(s: RunSummary) -> list[tuple[str, float, str, str]]:

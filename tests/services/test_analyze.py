@@ -137,7 +137,8 @@ def test_runs_and_status_json_give_the_ledger_best_in_physical_units(
     assert wt["worker_s"] == pytest.approx(sum(e["timings_s"]["worker_s"] for e in evals))
     sims = sum(e["timings_s"]["sim_s"] - e["timings_s"].get("stream_s", 0.0) for e in evals)
     assert wt["shares"]["simulation"] == pytest.approx(sims / wt["worker_s"])
-    assert sum(wt["shares"].values()) == pytest.approx(1.0)
+    assert all(v >= 0.0 for v in wt["shares"].values()), wt["shares"]
+    assert wt["shares"]["unsplit"] == 0.0 and wt["without_timings"] == 0  # nothing failed
     assert sum(b["count"] for b in wt["by_status"].values()) == len(evals)
 
     def kind(e: dict[str, Any]) -> str:  # a crawler: an ok walk with C of 1 N·s or more

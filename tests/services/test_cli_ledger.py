@@ -184,3 +184,43 @@ def test_runs_groups_a_campaigns_runs_under_its_progress(tmp_path: Path) -> None
             "duo-r01-walk finished") in out, out
     assert out.index("alone") < out.index("campaign duo") < out.index("duo-r03-walk") \
         < out.index("old")
+
+
+def test_status_splits_the_worker_time_of_each_kind_of_record_the_service_writes(
+        replayable: Path, tmp_path: Path) -> None:
+    """A real evaluation's timings (evaluate_request's own: no actor, so no worker_s), a
+    timeout as the pool records it, and a request the pool failed without running it."""
+    root = tmp_path / "store"
+    req = EvalRequest("r000.default.g0000.c000", "r01", {"L1": 60.0}, {"freq": 1.7}, "walk",
+                      0.3)
+    rec = evaluate_request(req, WorkerContext(str(root)))
+    t = rec.timings_s
+    with LedgerWriter(root, "timed") as log:
+        log.append("problem", {"robot": req.robot, "task": req.task,
+                               "duration_s": req.duration_s, "simulation": {},
+                               "seed": req.seed})
+        for cid, status, timings in (("c000", "ok", t), ("c001", "timeout", {"total_s": 2.5}),
+                                     ("c002", "failed", {})):
+            log.append("evaluation", {"candidate_id": f"r000.default.g0000.{cid}",
+                                      "score": rec.score, "terms": rec.terms,
+                                      "status": status, "seed": req.seed, "timings_s": timings,
+                                      "params": {"L1": 60.0, "freq": 1.7}})
+    code, out = cli("status", "timed", "--store", str(root), "--json")
+    assert code == 0, out
+    wt = json.loads(out)["worker_time"]
+    assert wt["evaluations"] == 2 and wt["without_timings"] == 1
+    assert wt["worker_s"] == pytest.approx(t["total_s"] + 2.5)
+    assert wt["shares"]["unsplit"] == pytest.approx(2.5 / wt["worker_s"])
+    assert wt["shares"]["simulation"] == pytest.approx(
+        (t["sim_s"] - t.get("stream_s", 0.0)) / wt["worker_s"])
+    assert wt["shares"]["compile"] == pytest.approx(t["compile_s"] / wt["worker_s"])
+    assert {k: b["count"] for k, b in wt["by_status"].items()} == {"ok": 1, "timeout": 1}
+    code, out = cli("status", "timed", "--store", str(root))
+    assert code == 0, out
+    assert "in 2 evaluations, 1 more without timings: simulation " in out
+    assert "(unsplit: timed out or raised)" in out and "timeout 1 (median 2.50 s" in out
+    # a ledger older than the timings: no line, and null in --json
+    code, out = cli("status", RUN, "--store", str(replayable))
+    assert code == 0 and "worker time" not in out
+    code, out = cli("status", RUN, "--store", str(replayable), "--json")
+    assert code == 0 and json.loads(out)["worker_time"] is None
