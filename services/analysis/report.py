@@ -31,6 +31,7 @@ from services.analysis.tables import (
     pareto_table,
     run_info,
     top_evaluations,
+    worker_time,
 )
 from services.quantities import fmt_score, outcome, parameter_table
 from services.runs import front, summarize
@@ -72,6 +73,7 @@ class Section:
     info: RunInfo
     figures: list[tuple[str, str, bytes | None, DataTable | None]] = field(default_factory=list)
     note: str = ""
+    tables: tuple[DataTable, ...] = ()
 
 
 def _img(png: bytes | None) -> str:
@@ -147,7 +149,8 @@ def _section(root: LedgerRoot, store: str | None, info: RunInfo, data: Path,
     ev, gens = evaluations(info), generations(info)
     bp, top = best_per_generation(info), top_evaluations(info)
     quantity = ev.columns[6].removeprefix("best_so_far_")
-    for t in (ev, gens, bp, top):
+    sec.tables = worker_time(info)
+    for t in (ev, gens, bp, top, *sec.tables):
         t.write_csv(d / f"{t.name}.csv")
     sec.figures += [
         ("convergence", "score of every evaluation, the best so far and each generation's "
@@ -242,6 +245,13 @@ def _page(title: str, infos: list[RunInfo], claims: list[Claim], sections: list[
             parts.append("<details><summary>the best's parameters</summary>" + _table_html(
                 DataTable("parameters", ("parameter", "value", "unit", "meaning"), rows))
                 + "</details>")
+        if any(t.rows for t in s.tables):
+            links = " ".join(f'<a href="data/{_esc(i.run_id)}/{t.name}.csv">{t.name}.csv</a>'
+                             for t in s.tables)
+            parts.append("<details><summary>worker time: the evaluators' calls by part and "
+                         "by status (crawling: ok with C ≥ 1 N·s)</summary>"
+                         + "".join(_table_html(t) for t in s.tables if t.rows)
+                         + f"<p>{links}</p></details>")
         for title, caption, png, table in s.figures:
             link = None if table is None else f"data/{i.run_id}/{table.name}.csv"
             parts.append(_fig(title, caption, png, link))

@@ -21,6 +21,7 @@ from typing import Any
 from components import corpus
 from legbots_core.errors import LegbotsError
 from legbots_core.gait import gait_space
+from services.analysis import timing
 from services.quantities import COLUMNS, headline
 from services.runs import Front, RunSummary
 
@@ -211,6 +212,20 @@ def best_per_generation(info: RunInfo) -> DataTable:
     rows = tuple((g + 1, r.get("candidate_id"), r.get("score"), *info.normalized(r, names))
                  for g, r in sorted(by_gen.items()))
     return DataTable("best_parameters", ("generation", "candidate_id", "score", *names), rows)
+
+
+def worker_time(info: RunInfo) -> tuple[DataTable, DataTable]:
+    """Where the run's worker time went (services.analysis.timing): the parts of the
+    evaluators' calls (seconds and share) and the time by status (count, median, p90,
+    total, share); both empty for a ledger without timings."""
+    split = timing.worker_split(info.summary.evals)
+    parts: tuple[tuple[Any, ...], ...] = () if split is None else tuple(
+        (k, v * split["worker_s"], v) for k, v in split["shares"].items())
+    statuses = tuple((k, b["count"], b["median_s"], b["p90_s"], b["total_s"], b["share"])
+                     for k, b in timing.by_status(info.summary.evals).items())
+    return (DataTable("worker_parts", ("part", "seconds", "share"), parts),
+            DataTable("worker_by_status", ("status", "evaluations", "median_s", "p90_s",
+                                           "total_s", "share"), statuses))
 
 
 def top_evaluations(info: RunInfo, n: int = 20) -> DataTable:

@@ -172,6 +172,16 @@ def test_the_report_data_files_hold_the_ledger_numbers(campaign: dict[str, Any])
         assert [float(g["generation_median_score"]) for g in gens] == [
             s["generation_median"] for s in stats]
         assert sum(int(g["n_ok"]) for g in gens) == sum(e["status"] == "ok" for e in evals)
+        # the worker time: the evaluators' own timings, by part and by status
+        calls = sum(e["timings_s"]["worker_s"] for e in evals)
+        data = out / "data" / run
+        parts = {r["part"]: float(r["seconds"]) for r in _csv(data / "worker_parts.csv")}
+        assert sum(parts.values()) == pytest.approx(calls)
+        assert parts["compile"] == pytest.approx(sum(e["timings_s"]["compile_s"]
+                                                     for e in evals))
+        by = _csv(data / "worker_by_status.csv")
+        assert sum(int(r["evaluations"]) for r in by) == len(evals)
+        assert sum(float(r["total_s"]) for r in by) == pytest.approx(calls)
         # the re-simulated best: 0.3 s at 50 Hz, four legs, and the ledger's score exactly
         gait = _csv(out / "data" / run / "gait.csv")
         assert len(gait) == 15 and len(gait[0]) == 5
@@ -180,6 +190,7 @@ def test_the_report_data_files_hold_the_ledger_numbers(campaign: dict[str, Any])
     page = (out / "index.html").read_text()
     assert page.count("its score is the ledger&#x27;s, bit for bit") == 6
     assert "DIFFERS" not in page
+    assert page.count("<details><summary>worker time: ") == 6
     assert "<td>lH</td><td>" in page and "raised locus: height" in page  # units, meanings
 
 
