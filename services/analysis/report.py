@@ -19,7 +19,7 @@ from pathlib import Path
 from legbots_core.errors import LegbotsError
 from legbots_core.experiment.campaign import load_runs
 from legbots_core.experiment.model import run_id
-from services.analysis import figures
+from services.analysis import figures, timing
 from services.analysis import trajectory as traj
 from services.analysis.claims import NOT_REPRODUCED, REPRODUCED, Claim, all_claims
 from services.analysis.tables import (
@@ -249,7 +249,7 @@ def _page(title: str, infos: list[RunInfo], claims: list[Claim], sections: list[
             links = " ".join(f'<a href="data/{_esc(i.run_id)}/{t.name}.csv">{t.name}.csv</a>'
                              for t in s.tables)
             parts.append("<details><summary>worker time: the evaluators' calls by part and "
-                         "by status (crawling: ok with C ≥ 1 N·s)</summary>"
+                         f"by status ({timing.CRAWLING})</summary>"
                          + "".join(_table_html(t) for t in s.tables if t.rows)
                          + f"<p>{links}</p></details>")
         for title, caption, png, table in s.figures:

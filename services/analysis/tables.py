@@ -218,11 +218,12 @@ def worker_time(info: RunInfo) -> tuple[DataTable, DataTable]:
     """Where the run's worker time went (services.analysis.timing): the parts of the
     evaluators' calls (seconds and share) and the time by status (count, median, p90,
     total, share); both empty for a ledger without timings."""
-    split = timing.worker_split(info.summary.evals)
-    parts: tuple[tuple[Any, ...], ...] = () if split is None else tuple(
-        (k, v * split["worker_s"], v) for k, v in split["shares"].items())
-    statuses = tuple((k, b["count"], b["median_s"], b["p90_s"], b["total_s"], b["share"])
-                     for k, b in timing.by_status(info.summary.evals).items())
+    wt = timing.worker_time(info.summary.evals)
+    parts: tuple[tuple[Any, ...], ...] = () if wt is None else tuple(
+        (k, wt["seconds"][k], wt["shares"][k]) for k in timing.PARTS)
+    statuses = () if wt is None else tuple(
+        (k, b["count"], b["median_s"], b["p90_s"], b["total_s"], b["share"])
+        for k, b in wt["by_status"].items())
     return (DataTable("worker_parts", ("part", "seconds", "share"), parts),
             DataTable("worker_by_status", ("status", "evaluations", "median_s", "p90_s",
                                            "total_s", "share"), statuses))

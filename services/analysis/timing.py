@@ -27,6 +27,9 @@ frames' callback, the rest (the request's handling and the actor's own work), an
 whole of the calls whose parts were not recorded: an evaluation that timed out (the pool
 writes only how long it ran) or raised (only its ``total_s``)."""
 
+CRAWLING = "crawling: ok with C ≥ 1 N·s"
+"""What :func:`status_of`'s ``crawling`` means, for the tables that show it."""
+
 
 def status_of(rec: Mapping[str, Any]) -> str:
     """The evaluation's status, ``crawling`` for an ok one with an impulse C >= 1 N s
@@ -66,7 +69,8 @@ def by_status(evals: Iterable[Mapping[str, Any]], key: str = "worker_s") -> dict
 
 def worker_split(evals: Iterable[Mapping[str, Any]]) -> dict[str, Any] | None:
     """The workers' time in calls (``worker_s``, else ``total_s``) of the evaluations
-    that carry timings, the share of each of :data:`PARTS` in it (they sum to 1) and how
+    that carry timings, the seconds and the share of each of :data:`PARTS` in it (the
+    shares sum to 1) and how
     many evaluations carry none (a request the pool recorded failed without running it);
     None when no evaluation carries timings (a ledger older than them)."""
     n, missing, worker = 0, 0, 0.0
@@ -94,4 +98,13 @@ def worker_split(evals: Iterable[Mapping[str, Any]]) -> dict[str, Any] | None:
     if n == 0:
         return None
     return {"evaluations": n, "without_timings": missing, "worker_s": worker,
+            "seconds": sums,
             "shares": {k: v / worker if worker else 0.0 for k, v in sums.items()}}
+
+
+def worker_time(evals: Iterable[Mapping[str, Any]]) -> dict[str, Any] | None:
+    """:func:`worker_split` of ``evals`` with their :func:`by_status` under ``by_status``
+    (what ``legbots status`` and the report's tables show); None without timings."""
+    evals = list(evals)
+    split = worker_split(evals)
+    return None if split is None else {**split, "by_status": by_status(evals)}

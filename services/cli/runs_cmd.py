@@ -164,7 +164,8 @@ def status(run: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> Non
                     **summary_fields(b.get("terms") or {})}}
                 for k, (g, b) in enumerate(zip(s.history, so_far, strict=True), start=1)]
         typer.echo(json.dumps({**_run_json(s), "generations": gens,
-                               "worker_time": _worker_time(s)}, indent=2, default=str))
+                               "worker_time": timing.worker_time(s.evals)}, indent=2,
+                              default=str))
         return
     console.print(f"[bold]{s.run_id}[/]: {s.status}, {s.evaluations} evaluations in "
                   f"{s.generations} generations, {s.failures} not ok", highlight=False)
@@ -181,19 +182,12 @@ def status(run: RunArg, store: StoreOpt = None, as_json: JsonOpt = False) -> Non
     if s.best is not None:
         console.print(f"best: {s.best['candidate_id']}: {_figures(s.best)} (score "
                       f"{fmt_score(s.best['score'])})", highlight=False)
-    for line in _worker_time_lines(_worker_time(s)):
+    for line in _worker_time_lines(timing.worker_time(s.evals)):
         console.print(line, highlight=False)
 
 
-def _worker_time(s: RunSummary) -> dict[str, Any] | None:
-    """Where the run's evaluation time went (services.analysis.timing): the workers' time
-    in calls split into its parts, and by status; None for a ledger without timings."""
-    split = timing.worker_split(s.evals)
-    return None if split is None else {**split, "by_status": timing.by_status(s.evals)}
-
-
 def _worker_time_lines(wt: dict[str, Any] | None) -> list[str]:
-    """``status``'s two lines of :func:`_worker_time`."""
+    """``status``'s two lines of :func:`services.analysis.timing.worker_time`."""
     if wt is None:
         return []
     parts = ", ".join(f"{k} {v:.1%}" for k, v in wt["shares"].items()
@@ -204,7 +198,7 @@ def _worker_time_lines(wt: dict[str, Any] | None) -> list[str]:
     statuses = ", ".join(
         f"{name} {b['count']} (median {b['median_s']:.2f} s, p90 {b['p90_s']:.2f} s, "
         f"{b['share']:.1%})" for name, b in wt["by_status"].items())
-    crawl = " (crawling: ok with C ≥ 1 N·s)" if "crawling" in wt["by_status"] else ""
+    crawl = f" ({timing.CRAWLING})" if "crawling" in wt["by_status"] else ""
     return [f"worker time: {wt['worker_s']:.1f} s in {wt['evaluations']} evaluations"
             f"{none}: {parts}{unsplit}", f"by status{crawl}: {statuses}"]
 

@@ -37,6 +37,7 @@ from legbots_core.experiment.binding import strategy_settings
 from legbots_core.experiment.campaign import parse_runs
 from legbots_core.experiment.model import run_id, simulation_dict
 from services import actors
+from services.analysis import timing
 from services.campaign.checks import check_run
 from services.campaign.execute import submit_local
 from services.campaign.prepare import Options, SilentReporter
@@ -170,7 +171,7 @@ def end_to_end(store: Path, dashboard: bool = False, seeds: tuple[int, ...] = (1
             "machine_busy_cpu_s": sampler.machine_busy_s(),
             "statuses": {s: sum(r["status"] == s for r in evals)
                          for s in sorted({r["status"] for r in evals})},
-            "by_status": timeline.by_status(evals)}
+            "by_status": timing.by_status(evals)}
 
 
 def startup_split(evals: list[dict[str, Any]], t0_unix: float, marks: dict[str, float]

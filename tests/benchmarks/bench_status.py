@@ -4,7 +4,7 @@ Issue [sim-speed] (2): a small campaign through the real service (embedded Ray,
 :func:`services.campaign.execute.submit_local`, 2 workers, no streaming): r01 (the quick
 start's robot, cheap) and r09 (a robot whose candidates are dear) learn to walk for
 CMA-ES's first two generations, sampled over the whole box, where the statuses turn up:
-ok, crawling (ok with C >= 1 N·s, :func:`tests.benchmarks.timeline.status_of`), unstable,
+ok, crawling (ok with C >= 1 N·s, :func:`services.analysis.timing.status_of`), unstable,
 infeasible. It prints, by status, the count, the median and p90 of the worker's wall time
 per evaluation (``worker_s``) and the status's share of the total worker time; then the
 same by robot, and the dearest evaluations (robot, candidate, C, x, seconds).
@@ -39,9 +39,9 @@ from pathlib import Path
 from typing import Any
 
 from legbots_core.experiment.campaign import parse_runs
+from services.analysis import timing
 from services.campaign.execute import submit_local
 from services.campaign.prepare import Options, SilentReporter
-from tests.benchmarks import timeline
 from tests.benchmarks.common import write
 
 ROBOTS = ("r01", "r09")
@@ -97,8 +97,8 @@ def table(title: str, rows: dict[str, Any]) -> None:
 def main(out_dir: Path) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         evals, wall = run_campaign(Path(tmp) / "store")
-    overall = timeline.by_status(evals)
-    by_robot = {r: timeline.by_status([e for e in evals if e["robot"] == r]) for r in ROBOTS}
+    overall = timing.by_status(evals)
+    by_robot = {r: timing.by_status([e for e in evals if e["robot"] == r]) for r in ROBOTS}
     print(f"{len(evals)} evaluations of {', '.join(ROBOTS)} in {wall:.1f} s on 2 workers "
           f"(walk, {EVALUATIONS} each); worker wall time per evaluation by status:")
     table("status", overall)
@@ -106,14 +106,14 @@ def main(out_dir: Path) -> dict[str, Any]:
         table(r, rows)
     dear = sorted(evals, key=lambda e: -float(e["timings_s"].get("worker_s", 0.0)))[:8]
     print("dearest: " + "; ".join(
-        f"{e['robot']} {e['candidate_id'][-8:]} {timeline.status_of(e)} "
+        f"{e['robot']} {e['candidate_id'][-8:]} {timing.status_of(e)} "
         f"C={e['terms'].get('impulse_ns', float('nan')):.3g} N·s "
         f"x={e['terms'].get('x_mm', float('nan')):.0f} mm "
         f"{e['timings_s'].get('worker_s', 0.0):.1f} s" for e in dear))
     figures = {"wall_s": wall, "evaluations": len(evals), "by_status": overall,
                "by_robot": by_robot,
                "dearest": [{"robot": e["robot"], "candidate_id": e["candidate_id"],
-                            "status": timeline.status_of(e), "terms": e["terms"],
+                            "status": timing.status_of(e), "terms": e["terms"],
                             "timings_s": e["timings_s"], "params": e["params"]}
                            for e in dear]}
     write(out_dir, "status", figures)

@@ -4,9 +4,9 @@
 (Ray's daemons, the evaluator workers, the watchdog), classified by role; :func:`timeline`
 splits the worker capacity (workers x wall) of one run from its ledger's evaluation
 timings (``start_unix``, ``end_unix``, ``worker_s``, ``stream_s``, ... written by
-:class:`services.actors.Evaluator`); :func:`by_status` (services.analysis.timing, which
-``legbots status`` shows too) tabulates the wall time of the evaluations by status (ok,
-crawling, unstable, infeasible, ...).
+:class:`services.actors.Evaluator`). The wall time of the evaluations by status (ok,
+crawling, unstable, infeasible, ...) is :func:`services.analysis.timing.by_status`, which
+``legbots status`` shows too.
 """
 
 from __future__ import annotations
@@ -17,10 +17,6 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 import services.actors  # noqa: F401  (importing Ray puts its vendored psutil on sys.path)
-from services.analysis.timing import by_status, status_of
-
-__all__ = ["CpuSampler", "barrier_floor", "by_status", "fmt_fractions", "kept_role",
-           "list_makespan", "role_of", "status_of", "timeline"]
 
 psutil: Any = importlib.import_module("psutil")
 

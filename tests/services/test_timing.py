@@ -51,6 +51,11 @@ def test_the_worker_time_splits_into_known_parts() -> None:
     assert sh["compile"] == pytest.approx(0.3 / 4.0)
     assert sh["setup"] == pytest.approx(0.15 / 4.0)
     assert sh["other"] == pytest.approx((4.0 - 2.5 - 0.3 - 0.15) / 4.0)
+    assert got["seconds"]["compile"] == pytest.approx(0.3)
+    assert got["seconds"]["simulation"] == pytest.approx(2.5 - 0.25)
+    wt = timing.worker_time(iter(evals))  # one pass of any iterable serves both
+    assert wt is not None and wt["shares"] == sh
+    assert wt["by_status"] == timing.by_status(evals)
 
 
 def test_a_record_without_the_actors_time_counts_its_request_and_one_without_timings_none(
