@@ -35,6 +35,8 @@ def test_the_capacity_splits_into_known_parts_that_sum_to_one() -> None:
     assert s["between_generations"] == pytest.approx(2.0)  # both wait from 4 to 5
     assert s["streaming"] == pytest.approx(0.1) and s["compile"] == pytest.approx(0.5)
     assert s["simulation"] == pytest.approx(1.2 + 1.6 + 1.2 + 0.7 + 0.7)
+    assert s["request"] == pytest.approx(5 * 0.02)  # evaluate_request's own handling
+    assert s["actor"] == pytest.approx(5 * 0.13)  # each call 0.13 s longer than its request
     assert s["dispatch_gaps"] == pytest.approx(0.0)  # back to back within a generation
     assert sum(tl["fractions"].values()) == pytest.approx(1.0)
     assert sum(tl["steady"].values()) == pytest.approx(1.0)

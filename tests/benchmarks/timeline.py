@@ -17,6 +17,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 import services.actors  # noqa: F401  (importing Ray puts its vendored psutil on sys.path)
+from services.analysis import timing
 
 psutil: Any = importlib.import_module("psutil")
 
@@ -161,17 +162,13 @@ def timeline(evals: list[dict[str, Any]], t0: float, t1: float, workers: int
     first = min(_t(e, "start_unix") for e in ev)
     last = max(_t(e, "end_unix") for e in ev)
     window = last - first
-    sim = sum(_t(e, "sim_s") - _t(e, "stream_s") for e in ev)
-    parts = {
-        "simulation": sim,
-        "streaming": sum(_t(e, "stream_s") for e in ev),
-        "compile": sum(_t(e, "compile_s") for e in ev),
-        "setup": sum(_t(e, "setup_s") for e in ev),
-        "request": sum(_t(e, "total_s") - _t(e, "compile_s") - _t(e, "setup_s")
-                       - _t(e, "sim_s") for e in ev),
-        "actor": sum(_t(e, "worker_s") - _t(e, "total_s") for e in ev),
-    }
-    busy = sum(_t(e, "worker_s") for e in ev)
+    split = timing.worker_split(ev)  # the calls' parts as `legbots status` gives them
+    assert split is not None
+    done = split["seconds"]
+    actor = sum(_t(e, "worker_s") - _t(e, "total_s") for e in ev)
+    parts = {k: done[k] for k in ("simulation", "streaming", "compile", "setup")}
+    parts |= {"request": done["other"] + done["unsplit"] - actor, "actor": actor}
+    busy = split["worker_s"]
     gens: dict[int, list[dict[str, Any]]] = {}
     for e in ev:
         gens.setdefault(int(e.get("generation", 0)), []).append(e)
