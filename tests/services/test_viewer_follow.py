@@ -49,9 +49,13 @@ def test_the_camera_follows_the_robot_and_the_replay_pauses_scrubs_and_speeds_up
                  best_candidate=req.candidate_id, best_request=req.as_dict())
     with chromium(tmp_path / "profile") as page:
         page.call("Page.navigate", url=f"http://127.0.0.1:{v.server.get_port()}/")
-        drive(v, hub, p, lambda: v.best is not None and len(v.server.get_clients()) > 0
-               and v.frames_drawn > 3)
+        def told() -> bool:  # the browser has reported its camera: from then on it is led
+            return any(c.camera.update_timestamp > 0.0 for c in v.server.get_clients().values())
+
+        drive(v, hub, p, lambda: v.best is not None and told() and v.frames_drawn > 3)
         assert v.best is not None and v.server.get_clients()
+        v.scrub_to(0.0)  # the walk from its start, whenever the browser told its camera
+        drive(v, hub, p, lambda: v.sim_time.value < 0.5)
         v.speed.value = "2"  # 2 s of walking in one (then half a second of rest, a new lap)
         drive(v, hub, p, lambda: v.sim_time.value >= 1.5, timeout_s=30)
         base = np.array(v.links[0].position)  # the base as drawn in a late frame
