@@ -158,6 +158,16 @@ def bare_stepping(robot: CompiledRobot, gait: Mapping[str, float], s: SimSetting
     return wall, cpu, x
 
 
+def timed_pair(robot: CompiledRobot, gait: Mapping[str, float], s: SimSettings,
+               torques: list[np.ndarray]) -> tuple[Any, float, float, float, float, float]:
+    """One evaluation, then one bare replay of its torques: (the evaluation's result, its
+    wall s, its CPU s, the replay's wall s, its CPU s, the replay's final x mm)."""
+    t, c = time.perf_counter(), time.process_time()
+    res = simulate(robot, gait, task("walk"), s)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    return (res, wall, cpu, *bare_stepping(robot, gait, s, torques))
+
+
 def main(out_dir: Path) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     for rid, label in CASES:
@@ -174,11 +184,9 @@ def main(out_dir: Path) -> dict[str, Any]:
             walls, cpus, bare_walls, bare_cpus = [], [], [], []
             py_walls, c_loops, c_bares = [], [], []
             for _ in range(REPEAT):
-                t, c = time.perf_counter(), time.process_time()
-                res = simulate(robot, gait, task("walk"), s)
-                walls.append(time.perf_counter() - t)
-                cpus.append(time.process_time() - c)
-                bw, bc, bare_x = bare_stepping(robot, gait, s, torques)
+                res, w, c, bw, bc, bare_x = timed_pair(robot, gait, s, torques)
+                walls.append(w)
+                cpus.append(c)
                 bare_walls.append(bw)
                 bare_cpus.append(bc)
                 if loop == "c":  # the Python loop and the C loop alone, side by side

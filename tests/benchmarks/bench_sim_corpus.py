@@ -3,9 +3,10 @@ bare stepping of the same model, backlash off and on.
 
 ``bench_sim`` holds five cases to the targets of issue [sim-speed] (eval / bare ≤ 1.10
 with backlash off, ≤ 1.05 with it on) and profiles them; this runs the same measurement
-(``bench_sim.walk_torques``, ``bench_sim.bare_stepping``, the same :func:`simulate`) on
-all 22 robots, so that a robot whose loop falls back to Python, or whose motion is not the
-bare replay's to the bit, or whose evaluation costs more than the five do, shows. Per row:
+(``bench_sim.walk_torques`` and ``bench_sim.timed_pair``: the same ``simulate``, the same
+bare replay) on all 22 robots, so that a robot whose loop falls back to Python, or whose
+motion is not the bare replay's to the bit, or whose evaluation costs more than the five
+do, shows. Per row:
 the loop that ran, ``same`` (the walk ends where the replay ends, bit for bit), and eval /
 bare as the ratio of the best of interleaved runs of each, on wall and on CPU time, with
 the median of the runs' own ratios. The machine is shared and its speed moves for seconds
@@ -23,14 +24,13 @@ from __future__ import annotations
 import math
 import statistics
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 from components import corpus
-from legbots_core.sim.episode import SimSettings, simulate, task
+from legbots_core.sim.episode import SimSettings
 from legbots_core.sim.world import PhysicsSettings
-from tests.benchmarks.bench_sim import STEPS, TARGET, bare_stepping, loop_used, walk_torques
+from tests.benchmarks.bench_sim import STEPS, TARGET, loop_used, timed_pair, walk_torques
 from tests.benchmarks.common import write
 
 REPEAT = 3
@@ -55,11 +55,9 @@ def measure(rid: str, backlash: bool) -> dict[str, Any]:
     walls, cpus, bare_walls, bare_cpus = [], [], [], []
     n = REPEAT
     while len(walls) < n:
-        t, c = time.perf_counter(), time.process_time()
-        res = simulate(robot, gait, task("walk"), s)
-        walls.append(time.perf_counter() - t)
-        cpus.append(time.process_time() - c)
-        bw, bc, bare_x = bare_stepping(robot, gait, s, torques)
+        res, w, c, bw, bc, bare_x = timed_pair(robot, gait, s, torques)
+        walls.append(w)
+        cpus.append(c)
         bare_walls.append(bw)
         bare_cpus.append(bc)
         n = repeats(bare_walls[0])
