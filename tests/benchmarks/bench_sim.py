@@ -7,7 +7,9 @@ only ``setJointMotorControlArray`` and ``stepSimulation``, replaying the walk's
 own torques: the same motion (checked: it ends where the walk ends, bit for
 bit), the same contacts and solver work, and none of the servo model, state
 reads, contact queries or controller. Both run in this process, side by side,
-``REPEAT`` times interleaved; the ratio of the best times is the figure
+interleaved, as many times as fill about ``BUDGET_S`` of bare stepping (``REPEAT`` to
+``MAX_REPEAT``, column ``runs``: the machine's speed moves for seconds at a time, and a
+short walk gets more chances at a quiet spell); the ratio of the best times is the figure
 (targets: ≤ 1.10 with backlash off, ≤ 1.05 with it on). The machine is shared,
 so the ratio is given on wall time and on this process's CPU time.
 
@@ -30,6 +32,7 @@ applied and stepped through the same C API and nothing else: the engine's limit,
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from collections.abc import Mapping
@@ -52,6 +55,8 @@ CASES = (("r01", "bench"), ("r04", "bench"), ("r15", "bench"), ("r13", "default"
          ("r15", "default"))
 TARGET = {False: 1.10, True: 1.05}
 REPEAT = 5
+MAX_REPEAT = 15
+BUDGET_S = 4.0
 STEPS = 6000
 PARTS = ("read", "servo", "apply", "step", "contacts", "control")
 C_PARTS = ("c_loop", "c_bare")
@@ -158,6 +163,13 @@ def bare_stepping(robot: CompiledRobot, gait: Mapping[str, float], s: SimSetting
     return wall, cpu, x
 
 
+def repeats(bare_s: float, least: int = REPEAT) -> int:
+    """Runs of each kind for a row whose bare replay takes ``bare_s``: enough to fill
+    :data:`BUDGET_S`, at least ``least``, at most :data:`MAX_REPEAT`. The machine's speed
+    moves for seconds at a time; a short walk gets more chances at a quiet spell."""
+    return max(least, min(MAX_REPEAT, math.ceil(BUDGET_S / max(bare_s, 1e-3))))
+
+
 def timed_pair(robot: CompiledRobot, gait: Mapping[str, float], s: SimSettings,
                torques: list[np.ndarray]) -> tuple[Any, float, float, float, float, float]:
     """One evaluation, then one bare replay of its torques: (the evaluation's result, its
@@ -183,7 +195,8 @@ def main(out_dir: Path) -> dict[str, Any]:
             loop = loop_used(robot, s)
             walls, cpus, bare_walls, bare_cpus = [], [], [], []
             py_walls, c_loops, c_bares = [], [], []
-            for _ in range(REPEAT):
+            n = REPEAT
+            while len(walls) < n:
                 res, w, c, bw, bc, bare_x = timed_pair(robot, gait, s, torques)
                 walls.append(w)
                 cpus.append(c)
@@ -202,6 +215,7 @@ def main(out_dir: Path) -> dict[str, Any]:
                     assert c_times is not None
                     c_loops.append(c_times[0])
                     c_bares.append(c_times[1])
+                n = repeats(bare_walls[0])
             ratio, ratio_cpu = min(walls) / min(bare_walls), min(cpus) / min(bare_cpus)
             nan = float("nan")
             best_c = min(c_loops) if c_loops else nan
@@ -209,6 +223,7 @@ def main(out_dir: Path) -> dict[str, Any]:
                             "c_bare": (min(c_bares) if c_bares else nan) / STEPS * 1e6})
             rows.append({"robot": rid, "gait": label, "legs": len(robot.legs),
                          "joints": len(robot.joints), "backlash": backlash, "loop": loop,
+                         "repeat": n,
                          "eval_s": min(walls), "bare_s": min(bare_walls),
                          "eval_cpu_s": min(cpus), "bare_cpu_s": min(bare_cpus),
                          "ratio": ratio, "ratio_cpu": ratio_cpu,
@@ -223,17 +238,20 @@ def main(out_dir: Path) -> dict[str, Any]:
                          "same_motion": res.terms.get("x_mm") == bare_x,
                          "profile_us_per_step": profile})
     print(f"{'robot':6} {'gait':8} {'legs':>4} {'joints':>6} {'backlash':>8} {'loop':>6} "
-          f"{'eval s':>7} {'bare s':>7} {'ratio':>6} {'cpu':>6} {'py':>6} {'c only':>6} "
+          f"{'runs':>4} {'eval s':>7} {'bare s':>7} {'ratio':>6} {'cpu':>6} {'py':>6} "
+          f"{'c only':>6} "
           f"{'target':>6} {'same':>5} | "
           "µs per step: " + " ".join(f"{p:>8}" for p in PARTS + C_PARTS))
     for r in rows:
         prof = r["profile_us_per_step"]
         print(f"{r['robot']:6} {r['gait']:8} {r['legs']:4d} {r['joints']:6d} {r['backlash']!s:>8} "
-              f"{r['loop']:>6} {r['eval_s']:7.3f} {r['bare_s']:7.3f} {r['ratio']:6.2f} "
+              f"{r['loop']:>6} {r['repeat']:4d} {r['eval_s']:7.3f} {r['bare_s']:7.3f} "
+              f"{r['ratio']:6.2f} "
               f"{r['ratio_cpu']:6.2f} {r['ratio_python_loop']:6.2f} "
               f"{r['ratio_c_loop_alone']:6.2f} {r['target']:6.2f} {r['same_motion']!s:>5} | "
               + " ".join(f"{prof[p]:8.1f}" for p in PARTS + C_PARTS))
-    figures = {"rows": rows, "gait": GAIT, "repeat": REPEAT, "median_ratio_no_backlash": float(
+    figures = {"rows": rows, "gait": GAIT, "repeat": [REPEAT, MAX_REPEAT], "budget_s": BUDGET_S,
+               "median_ratio_no_backlash": float(
         np.median([r["ratio"] for r in rows if not r["backlash"]])) if rows else None}
     write(out_dir, "sim", figures)
     return figures

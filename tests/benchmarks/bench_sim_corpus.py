@@ -6,22 +6,21 @@ with backlash off, ≤ 1.05 with it on) and profiles them; this runs the same me
 (``bench_sim.walk_torques`` and ``bench_sim.timed_pair``: the same ``simulate``, the same
 bare replay) on all 22 robots, so that a robot whose loop falls back to Python, or whose
 motion is not the bare replay's to the bit, or whose evaluation costs more than the five
-do, shows. Per row:
-the loop that ran, ``same`` (the walk ends where the replay ends, bit for bit), and eval /
-bare as the ratio of the best of interleaved runs of each, on wall and on CPU time, with
-the median of the runs' own ratios. The machine is shared and its speed moves for seconds
-at a time by as much as the margin (docs/sim-speed.md, Measured), so a row gets as many
-runs as fill about ``BUDGET_S`` of bare stepping (``REPEAT`` to ``MAX_REPEAT``: a short walk
-gets more chances at a quiet spell), the figure to read is the corpus median of each
-column, and a single row over its target is re-measured alone (``python -m
-tests.benchmarks.bench_sim_corpus r04 r13``) before it is believed.
+do, shows. Per row: the loop that ran, ``same`` (the walk ends where the replay ends, bit
+for bit), and eval / bare as the ratio of the best of interleaved runs of each, on wall
+and on CPU time, with the median of the runs' own ratios. The machine is shared and its
+speed moves for seconds at a time by as much as the margin (docs/sim-speed.md, Across the
+corpus), so a row gets as many runs as fill about ``bench_sim.BUDGET_S`` of bare stepping
+(``REPEAT`` to ``bench_sim.MAX_REPEAT``: a short walk gets more chances at a quiet spell),
+the figure to read is the corpus median of each column, and a single row over its target
+is re-measured alone (``python -m tests.benchmarks.bench_sim_corpus r04 r13``) before it
+is believed.
 
 Run: ``python -m tests.benchmarks --out DIR sim_corpus`` (about 8 minutes on 2 cores).
 """
 
 from __future__ import annotations
 
-import math
 import statistics
 import sys
 from pathlib import Path
@@ -30,23 +29,25 @@ from typing import Any
 from components import corpus
 from legbots_core.sim.episode import SimSettings
 from legbots_core.sim.world import PhysicsSettings
-from tests.benchmarks.bench_sim import STEPS, TARGET, loop_used, timed_pair, walk_torques
+from tests.benchmarks.bench_sim import (
+    BUDGET_S,
+    MAX_REPEAT,
+    STEPS,
+    TARGET,
+    loop_used,
+    repeats,
+    timed_pair,
+    walk_torques,
+)
 from tests.benchmarks.common import write
 
 REPEAT = 3
-MAX_REPEAT = 15
-BUDGET_S = 4.0
-
-
-def repeats(bare_s: float) -> int:
-    """Runs of each kind for a row whose bare replay takes ``bare_s``: enough to fill
-    :data:`BUDGET_S`, at least :data:`REPEAT`, at most :data:`MAX_REPEAT`."""
-    return max(REPEAT, min(MAX_REPEAT, math.ceil(BUDGET_S / max(bare_s, 1e-3))))
+"""The fewest runs of a row (bench_sim's own rows take at least 5)."""
 
 
 def measure(rid: str, backlash: bool) -> dict[str, Any]:
     """One row: robot ``rid`` at its robot file's gait, evaluations and bare replays
-    interleaved, as many as :func:`repeats` gives after the first of each."""
+    interleaved, as many as ``bench_sim.repeats`` gives after the first of each."""
     spec = corpus.load(rid)
     robot = corpus.compile(spec)
     gait = dict(spec.gait)
@@ -60,7 +61,7 @@ def measure(rid: str, backlash: bool) -> dict[str, Any]:
         cpus.append(c)
         bare_walls.append(bw)
         bare_cpus.append(bc)
-        n = repeats(bare_walls[0])
+        n = repeats(bare_walls[0], REPEAT)
     ratio = min(walls) / min(bare_walls)
     return {"robot": rid, "legs": len(robot.legs), "joints": len(robot.joints),
             "backlash": backlash, "repeat": n, "loop": loop_used(robot, s),

@@ -7,7 +7,8 @@ from typing import Any
 
 import pytest
 
-from tests.benchmarks.bench_sim_corpus import BUDGET_S, MAX_REPEAT, REPEAT, repeats, summary
+from tests.benchmarks.bench_sim import BUDGET_S, MAX_REPEAT, REPEAT, repeats
+from tests.benchmarks.bench_sim_corpus import summary
 
 
 def row(rid: str, backlash: bool, ratio: float, loop: str = "c",
@@ -43,4 +44,6 @@ def test_a_short_walk_gets_more_runs_within_the_bounds() -> None:
     assert repeats(BUDGET_S / 7) == min(MAX_REPEAT, max(REPEAT, 7))
     assert repeats(BUDGET_S / 7.5) == min(MAX_REPEAT, max(REPEAT, 8))  # rounded up
     assert repeats(BUDGET_S) == REPEAT  # a long walk still gets REPEAT
+    assert repeats(BUDGET_S, least=3) == 3  # the corpus rows' own least
+    assert repeats(BUDGET_S / 4, least=3) == 4
     assert repeats(1e-9) == MAX_REPEAT
