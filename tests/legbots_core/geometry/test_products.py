@@ -6,7 +6,7 @@ the compiler on several BLAS kernels)."""
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -100,8 +100,17 @@ symmetric = arrays(np.float64, (3, 3), elements=st.floats(-1.0, 1.0, allow_nan=F
     lambda a: a + a.T)
 
 
+# An off-diagonal entry whose square underflows: the eigenvalues are 0 and +-0.09375 (the
+# characteristic polynomial is -l^3 + l (e^2 + 0.09375^2)). Hypothesis found it; LAPACK's
+# eigenvalues-only path (numpy's eigvalsh: dsterf, which works on the squared off-diagonal)
+# gives +-0.09375183 for it, its path with vectors (numpy's eigh) the exact values.
+_TINY_OFF_DIAGONAL = np.array([[0.0, 1.92380573e-161, 0.0], [1.92380573e-161, 0.0, 0.09375],
+                               [0.0, 0.09375, 0.0]])
+
+
 @settings(max_examples=300, deadline=None)
 @given(symmetric, st.sampled_from([1.0, 1e-6, 1e-9]))
+@example(_TINY_OFF_DIAGONAL, 1.0)
 def test_eigh3_decomposes_a_symmetric_matrix_as_eigh_does(a, scale):
     a = a * scale  # inertia tensors of the corpus are 1e-9 to 1e-4 kg m^2
     w, v = eigh3(a)
@@ -109,7 +118,12 @@ def test_eigh3_decomposes_a_symmetric_matrix_as_eigh_does(a, scale):
     assert np.all(np.diff(w) >= 0)
     assert np.allclose(v.T @ v, np.eye(3), atol=1e-13)
     assert np.allclose(v @ np.diag(w) @ v.T, a, atol=1e-13 * big)
-    assert np.allclose(w, np.linalg.eigvalsh(a), atol=1e-13 * big)
+    assert np.allclose(w, np.linalg.eigh(a)[0], atol=1e-13 * big)
+
+
+def test_eigh3_of_a_tiny_off_diagonal_gives_the_characteristic_roots():
+    w, _ = eigh3(_TINY_OFF_DIAGONAL)
+    assert np.allclose(w, [-0.09375, 0.0, 0.09375], rtol=0.0, atol=1e-15)
 
 
 def test_eigh3_of_a_diagonal_matrix_is_its_diagonal_sorted_exactly():
