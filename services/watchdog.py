@@ -155,7 +155,6 @@ class Notes:
     def __init__(self, driver: int, token: str) -> None:
         self.driver = driver
         self.needle = f"{MARK}={token}".encode()
-        self.checked: set[Proc] = set()  # the driver's children, looked at once
         self.ray: set[Proc] = set()  # those ray.init started (marked): the session's roots
         self.noted: set[Proc] = set()
         self._listed: frozenset[int] | None = None
@@ -169,10 +168,12 @@ class Notes:
             return False
         table = _table(listed)
         for pid, (ppid, _, start) in table.items():
-            if ppid == self.driver and (pid, start) not in self.checked:
-                self.checked.add((pid, start))
-                if _is_marked(pid, self.needle):
-                    self.ray.add((pid, start))
+            # An unmarked child is looked at again at every read of the table: Ray forks
+            # its processes and runs Python in the child before the exec that gives it
+            # its environment, and until then /proc shows the driver's first one.
+            if ppid == self.driver and (pid, start) not in self.ray \
+                    and _is_marked(pid, self.needle):
+                self.ray.add((pid, start))
         self.noted |= descendants({p for p, _ in _alive(self.ray)}, table)
         return True
 

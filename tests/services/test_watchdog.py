@@ -85,3 +85,45 @@ def test_polls_without_a_new_process_skip_the_table_and_keep_their_notes(
         time.sleep(0.005)
     assert not all(scanned)
     assert notes.noted == kept
+
+
+def test_a_child_polled_before_its_exec_is_the_sessions_once_it_has_exec_d() -> None:
+    # Ray starts its processes with a preexec_fn: the forked child runs Python before the
+    # exec that gives it the marked environment, and until then /proc shows this process's
+    # environment. A poll in that window must not settle the child as not the session's.
+    token = "t" + os.urandom(4).hex()
+    notes = watchdog.Notes(os.getpid(), token)
+    assert notes.poll() is True
+    r, w = os.pipe()
+    go_r, go_w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: wait until polled, then exec a marked parent of a sleeper
+        try:
+            os.close(r)
+            os.close(go_w)
+            os.read(go_r, 1)
+            os.dup2(w, 1)
+            os.execve(sys.executable, [sys.executable, "-c",
+                                       "import subprocess, sys, time\n"
+                                       f"print(subprocess.Popen({SLEEPER!r}).pid, flush=True)\n"
+                                       "time.sleep(60)\n"],
+                      {**os.environ, watchdog.MARK: token})
+        finally:
+            os._exit(1)
+    os.close(w)
+    os.close(go_r)
+    grandchild = None
+    try:
+        assert notes.poll() is True  # the child is new, and not marked yet
+        assert pid not in {p for p, _ in notes.ray} and notes.noted == set()
+        os.write(go_w, b"x")
+        with os.fdopen(r) as out:
+            grandchild = int(out.readline())
+        assert notes.poll() is True  # the grandchild is new: the table is read again
+        assert {p for p, _ in notes.noted} == {pid, grandchild}, notes.noted
+    finally:
+        for p in (grandchild, pid):
+            if p is not None:
+                os.kill(p, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        os.close(go_w)
