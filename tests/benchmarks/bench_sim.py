@@ -36,6 +36,7 @@ import math
 import os
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -170,14 +171,42 @@ def repeats(bare_s: float, least: int = REPEAT) -> int:
     return max(least, min(MAX_REPEAT, math.ceil(BUDGET_S / max(bare_s, 1e-3))))
 
 
-def timed_pair(robot: CompiledRobot, gait: Mapping[str, float], s: SimSettings,
-               torques: list[np.ndarray]) -> tuple[Any, float, float, float, float, float]:
-    """One evaluation, then one bare replay of its torques: (the evaluation's result, its
-    wall s, its CPU s, the replay's wall s, its CPU s, the replay's final x mm)."""
-    t, c = time.perf_counter(), time.process_time()
-    res = simulate(robot, gait, task("walk"), s)
-    wall, cpu = time.perf_counter() - t, time.process_time() - c
-    return (res, wall, cpu, *bare_stepping(robot, gait, s, torques))
+@dataclass
+class Pairs:
+    """Interleaved timings of one evaluation and one bare replay of its torques at a time,
+    wall and CPU seconds of each run (bench_sim's figure, and bench_sim_corpus's)."""
+
+    walls: list[float] = field(default_factory=list)
+    cpus: list[float] = field(default_factory=list)
+    bare_walls: list[float] = field(default_factory=list)
+    bare_cpus: list[float] = field(default_factory=list)
+
+    def run(self, robot: CompiledRobot, gait: Mapping[str, float], s: SimSettings,
+            torques: list[np.ndarray]) -> tuple[Any, float]:
+        """One evaluation, then one bare replay: (the evaluation's result, the replay's
+        final x mm)."""
+        t, c = time.perf_counter(), time.process_time()
+        res = simulate(robot, gait, task("walk"), s)
+        self.walls.append(time.perf_counter() - t)
+        self.cpus.append(time.process_time() - c)
+        wall, cpu, x = bare_stepping(robot, gait, s, torques)
+        self.bare_walls.append(wall)
+        self.bare_cpus.append(cpu)
+        return res, x
+
+    @property
+    def ratio(self) -> float:
+        """Best evaluation over best bare replay, wall time."""
+        return min(self.walls) / min(self.bare_walls)
+
+    @property
+    def ratio_cpu(self) -> float:
+        """The same on this process's CPU time."""
+        return min(self.cpus) / min(self.bare_cpus)
+
+    def ratios(self) -> list[float]:
+        """Each run's own ratio, in order."""
+        return [w / b for w, b in zip(self.walls, self.bare_walls, strict=True)]
 
 
 def main(out_dir: Path) -> dict[str, Any]:
@@ -193,15 +222,11 @@ def main(out_dir: Path) -> dict[str, Any]:
             s = SimSettings(physics=PhysicsSettings(backlash=backlash))
             torques, profile = walk_torques(robot, gait, s)
             loop = loop_used(robot, s)
-            walls, cpus, bare_walls, bare_cpus = [], [], [], []
+            pairs = Pairs()
             py_walls, c_loops, c_bares = [], [], []
             n = REPEAT
-            while len(walls) < n:
-                res, w, c, bw, bc, bare_x = timed_pair(robot, gait, s, torques)
-                walls.append(w)
-                cpus.append(c)
-                bare_walls.append(bw)
-                bare_cpus.append(bc)
+            while len(pairs.walls) < n:
+                res, bare_x = pairs.run(robot, gait, s, torques)
                 if loop == "c":  # the Python loop and the C loop alone, side by side
                     os.environ[steploop.PURE_PYTHON_ENV] = "1"
                     try:
@@ -215,8 +240,9 @@ def main(out_dir: Path) -> dict[str, Any]:
                     assert c_times is not None
                     c_loops.append(c_times[0])
                     c_bares.append(c_times[1])
-                n = repeats(bare_walls[0])
-            ratio, ratio_cpu = min(walls) / min(bare_walls), min(cpus) / min(bare_cpus)
+                n = repeats(pairs.bare_walls[0])
+            ratio, ratio_cpu = pairs.ratio, pairs.ratio_cpu
+            bare_best = min(pairs.bare_walls)
             nan = float("nan")
             best_c = min(c_loops) if c_loops else nan
             profile.update({"c_loop": best_c / STEPS * 1e6,
@@ -224,14 +250,14 @@ def main(out_dir: Path) -> dict[str, Any]:
             rows.append({"robot": rid, "gait": label, "legs": len(robot.legs),
                          "joints": len(robot.joints), "backlash": backlash, "loop": loop,
                          "repeat": n,
-                         "eval_s": min(walls), "bare_s": min(bare_walls),
-                         "eval_cpu_s": min(cpus), "bare_cpu_s": min(bare_cpus),
+                         "eval_s": min(pairs.walls), "bare_s": bare_best,
+                         "eval_cpu_s": min(pairs.cpus), "bare_cpu_s": min(pairs.bare_cpus),
                          "ratio": ratio, "ratio_cpu": ratio_cpu,
-                         "ratios": [w / b for w, b in zip(walls, bare_walls, strict=True)],
+                         "ratios": pairs.ratios(),
                          "python_loop_s": min(py_walls) if py_walls else nan,
                          "ratio_python_loop": (min(py_walls) if py_walls else nan)
-                         / min(bare_walls),
-                         "ratio_c_loop_alone": best_c / min(bare_walls),
+                         / bare_best,
+                         "ratio_c_loop_alone": best_c / bare_best,
                          "target": TARGET[backlash], "meets": ratio <= TARGET[backlash],
                          "meets_cpu": ratio_cpu <= TARGET[backlash],
                          "status": str(res.status), "x_mm": res.terms.get("x_mm", float("nan")),

@@ -3,7 +3,7 @@ bare stepping of the same model, backlash off and on.
 
 ``bench_sim`` holds five cases to the targets of issue [sim-speed] (eval / bare ≤ 1.10
 with backlash off, ≤ 1.05 with it on) and profiles them; this runs the same measurement
-(``bench_sim.walk_torques`` and ``bench_sim.timed_pair``: the same ``simulate``, the same
+(``bench_sim.walk_torques`` and ``bench_sim.Pairs``: the same ``simulate``, the same
 bare replay) on all 22 robots, so that a robot whose loop falls back to Python, or whose
 motion is not the bare replay's to the bit, or whose evaluation costs more than the five
 do, shows. Per row: the loop that ran, ``same`` (the walk ends where the replay ends, bit
@@ -34,9 +34,9 @@ from tests.benchmarks.bench_sim import (
     MAX_REPEAT,
     STEPS,
     TARGET,
+    Pairs,
     loop_used,
     repeats,
-    timed_pair,
     walk_torques,
 )
 from tests.benchmarks.common import write
@@ -53,25 +53,20 @@ def measure(rid: str, backlash: bool) -> dict[str, Any]:
     gait = dict(spec.gait)
     s = SimSettings(physics=PhysicsSettings(backlash=backlash))
     torques, _ = walk_torques(robot, gait, s)
-    walls, cpus, bare_walls, bare_cpus = [], [], [], []
+    pairs = Pairs()
     n = REPEAT
-    while len(walls) < n:
-        res, w, c, bw, bc, bare_x = timed_pair(robot, gait, s, torques)
-        walls.append(w)
-        cpus.append(c)
-        bare_walls.append(bw)
-        bare_cpus.append(bc)
-        n = repeats(bare_walls[0], REPEAT)
-    ratio = min(walls) / min(bare_walls)
+    while len(pairs.walls) < n:
+        res, bare_x = pairs.run(robot, gait, s, torques)
+        n = repeats(pairs.bare_walls[0], REPEAT)
+    ratio = pairs.ratio
     return {"robot": rid, "legs": len(robot.legs), "joints": len(robot.joints),
             "backlash": backlash, "repeat": n, "loop": loop_used(robot, s),
             "status": str(res.status),
             "same_motion": res.terms.get("x_mm") == bare_x,
-            "eval_s": min(walls), "bare_s": min(bare_walls),
-            "bare_us_per_step": min(bare_walls) / STEPS * 1e6,
-            "ratio": ratio, "ratio_cpu": min(cpus) / min(bare_cpus),
-            "ratio_median_pair": statistics.median(
-                w / b for w, b in zip(walls, bare_walls, strict=True)),
+            "eval_s": min(pairs.walls), "bare_s": min(pairs.bare_walls),
+            "bare_us_per_step": min(pairs.bare_walls) / STEPS * 1e6,
+            "ratio": ratio, "ratio_cpu": pairs.ratio_cpu,
+            "ratio_median_pair": statistics.median(pairs.ratios()),
             "target": TARGET[backlash], "meets": ratio <= TARGET[backlash]}
 
 
