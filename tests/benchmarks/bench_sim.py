@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -194,6 +194,13 @@ class Pairs:
         self.bare_cpus.append(cpu)
         return res, x
 
+    def runs(self, robot: CompiledRobot, gait: Mapping[str, float], s: SimSettings,
+             torques: list[np.ndarray], least: int = REPEAT) -> Iterator[tuple[Any, float]]:
+        """:meth:`run` again and again, each pair as it gives it, until there are as many as
+        :func:`repeats` gives for the first bare replay's time."""
+        while not self.walls or len(self.walls) < repeats(self.bare_walls[0], least):
+            yield self.run(robot, gait, s, torques)
+
     @property
     def ratio(self) -> float:
         """Best evaluation over best bare replay, wall time."""
@@ -224,9 +231,7 @@ def main(out_dir: Path) -> dict[str, Any]:
             loop = loop_used(robot, s)
             pairs = Pairs()
             py_walls, c_loops, c_bares = [], [], []
-            n = REPEAT
-            while len(pairs.walls) < n:
-                res, bare_x = pairs.run(robot, gait, s, torques)
+            for res, bare_x in pairs.runs(robot, gait, s, torques):  # noqa: B007 (last used)
                 if loop == "c":  # the Python loop and the C loop alone, side by side
                     os.environ[steploop.PURE_PYTHON_ENV] = "1"
                     try:
@@ -240,7 +245,6 @@ def main(out_dir: Path) -> dict[str, Any]:
                     assert c_times is not None
                     c_loops.append(c_times[0])
                     c_bares.append(c_times[1])
-                n = repeats(pairs.bare_walls[0])
             ratio, ratio_cpu = pairs.ratio, pairs.ratio_cpu
             bare_best = min(pairs.bare_walls)
             nan = float("nan")
@@ -249,7 +253,7 @@ def main(out_dir: Path) -> dict[str, Any]:
                             "c_bare": (min(c_bares) if c_bares else nan) / STEPS * 1e6})
             rows.append({"robot": rid, "gait": label, "legs": len(robot.legs),
                          "joints": len(robot.joints), "backlash": backlash, "loop": loop,
-                         "repeat": n,
+                         "repeat": len(pairs.walls),
                          "eval_s": min(pairs.walls), "bare_s": bare_best,
                          "eval_cpu_s": min(pairs.cpus), "bare_cpu_s": min(pairs.bare_cpus),
                          "ratio": ratio, "ratio_cpu": ratio_cpu,
@@ -265,15 +269,13 @@ def main(out_dir: Path) -> dict[str, Any]:
                          "profile_us_per_step": profile})
     print(f"{'robot':6} {'gait':8} {'legs':>4} {'joints':>6} {'backlash':>8} {'loop':>6} "
           f"{'runs':>4} {'eval s':>7} {'bare s':>7} {'ratio':>6} {'cpu':>6} {'py':>6} "
-          f"{'c only':>6} "
-          f"{'target':>6} {'same':>5} | "
+          f"{'c only':>6} {'target':>6} {'same':>5} | "
           "µs per step: " + " ".join(f"{p:>8}" for p in PARTS + C_PARTS))
     for r in rows:
         prof = r["profile_us_per_step"]
         print(f"{r['robot']:6} {r['gait']:8} {r['legs']:4d} {r['joints']:6d} {r['backlash']!s:>8} "
               f"{r['loop']:>6} {r['repeat']:4d} {r['eval_s']:7.3f} {r['bare_s']:7.3f} "
-              f"{r['ratio']:6.2f} "
-              f"{r['ratio_cpu']:6.2f} {r['ratio_python_loop']:6.2f} "
+              f"{r['ratio']:6.2f} {r['ratio_cpu']:6.2f} {r['ratio_python_loop']:6.2f} "
               f"{r['ratio_c_loop_alone']:6.2f} {r['target']:6.2f} {r['same_motion']!s:>5} | "
               + " ".join(f"{prof[p]:8.1f}" for p in PARTS + C_PARTS))
     figures = {"rows": rows, "gait": GAIT, "repeat": [REPEAT, MAX_REPEAT], "budget_s": BUDGET_S,

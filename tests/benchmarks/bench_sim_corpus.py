@@ -36,7 +36,6 @@ from tests.benchmarks.bench_sim import (
     TARGET,
     Pairs,
     loop_used,
-    repeats,
     walk_torques,
 )
 from tests.benchmarks.common import write
@@ -47,20 +46,17 @@ REPEAT = 3
 
 def measure(rid: str, backlash: bool) -> dict[str, Any]:
     """One row: robot ``rid`` at its robot file's gait, evaluations and bare replays
-    interleaved, as many as ``bench_sim.repeats`` gives after the first of each."""
+    interleaved, as many as ``bench_sim.Pairs.runs`` takes."""
     spec = corpus.load(rid)
     robot = corpus.compile(spec)
     gait = dict(spec.gait)
     s = SimSettings(physics=PhysicsSettings(backlash=backlash))
     torques, _ = walk_torques(robot, gait, s)
     pairs = Pairs()
-    n = REPEAT
-    while len(pairs.walls) < n:
-        res, bare_x = pairs.run(robot, gait, s, torques)
-        n = repeats(pairs.bare_walls[0], REPEAT)
+    *_, (res, bare_x) = pairs.runs(robot, gait, s, torques, REPEAT)
     ratio = pairs.ratio
     return {"robot": rid, "legs": len(robot.legs), "joints": len(robot.joints),
-            "backlash": backlash, "repeat": n, "loop": loop_used(robot, s),
+            "backlash": backlash, "repeat": len(pairs.walls), "loop": loop_used(robot, s),
             "status": str(res.status),
             "same_motion": res.terms.get("x_mm") == bare_x,
             "eval_s": min(pairs.walls), "bare_s": min(pairs.bare_walls),

@@ -68,9 +68,9 @@ def child(rid: str, label: str, backlash: bool) -> None:
     print(json.dumps({"same_motion": out["res"].terms.get("x_mm") == out["bare"][2]}))
 
 
-def functions(dump: Path) -> tuple[int, dict[str, int]]:
-    """(the dump's total, instructions per function executed in the function itself) of
-    one callgrind dump written with ``--compress-strings=no --compress-pos=no``.
+def functions(dump: Path) -> dict[str, int]:
+    """Instructions per function, executed in the function itself, of one callgrind dump
+    written with ``--compress-strings=no --compress-pos=no``.
 
     A cost line adds to the current ``fn=``, except the one after a ``calls=`` line, which
     is that call's inclusive cost. The self costs must add up to the dump's ``totals:``.
@@ -92,7 +92,7 @@ def functions(dump: Path) -> tuple[int, dict[str, int]]:
                 out[fn] = out.get(fn, 0) + int(parts[1])
     if total is None or sum(out.values()) != total:
         raise ValueError(f"{dump}: self costs add up to {sum(out.values())}, not {total}")
-    return total, out
+    return out
 
 
 def compare(evaluation: dict[str, int], bare: dict[str, int], top: int = TOP) -> dict[str, Any]:
@@ -134,7 +134,7 @@ def run_case(rid: str, label: str, backlash: bool, tmp: Path) -> dict[str, Any]:
     dumps = sorted(tmp.glob(f"{prefix.name}.*.[12]"), key=lambda p: p.name)
     if len(dumps) != 2:
         raise RuntimeError(f"callgrind wrote {len(dumps)} dumps, not 2: {proc.stderr[-2000:]}")
-    fig = compare(functions(dumps[0])[1], functions(dumps[1])[1])
+    fig = compare(functions(dumps[0]), functions(dumps[1]))
     return {"robot": rid, "gait": label, "backlash": backlash, "same_motion": same, **fig}
 
 

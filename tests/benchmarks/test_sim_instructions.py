@@ -38,8 +38,8 @@ fn=__memcpy_avx_unaligned_erms
 def test_self_costs_skip_the_inclusive_cost_of_each_call(tmp_path: Path) -> None:
     dump = tmp_path / "cg.1"
     dump.write_text(DUMP)
-    total, fns = functions(dump)
-    assert total == 1060
+    fns = functions(dump)
+    assert sum(fns.values()) == 1060  # the dump's total
     assert fns == {"Loop_run": 120, "step_once": 900, "__memcpy_avx_unaligned_erms": 40}
 
 

@@ -112,13 +112,13 @@ def test_a_child_polled_before_its_exec_is_the_sessions_once_it_has_exec_d() -> 
             os._exit(1)
     os.close(w)
     os.close(go_r)
+    out = os.fdopen(r)
     grandchild = None
     try:
         assert notes.poll() is True  # the child is new, and not marked yet
         assert pid not in {p for p, _ in notes.ray} and notes.noted == set()
         os.write(go_w, b"x")
-        with os.fdopen(r) as out:
-            grandchild = int(out.readline())
+        grandchild = int(out.readline())
         assert notes.poll() is True  # the grandchild is new: the table is read again
         assert {p for p, _ in notes.noted} == {pid, grandchild}, notes.noted
     finally:
@@ -127,3 +127,4 @@ def test_a_child_polled_before_its_exec_is_the_sessions_once_it_has_exec_d() -> 
                 os.kill(p, signal.SIGKILL)
         os.waitpid(pid, 0)
         os.close(go_w)
+        out.close()
