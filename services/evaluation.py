@@ -237,6 +237,11 @@ def ledger_request(problem: Mapping[str, Any], rec: Mapping[str, Any]) -> EvalRe
                        int(rec.get("seed") or problem["seed"]))
 
 
+PART_BYTES = 64 * 2**20
+"""Parts a worker keeps in memory, bytes of their arrays: about 350 of r01's (185 kB
+median), several robots' worth."""
+
+
 class WorkerContext:
     """What a worker keeps between evaluations: loaded robot files, compiled robots.
 
@@ -244,13 +249,17 @@ class WorkerContext:
         store_root: the artifact store compiled robots and parts go through (None: ``LEGBOTS_STORE``
             or the default root).
         max_robots: compiled robots kept in memory (least recently used dropped).
+        part_bytes: the parts read or built kept in memory, bytes of their arrays
+            (:class:`store.parts.PartMemory`): a new robot whose parts this worker has
+            seen reads none of them again.
         on_robot: called with every robot :meth:`robot` returns and its address (a live
             stream announces and serves them); None: nothing is called.
     """
 
     def __init__(self, store_root: str | None = None, max_robots: int = 32,
-                 on_robot: Callable[[CompiledRobot, str], None] | None = None) -> None:
-        self.cache = StoreCache(open_store(store_root))
+                 on_robot: Callable[[CompiledRobot, str], None] | None = None,
+                 part_bytes: int = PART_BYTES) -> None:
+        self.cache = StoreCache(open_store(store_root), part_bytes)
         self._specs: dict[str, RobotSpec] = {}
         self._robots: OrderedDict[str, tuple[str, CompiledRobot]] = OrderedDict()
         self.max_robots = max_robots

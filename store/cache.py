@@ -11,7 +11,13 @@ from legbots_core.component import Component, Solid
 from legbots_core.solid import CompiledSolid, CompileSettings
 from store import address as addr
 from store.artifacts import Store
-from store.parts import get_or_build_solid, part_from, robot_from, robot_payload
+from store.parts import (
+    PartMemory,
+    get_or_build_solid,
+    robot_from,
+    robot_payload,
+    stored_part,
+)
 
 log = logging.getLogger("legbots.store")
 
@@ -21,10 +27,14 @@ class StoreCache:
 
     Args:
         store: where artifacts live; its counters are this cache's counters.
+        part_bytes: hold the parts read or built in memory, up to this many bytes of
+            their arrays (:class:`~store.parts.PartMemory`; 0: read every part from
+            the store each time). A held part counts as a hit.
     """
 
-    def __init__(self, store: Store) -> None:
+    def __init__(self, store: Store, part_bytes: int = 0) -> None:
         self.store = store
+        self.memory = PartMemory(part_bytes) if part_bytes > 0 else None
 
     def solid_address(self, component: Component, values: Mapping[str, float] | None,
                       solid: Solid, settings: CompileSettings) -> str:
@@ -35,7 +45,7 @@ class StoreCache:
               settings: CompileSettings) -> CompiledSolid:
         """``solid`` compiled: hit -> load, miss -> compile and put (see
         :func:`store.parts.get_or_build_solid`)."""
-        return get_or_build_solid(self.store, component, values, solid, settings)
+        return get_or_build_solid(self.store, component, values, solid, settings, self.memory)
 
     def compile_solid(self, solid: Solid, settings: CompileSettings) -> CompiledSolid:
         """``compile_solid`` through the store, addressed by the solid's content.
@@ -43,16 +53,16 @@ class StoreCache:
         Has the signature of :func:`legbots_core.solid.compile_solid`, for hooks
         that pass a solid without its component (see :func:`store.address.solid_key`).
         """
-        return get_or_build_solid(self.store, None, None, solid, settings)
+        return get_or_build_solid(self.store, None, None, solid, settings, self.memory)
 
     def part(self, address: str) -> CompiledSolid | None:
-        """The part at ``address`` (verified); None if absent or corrupt (quarantined).
+        """The part at ``address`` (verified when read; see :func:`store.parts.stored_part`);
+        None if absent or corrupt (quarantined).
 
         Raises:
             CacheError: a malformed address or an artifact of another kind.
         """
-        art = self.store.get(address)
-        return None if art is None else part_from(art)
+        return stored_part(self.store, address, self.memory)
 
     def robot(self, key: Mapping[str, Any],
               build: Callable[[], RobotRecord]) -> tuple[str, RobotRecord]:

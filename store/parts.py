@@ -18,6 +18,8 @@ as the UTF-8 bytes array ``urdf``, and the addresses of its parts as references
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Mapping
 from typing import Any
 
@@ -98,20 +100,121 @@ def get_or_build_part(store: Store, component: Component, values: Mapping[str, f
     raise ComponentError(component.name, f"no solid {solid_name!r} (solids: {names})")
 
 
+class PartMemory:
+    """The parts one process has read or built, by address, up to ``max_bytes`` of
+    arrays (least recently used out first); safe to share between threads.
+
+    Every robot compile of an evaluator reads each of its parts, and most of them are
+    the same from one candidate to the next (the servos and brackets always; a part
+    that follows one parameter whenever that parameter repeats): a part read from the
+    store is one manifest, its payload files, a digest over them and a decode
+    (docs/sim-speed.md, "Compile"). What is held was verified when read, or decoded
+    from the bytes this process wrote; its arrays are made read-only, since robots
+    share them.
+
+    A held part is returned only while the store still lists it (one manifest
+    existence check, as a robot record hit makes for each of its parts): one deleted
+    or quarantined since is read or built again, so a robot record published after it
+    never references a part that is not there.
+    """
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self._parts: OrderedDict[str, tuple[CompiledSolid, int]] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def get(self, store: Store, address: str) -> CompiledSolid | None:
+        """The part held for ``address`` if ``store`` still lists it, else None."""
+        with self._lock:
+            got = self._parts.get(address)
+            if got is None:
+                return None
+            self._parts.move_to_end(address)
+        if store.contains(address):
+            return got[0]
+        self.forget(address)
+        return None
+
+    def put(self, address: str, part: CompiledSolid) -> None:
+        """Hold ``part`` (its arrays made read-only); older parts go past the bound."""
+        arrays = (part.mesh.vertices, part.mesh.faces, part.grid.occupancy)
+        for a in arrays:
+            a.setflags(write=False)
+        size = sum(a.nbytes for a in arrays)
+        with self._lock:
+            old = self._parts.pop(address, None)
+            if old is not None:
+                self._bytes -= old[1]
+            self._parts[address] = (part, size)
+            self._bytes += size
+            while self._bytes > self.max_bytes and len(self._parts) > 1:
+                _, (_, n) = self._parts.popitem(last=False)
+                self._bytes -= n
+
+    def forget(self, address: str) -> None:
+        """Drop the part held for ``address``, if any."""
+        with self._lock:
+            old = self._parts.pop(address, None)
+            if old is not None:
+                self._bytes -= old[1]
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._parts)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the arrays held."""
+        with self._lock:
+            return self._bytes
+
+
+def stored_part(store: Store, address: str, memory: PartMemory | None = None
+                ) -> CompiledSolid | None:
+    """The part at ``address``: from ``memory`` (see :class:`PartMemory`), else read and
+    verified (then held); None if absent or found corrupt (quarantined).
+
+    Raises:
+        CacheError: a malformed address or an artifact of another kind.
+    """
+    if memory is not None:
+        held = memory.get(store, address)
+        if held is not None:
+            return held
+    art = store.get(address)
+    if art is None:
+        return None
+    out = part_from(art)
+    if memory is not None:
+        memory.put(address, out)
+    return out
+
+
 def get_or_build_solid(store: Store, component: Component | None,
                        values: Mapping[str, float] | None, solid: Solid,
-                       settings: CompileSettings) -> CompiledSolid:
+                       settings: CompileSettings,
+                       memory: PartMemory | None = None) -> CompiledSolid:
     """``solid`` of ``component`` built at ``values``, through the store: hit -> load,
-    miss -> compile and put, under :func:`store.address.solid_store_key`.
+    miss -> compile and put, under :func:`store.address.solid_store_key`. With
+    ``memory``, a part held there is a hit without a read, and a part read or built is
+    held.
 
     A bought model is compiled in its own frame and moved into place
     (:func:`legbots_core.solid.split_placement`): one artifact for every XL-320.
     """
     key = addr.solid_store_key(component, values, solid, settings)
+    address = addr.digest(key)
     canonical, placement = split_placement(solid)  # (solid, None) for a printed part
-    art = store.get_or_build(addr.digest(key), "part", key,
-                             lambda: part_payload(compile_solid(canonical, settings)))
-    out = part_from(art)
+    out = None if memory is None else memory.get(store, address)
+    if out is not None:
+        store.count(hits=1)
+    else:
+        art = store.get_or_build(address, "part", key,
+                                 lambda: part_payload(compile_solid(canonical, settings)))
+        out = part_from(art)
+        if memory is not None:
+            memory.put(address, out)
     return out if placement is None else place_compiled(out, placement, solid.name)
 
 

@@ -4,10 +4,13 @@ It imports only the packages (no ``tests``), so the same file measures the
 tree under test and an exported older revision. ``time OUT N``: warm a fresh
 store with r01 at its defaults and at a few candidates, then compile ``N`` new
 candidates (each moves 1 to 4 of BODY, L1, L2, L3 to fresh whole-mm values, so
-some parts are new and the servos hit) and write the CPU and wall time of each.
-``identity OUT``: compile every corpus robot at its defaults and at a shifted
-parameter set in a fresh store and write a digest of every byte of each robot
-record and of every part it references (their addresses apart).
+some parts are new and the servos hit), then ``N`` robots recombining their
+values (each parameter from another candidate: every part is stored, only the robot
+is new), and write the CPU and wall time of each. ``identity OUT``: compile every
+corpus robot at its defaults and then at a shifted parameter set in one fresh store
+and write a digest of every byte of each robot record and of every part it
+references (their addresses apart). Both compile as an evaluator does, through one
+:class:`services.evaluation.WorkerContext` (with what it keeps between robots).
 """
 
 from __future__ import annotations
@@ -19,11 +22,9 @@ import tempfile
 import time
 from typing import Any
 
-from components import REGISTRY, corpus
-from legbots_core.robot import compile_cached
-from services.evaluation import single_blas_thread
-from store.artifacts import Store, open_store
-from store.cache import StoreCache
+from components import corpus
+from services.evaluation import WorkerContext, single_blas_thread
+from store.artifacts import Store
 
 
 def candidates(n: int, start: int) -> list[dict[str, float]]:
@@ -39,19 +40,35 @@ def candidates(n: int, start: int) -> list[dict[str, float]]:
     return out
 
 
+def recombined(seen: list[dict[str, float]], n: int) -> list[dict[str, float]]:
+    """Up to ``n`` parameter sets none of ``seen`` is, each value taken from one of them:
+    the k-th takes its i-th parameter from set ``k + i * (1 + k // len(seen))``."""
+    names = list(seen[0])
+    out: list[dict[str, float]] = []
+    for k in range(len(seen) ** 2):
+        v = {name: seen[(k + i * (1 + k // len(seen))) % len(seen)][name]
+             for i, name in enumerate(names)}
+        if v not in seen and v not in out:
+            out.append(v)
+        if len(out) == n:
+            break
+    return out
+
+
 def time_mode(out: str, n: int) -> None:
-    spec = corpus.load("r01")
     with tempfile.TemporaryDirectory() as tmp:
-        st = open_store(tmp)
-        compile_cached(spec, REGISTRY, StoreCache(st), None)
+        ctx = WorkerContext(tmp, max_robots=1)
+        ctx.robot("r01", {})
         for v in candidates(4, 1000):
-            compile_cached(spec, REGISTRY, StoreCache(st), v)
+            ctx.robot("r01", v)
+        new = candidates(n, 0)
         rows = []
-        for v in candidates(n, 0):
-            c, w = time.process_time(), time.perf_counter()
-            compile_cached(spec, REGISTRY, StoreCache(st), v)
-            rows.append({"cpu_ms": (time.process_time() - c) * 1e3,
-                         "wall_ms": (time.perf_counter() - w) * 1e3, "values": v})
+        for kind, todo in (("new parts", new), ("parts stored", recombined(new, n))):
+            for v in todo:
+                c, w = time.process_time(), time.perf_counter()
+                ctx.robot("r01", v)
+                rows.append({"kind": kind, "cpu_ms": (time.process_time() - c) * 1e3,
+                             "wall_ms": (time.perf_counter() - w) * 1e3, "values": v})
     with open(out, "w") as f:
         json.dump(rows, f)
 
@@ -77,10 +94,11 @@ def identity_mode(out: str) -> None:
     for rid in corpus.ids():
         spec = corpus.load(rid)
         shifted = {p.name: float(p.default + 0.37 * (p.max - p.default)) for p in spec.params}
-        for label, values in (("defaults", None), ("shifted", shifted)):
-            with tempfile.TemporaryDirectory() as tmp:
-                st = open_store(tmp)
-                address, _ = compile_cached(spec, REGISTRY, StoreCache(st), values)
+        with tempfile.TemporaryDirectory() as tmp:
+            ctx = WorkerContext(tmp, max_robots=1)
+            st = ctx.cache.store
+            for label, values in (("defaults", {}), ("shifted", shifted)):
+                _, address, _ = ctx.robot(rid, values)
                 art = st.get(address)
                 assert art is not None
                 meshes = art.attrs["meta"]["meshes"]

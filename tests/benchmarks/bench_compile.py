@@ -9,13 +9,15 @@ one compile costs.
 
 Run: ``.venv/bin/python -m tests.benchmarks.bench_compile``.
 
-``--against REV`` adds the warm-store case, measured side by side with the
-git revision ``REV`` (exported to a temporary directory) in one run: the CPU
-time of compiling new r01 candidates in a warm store (where the servos and
-unchanged parts hit), alternating the two trees in child processes
-(:mod:`tests.benchmarks._compile_probe`), and a bit-identity check of every
-corpus robot at its defaults and at a shifted parameter set (every byte of the
-robot record and of each part it references, plus their addresses).
+``--against REV`` adds the warm-store cases, measured side by side with the
+git revision ``REV`` (exported to a temporary directory) in one run, as an evaluator
+compiles (one ``WorkerContext`` per child): the CPU time of compiling new r01
+candidates in a warm store (where the servos and unchanged parts hit) and of r01
+robots recombining their values (every part stored, only the robot new),
+alternating the two trees in child processes (:mod:`tests.benchmarks._compile_probe`),
+and a bit-identity check of every corpus robot at its defaults and then at a shifted
+parameter set (every byte of the robot record and of each part it references, plus
+their addresses).
 """
 
 from __future__ import annotations
@@ -90,6 +92,10 @@ def main(out_dir: Path) -> dict[str, Any]:
 _PROBE = Path(__file__).with_name("_compile_probe.py")
 
 
+KINDS = {"new parts": "new candidate", "parts stored": "new robot of stored parts"}
+"""The probe's row kinds -> how they print."""
+
+
 def _probe(tree: Path, out: Path, *args: str) -> None:
     subprocess.run([sys.executable, str(_PROBE), args[0], str(out), *args[1:]], check=True,
                    env={"PYTHONPATH": str(tree), "PATH": "/usr/bin:/bin",
@@ -101,15 +107,15 @@ def against(rev: str, out_dir: Path, candidates: int = 8, rounds: int = 3) -> di
     with tempfile.TemporaryDirectory(prefix="legbots-bench-ab-") as tmp:
         base = exported_tree(rev, Path(tmp) / "base")
         trees = {"base": base, "this": REPO}
-        cpu: dict[str, list[float]] = {k: [] for k in trees}
-        wall: dict[str, list[float]] = {k: [] for k in trees}
+        cpu: dict[str, dict[str, list[float]]] = {k: {} for k in KINDS}
+        wall: dict[str, dict[str, list[float]]] = {k: {} for k in KINDS}
         for r in range(rounds):  # alternate, so load on the machine hits both alike
             for name in (("base", "this") if r % 2 == 0 else ("this", "base")):
                 out = Path(tmp) / f"time-{name}-{r}.json"
                 _probe(trees[name], out, "time", str(candidates))
-                rows = json.loads(out.read_text())
-                cpu[name] += [row["cpu_ms"] for row in rows]
-                wall[name] += [row["wall_ms"] for row in rows]
+                for row in json.loads(out.read_text()):
+                    cpu[row["kind"]].setdefault(name, []).append(row["cpu_ms"])
+                    wall[row["kind"]].setdefault(name, []).append(row["wall_ms"])
         ident = {}
         for name, tree in trees.items():
             out = Path(tmp) / f"identity-{name}.json"
@@ -123,18 +129,21 @@ def against(rev: str, out_dir: Path, candidates: int = 8, rounds: int = 3) -> di
                      and [p["address"] for p in v["parts"].values()]
                      == [p["address"] for p in ident["this"][k]["parts"].values()])
                  for k, v in ident["base"].items()}
-    med = {k: statistics.median(v) for k, v in cpu.items()}
-    wmed = {k: statistics.median(v) for k, v in wall.items()}
+    med = {kind: {k: statistics.median(v) for k, v in by.items()} for kind, by in cpu.items()}
+    wmed = {kind: {k: statistics.median(v) for k, v in by.items()}
+            for kind, by in wall.items()}
     figures = {"against": rev, "candidates_per_round": candidates, "rounds": rounds,
-               "cpu_ms_median": med, "wall_ms_median": wmed,
-               "cpu_ms": cpu, "speedup_cpu": med["base"] / med["this"],
+               "cpu_ms_median": med, "wall_ms_median": wmed, "cpu_ms": cpu,
+               "speedup_cpu": {kind: m["base"] / m["this"] for kind, m in med.items()},
                "robots_compiled": len(same_bytes),
                "bit_identical": all(same_bytes.values()),
                "not_identical": sorted(k for k, ok in same_bytes.items() if not ok),
                "same_addresses": sorted(k for k, ok in same_addr.items() if ok)}
-    print(f"warm store, new r01 candidate ({len(cpu['this'])} each, CPU ms median): "
-          f"{rev} {med['base']:.0f}, this tree {med['this']:.0f} "
-          f"(x{med['base'] / med['this']:.2f}); wall {wmed['base']:.0f} vs {wmed['this']:.0f}")
+    for kind in KINDS:
+        m, w = med[kind], wmed[kind]
+        print(f"warm store, r01, {KINDS[kind]} ({len(cpu[kind]['this'])} each, CPU ms "
+              f"median): {rev} {m['base']:.1f}, this tree {m['this']:.1f} "
+              f"(x{m['base'] / m['this']:.2f}); wall {w['base']:.1f} vs {w['this']:.1f}")
     print(f"bit-identical robot records and parts: {sum(same_bytes.values())}/{len(same_bytes)}"
           f" (corpus robots at defaults and shifted); same addresses: "
           f"{sum(same_addr.values())}/{len(same_addr)}")
