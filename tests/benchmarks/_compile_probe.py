@@ -11,6 +11,8 @@ corpus robot at its defaults and then at a shifted parameter set in one fresh st
 and write a digest of every byte of each robot record and of every part it
 references (their addresses apart). Both compile as an evaluator does, through one
 :class:`services.evaluation.WorkerContext` (with what it keeps between robots).
+``memory OUT N ROUNDS`` (this tree only): the ``N`` recombined robots of ``time``, in
+fresh stores, with the evaluators' part memory off and on alternately, ``ROUNDS`` times.
 """
 
 from __future__ import annotations
@@ -55,20 +57,44 @@ def recombined(seen: list[dict[str, float]], n: int) -> list[dict[str, float]]:
     return out
 
 
+def _timed(ctx: WorkerContext, kind: str, todo: list[dict[str, float]]) -> list[dict[str, Any]]:
+    rows = []
+    for v in todo:
+        c, w = time.process_time(), time.perf_counter()
+        ctx.robot("r01", v)
+        rows.append({"kind": kind, "cpu_ms": (time.process_time() - c) * 1e3,
+                     "wall_ms": (time.perf_counter() - w) * 1e3, "values": v})
+    return rows
+
+
+def _warm(ctx: WorkerContext) -> None:
+    ctx.robot("r01", {})
+    for v in candidates(4, 1000):
+        ctx.robot("r01", v)
+
+
 def time_mode(out: str, n: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         ctx = WorkerContext(tmp, max_robots=1)
-        ctx.robot("r01", {})
-        for v in candidates(4, 1000):
-            ctx.robot("r01", v)
+        _warm(ctx)
         new = candidates(n, 0)
-        rows = []
-        for kind, todo in (("new parts", new), ("parts stored", recombined(new, n))):
-            for v in todo:
-                c, w = time.process_time(), time.perf_counter()
-                ctx.robot("r01", v)
-                rows.append({"kind": kind, "cpu_ms": (time.process_time() - c) * 1e3,
-                             "wall_ms": (time.perf_counter() - w) * 1e3, "values": v})
+        rows = _timed(ctx, "new parts", new) + _timed(ctx, "parts stored", recombined(new, n))
+    with open(out, "w") as f:
+        json.dump(rows, f)
+
+
+def memory_mode(out: str, n: int, rounds: int) -> None:
+    from services.evaluation import PART_BYTES  # this tree's: older ones have no memory
+
+    rows = []
+    for r in range(rounds):
+        for part_bytes in (0, PART_BYTES) if r % 2 == 0 else (PART_BYTES, 0):
+            with tempfile.TemporaryDirectory() as tmp:
+                ctx = WorkerContext(tmp, max_robots=1, part_bytes=part_bytes)
+                _warm(ctx)
+                new = candidates(n, 0)
+                _timed(ctx, "new parts", new)
+                rows += _timed(ctx, "on" if part_bytes else "off", recombined(new, n))
     with open(out, "w") as f:
         json.dump(rows, f)
 
@@ -114,5 +140,7 @@ if __name__ == "__main__":
     single_blas_thread()  # as in the workers: the same sums, the same bits
     if sys.argv[1] == "time":
         time_mode(sys.argv[2], int(sys.argv[3]))
+    elif sys.argv[1] == "memory":
+        memory_mode(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))
     else:
         identity_mode(sys.argv[2])

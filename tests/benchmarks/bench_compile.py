@@ -14,8 +14,9 @@ git revision ``REV`` (exported to a temporary directory) in one run, as an evalu
 compiles (one ``WorkerContext`` per child): the CPU time of compiling new r01
 candidates in a warm store (where the servos and unchanged parts hit) and of r01
 robots recombining their values (every part stored, only the robot new),
-alternating the two trees in child processes (:mod:`tests.benchmarks._compile_probe`),
-and a bit-identity check of every corpus robot at its defaults and then at a shifted
+alternating the two trees in child processes (:mod:`tests.benchmarks._compile_probe`);
+the latter with this tree's part memory off and on, alternating in one child; and a
+bit-identity check of every corpus robot at its defaults and then at a shifted
 parameter set (every byte of the robot record and of each part it references, plus
 their addresses).
 """
@@ -116,6 +117,11 @@ def against(rev: str, out_dir: Path, candidates: int = 8, rounds: int = 3) -> di
                 for row in json.loads(out.read_text()):
                     cpu[row["kind"]].setdefault(name, []).append(row["cpu_ms"])
                     wall[row["kind"]].setdefault(name, []).append(row["wall_ms"])
+        memory_out = Path(tmp) / "memory.json"
+        _probe(REPO, memory_out, "memory", str(candidates), str(2 * rounds))
+        memory: dict[str, list[float]] = {}
+        for row in json.loads(memory_out.read_text()):
+            memory.setdefault(row["kind"], []).append(row["cpu_ms"])
         ident = {}
         for name, tree in trees.items():
             out = Path(tmp) / f"identity-{name}.json"
@@ -135,6 +141,8 @@ def against(rev: str, out_dir: Path, candidates: int = 8, rounds: int = 3) -> di
     figures = {"against": rev, "candidates_per_round": candidates, "rounds": rounds,
                "cpu_ms_median": med, "wall_ms_median": wmed, "cpu_ms": cpu,
                "speedup_cpu": {kind: m["base"] / m["this"] for kind, m in med.items()},
+               "part_memory_cpu_ms": memory,
+               "part_memory_cpu_ms_median": {k: statistics.median(v) for k, v in memory.items()},
                "robots_compiled": len(same_bytes),
                "bit_identical": all(same_bytes.values()),
                "not_identical": sorted(k for k, ok in same_bytes.items() if not ok),
@@ -144,6 +152,10 @@ def against(rev: str, out_dir: Path, candidates: int = 8, rounds: int = 3) -> di
         print(f"warm store, r01, {KINDS[kind]} ({len(cpu[kind]['this'])} each, CPU ms "
               f"median): {rev} {m['base']:.1f}, this tree {m['this']:.1f} "
               f"(x{m['base'] / m['this']:.2f}); wall {w['base']:.1f} vs {w['this']:.1f}")
+    mm = figures["part_memory_cpu_ms_median"]
+    print(f"this tree, r01, new robot of stored parts, the part memory off and on in one "
+          f"process ({len(memory['on'])} each, CPU ms median): {mm['off']:.1f} vs "
+          f"{mm['on']:.1f} (x{mm['off'] / mm['on']:.2f})")
     print(f"bit-identical robot records and parts: {sum(same_bytes.values())}/{len(same_bytes)}"
           f" (corpus robots at defaults and shifted); same addresses: "
           f"{sum(same_addr.values())}/{len(same_addr)}")
