@@ -102,7 +102,8 @@ def get_or_build_part(store: Store, component: Component, values: Mapping[str, f
 
 class PartMemory:
     """The parts one process has read or built, by address, up to ``max_bytes`` of
-    arrays (least recently used out first); safe to share between threads.
+    arrays (least recently used out first; the part put last is kept even when it alone
+    is larger); safe to share between threads.
 
     Every robot compile of an evaluator reads each of its parts, and most of them are
     the same from one candidate to the next (the servos and brackets always; a part
