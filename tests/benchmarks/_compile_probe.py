@@ -67,18 +67,21 @@ def _timed(ctx: WorkerContext, kind: str, todo: list[dict[str, float]]) -> list[
     return rows
 
 
-def _warm(ctx: WorkerContext) -> None:
+def _rows(tmp: str, n: int, **context: Any) -> list[dict[str, Any]]:
+    """In a fresh store at ``tmp``, through one ``WorkerContext(**context)``: r01 at its
+    defaults and a few candidates, then the timed rows of ``n`` new candidates ("new
+    parts") and of ``n`` robots recombining their values ("parts stored")."""
+    ctx = WorkerContext(tmp, max_robots=1, **context)
     ctx.robot("r01", {})
     for v in candidates(4, 1000):
         ctx.robot("r01", v)
+    new = candidates(n, 0)
+    return _timed(ctx, "new parts", new) + _timed(ctx, "parts stored", recombined(new, n))
 
 
 def time_mode(out: str, n: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        ctx = WorkerContext(tmp, max_robots=1)
-        _warm(ctx)
-        new = candidates(n, 0)
-        rows = _timed(ctx, "new parts", new) + _timed(ctx, "parts stored", recombined(new, n))
+        rows = _rows(tmp, n)
     with open(out, "w") as f:
         json.dump(rows, f)
 
@@ -90,11 +93,9 @@ def memory_mode(out: str, n: int, rounds: int) -> None:
     for r in range(rounds):
         for part_bytes in (0, PART_BYTES) if r % 2 == 0 else (PART_BYTES, 0):
             with tempfile.TemporaryDirectory() as tmp:
-                ctx = WorkerContext(tmp, max_robots=1, part_bytes=part_bytes)
-                _warm(ctx)
-                new = candidates(n, 0)
-                _timed(ctx, "new parts", new)
-                rows += _timed(ctx, "on" if part_bytes else "off", recombined(new, n))
+                rows += [{**row, "kind": "on" if part_bytes else "off"}
+                         for row in _rows(tmp, n, part_bytes=part_bytes)
+                         if row["kind"] == "parts stored"]
     with open(out, "w") as f:
         json.dump(rows, f)
 

@@ -3,12 +3,14 @@ same robot bytes, follows the store's deletions and quarantines, and keeps to it
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from components import REGISTRY
 from legbots_core.solid import CompileSettings
-from store.artifacts import Store
+from store.artifacts import Store, open_store
 from store.cache import StoreCache
 from store.parts import PartMemory, get_robot, stored_part
 from tests.store._child import compile_robot, solid_digest
@@ -23,9 +25,7 @@ def _payload(store: Store, address: str) -> tuple[object, dict[str, bytes]]:
     return art.attrs, {k: v.tobytes() for k, v in art.arrays.items()}
 
 
-def test_a_new_robot_of_held_parts_reads_none_and_is_the_same_bytes(
-        tmp_path: pytest.TempPathFactory) -> None:
-    from store.artifacts import open_store
+def test_a_new_robot_of_held_parts_reads_none_and_is_the_same_bytes(tmp_path: Path) -> None:
     held_store, plain_store = open_store(tmp_path / "held"), open_store(tmp_path / "plain")
     held, plain = StoreCache(held_store, BIG), StoreCache(plain_store)
     for cache in (held, plain):
